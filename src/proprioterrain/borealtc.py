@@ -1,0 +1,275 @@
+"""BorealTC (LaRocque et al., IROS 2024): a real, public proprioceptive terrain data set, and its benchmark.
+
+A Husky A200 wheeled robot, not a legged one: it tests the robot-agnostic part of the pipeline (windows →
+features → FCQ → PCA → KNN) on data nobody on this project wrote, under the authors' published protocol:
+
+1. each run is cut into 5 s partitions on the fastest sensor's clock (complete partitions only);
+2. partitions are split by a stratified, shuffled 5-fold split (seed 21);
+3. 1.7 s windows with a 0.1 s stride are cut inside partitions; the training side gives each class its own
+   stride so every class yields about the same number of windows;
+4. the reported figure is accuracy on the test windows, averaged over the folds.
+
+Layout: ``<CLASS>/imu_XX.csv`` (time, wx, wy, wz, ax, ay, az) and ``<CLASS>/pro_XX.csv`` (time, curL, curR,
+velL, velR), one pair per run; columns are selected by name, streams merged onto the fastest clock by holding
+the last value of the slower one; a run whose pair is incomplete is skipped and reported.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+from numpy.typing import NDArray
+from sklearn.model_selection import StratifiedKFold, StratifiedShuffleSplit
+
+from proprioterrain.errors import InputError
+from proprioterrain.features import FeatureSpec, Windows, window_features
+from proprioterrain.model import PAPER, TerrainClassifier
+from proprioterrain.signals import Recording, RecordingMeta
+from proprioterrain.tuning import score_grid
+
+__all__ = [
+    "BorealRun",
+    "BorealTC",
+    "Pipeline",
+    "load_borealtc",
+    "run_benchmark",
+]
+
+STREAMS: dict[str, tuple[str, ...]] = {
+    "imu": ("wx", "wy", "wz", "ax", "ay", "az"),
+    "pro": ("curL", "curR", "velL", "velR"),
+}
+PUBLISHED = {"CNN": 0.9396, "Mamba": 0.9368, "SVM": 0.7804}
+_FILE = re.compile(r"^(imu|pro)_(\d+)\.csv$")
+
+
+@dataclass(frozen=True)
+class BorealRun:
+    """One run: a merged recording and the terrain (class folder) it was driven on."""
+
+    terrain: str
+    run: str
+    recording: Recording
+
+
+@dataclass(frozen=True)
+class BorealTC:
+    runs: list[BorealRun]
+    skipped: list[str]
+
+    @property
+    def terrains(self) -> list[str]:
+        return sorted({r.terrain for r in self.runs})
+
+
+def _read_stream(path: Path, columns: Sequence[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    try:
+        table = pacsv.read_csv(path)
+    except (pa.ArrowException, OSError) as err:
+        raise InputError(f"{path}: unreadable CSV ({str(err).splitlines()[0]})") from None
+    missing = [c for c in ("time", *columns) if c not in table.column_names]
+    if missing:
+        raise InputError(f"{path}: missing columns {', '.join(missing)}")
+    try:
+        t = table.column("time").to_numpy(zero_copy_only=False).astype(np.float64)
+        v = np.column_stack([table.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in columns])
+    except (pa.ArrowException, ValueError, TypeError) as err:
+        raise InputError(f"{path}: non-numeric values ({err})") from None
+    if t.size < 2:
+        raise InputError(f"{path}: fewer than two samples")
+    return t, v
+
+
+def _merge(
+    streams: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], source: str
+) -> Recording:
+    """Put every stream on the fastest one's clock, holding each slower stream's last value."""
+    rates = {k: 1.0 / float(np.median(np.diff(t))) for k, (t, _) in streams.items()}
+    base = max(rates, key=lambda k: rates[k])
+    t0 = max(t[0] for t, _ in streams.values())
+    time = streams[base][0]
+    time = time[time >= t0]
+    signals: dict[str, NDArray[np.float64]] = {}
+    for name, (t, v) in streams.items():
+        idx = np.searchsorted(t, time, side="right") - 1
+        for j, col in enumerate(STREAMS[name]):
+            signals[f"{name}.{col}"] = v[idx, j]
+    meta = RecordingMeta(robot="husky", source=source, rate_hz=rates[base])
+    return Recording.from_arrays(time, signals, meta=meta)
+
+
+def load_borealtc(root: str | os.PathLike[str]) -> BorealTC:
+    """Every complete run of a BorealTC-layout folder (any class names, rates or column order)."""
+    top = Path(root)
+    if not top.is_dir():
+        raise InputError(f"{top}: no such folder")
+    runs: list[BorealRun] = []
+    skipped: list[str] = []
+    for folder in sorted(p for p in top.iterdir() if p.is_dir()):
+        files: dict[str, dict[str, Path]] = {}
+        for f in folder.iterdir():
+            m = _FILE.match(f.name)
+            if m:
+                files.setdefault(m.group(2), {})[m.group(1)] = f
+        for run_id in sorted(files):
+            pair = files[run_id]
+            absent = [k for k in STREAMS if k not in pair]
+            if absent:
+                skipped.append(f"{folder.name}/{run_id}: no {' or '.join(a + '_' + run_id + '.csv' for a in absent)}")
+                continue
+            streams = {k: _read_stream(pair[k], cols) for k, cols in STREAMS.items()}
+            try:
+                rec = _merge(streams, str(folder / f"run_{run_id}"))
+            except InputError as err:
+                skipped.append(f"{folder.name}/{run_id}: {err}")
+                continue
+            runs.append(BorealRun(folder.name, run_id, rec.with_labels(np.full(len(rec), folder.name))))
+    if not runs:
+        raise InputError(f"{top}: no complete imu_XX.csv/pro_XX.csv pairs in any class folder")
+    return BorealTC(runs, skipped)
+
+
+# ---------------------------------------------------------------------------------------------------- protocol
+@dataclass(frozen=True)
+class Partition:
+    terrain: str
+    run: int
+    windows: Windows  # every stride-1 window of the partition
+
+
+def _partitions(data: BorealTC, spec: FeatureSpec, seconds: float, window: int) -> list[Partition]:
+    parts: list[Partition] = []
+    for r, run in enumerate(data.runs):
+        rec = run.recording
+        size = round(seconds * rec.rate)
+        for a in range(0, len(rec) - size + 1, size):
+            piece = rec.slice(a, a + size)
+            if piece.gaps().size:
+                continue
+            parts.append(Partition(run.terrain, r, window_features(piece, spec, window, 1)))
+    return parts
+
+
+def _take(parts: Sequence[Partition], idx: NDArray[np.intp], strides: dict[str, int]) -> Windows:
+    return Windows.concat([parts[i].windows.subset(np.arange(0, len(parts[i].windows), strides[parts[i].terrain]))
+                           for i in idx])  # fmt: skip
+
+
+def _balanced_strides(parts: Sequence[Partition], idx: NDArray[np.intp], base: int) -> dict[str, int]:
+    """Per-class strides so each class yields about as many training windows as the smallest one."""
+    total: dict[str, int] = {}
+    for i in idx:
+        total[parts[i].terrain] = total.get(parts[i].terrain, 0) + len(parts[i].windows)
+    low = min(total.values())
+    return {t: max(base, round(base * n / low)) for t, n in total.items()}
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """A named way of fitting on one training fold and predicting the test windows."""
+
+    name: str
+    fit_predict: Callable[[Windows, Windows, NDArray[np.str_]], tuple[NDArray[np.str_], dict[str, Any]]]
+
+
+def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..., Any]:
+    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+        est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k, scale=scale)
+        est.fit(train.X, train.labels)
+        return est.predict(test.X), {"n_components": est.n_components_}
+
+    return run
+
+
+def _validated(n_features: int, seed: int) -> Callable[..., Any]:
+    """Variance threshold and k chosen on a validation split of the training partitions only."""
+
+    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+        groups = np.unique(train.groups)
+        labels = np.array([train.labels[train.groups == g][0] for g in groups])
+        split = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
+        fit_g, val_g = next(split.split(groups, labels))
+        fit_m = np.isin(train.groups, groups[fit_g])
+        grid = score_grid(
+            train.X[fit_m], train.labels[fit_m], train.X[~fit_m], train.labels[~fit_m],
+            features=[n_features], variances=[round(v, 2) for v in np.arange(0.50, 0.995, 0.01)],
+            neighbors=list(range(1, 16, 2)),
+        )  # fmt: skip
+        _, variance, k, val_acc = grid.best()
+        est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k).fit(train.X, train.labels)
+        return est.predict(test.X), {"variance": variance, "neighbors": k, "validation_accuracy": val_acc,
+                                     "n_components": est.n_components_}  # fmt: skip
+
+    return run
+
+
+def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
+    K = min(int(PAPER["n_features"]), n_candidates)
+    return [
+        Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
+        Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
+        Pipeline("validated", _validated(K, seed)),
+    ]
+
+
+def run_benchmark(
+    data: BorealTC,
+    *,
+    pipelines: Sequence[Pipeline] | None = None,
+    folds: int = 5,
+    seed: int = 21,
+    partition_s: float = 5.0,
+    window_s: float = 1.7,
+    stride_s: float = 0.1,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The published protocol; returns per-pipeline per-fold and mean test accuracy."""
+    rate = float(np.median([r.recording.rate for r in data.runs]))
+    window, stride = round(window_s * rate), max(1, round(stride_s * rate))
+    signals = list(data.runs[0].recording.names)
+    spec = FeatureSpec(energy=tuple(signals), mean=tuple(signals))
+    parts = _partitions(data, spec, partition_s, window)
+    # number the partitions so grouped validation splits never cut one
+    parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
+    terrain = np.array([p.terrain for p in parts])
+    pipes = list(pipelines) if pipelines is not None else default_pipelines(len(spec.names), seed)
+    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in pipes}
+    kfold = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
+    for f, (tr, te) in enumerate(kfold.split(np.zeros(len(parts)), terrain)):
+        strides = _balanced_strides(parts, tr, stride)
+        train = _take(parts, tr, strides)
+        test = _take(parts, te, dict.fromkeys(data.terrains, stride))
+        for pipe in pipes:
+            pred, extra = pipe.fit_predict(train, test, terrain[tr])
+            acc = float(np.mean(pred == test.labels))
+            results[pipe.name]["folds"].append({"fold": f, "accuracy": acc, "test_windows": len(test), **extra})
+            if progress:
+                progress(f"fold {f + 1}/{folds} {pipe.name}: {acc:.4f}")
+    for res in results.values():
+        res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
+    best = max(results.values(), key=lambda r: r["accuracy"])
+    return {
+        "dataset": "BorealTC",
+        "protocol": {"partition_s": partition_s, "folds": folds, "seed": seed, "window_s": window_s,
+                     "stride_s": stride_s, "window_samples": window, "stride_samples": stride, "rate_hz": rate},
+        "runs": len(data.runs),
+        "partitions": len(parts),
+        "skipped": data.skipped,
+        "candidate_features": len(spec.names),
+        "accuracy": best["accuracy"],
+        "best": best["name"],
+        "pipelines": list(results.values()),
+        "published": PUBLISHED,
+    }  # fmt: skip
+
+
+def _regroup(win: Windows, group: int) -> Windows:
+    return Windows(win.X, win.names, win.time, win.labels, win.pure, np.full(len(win), group, dtype=np.intp), win.end)

@@ -1,0 +1,259 @@
+"""The ``proprioterrain`` command line.
+
+Each sub-command is a ``_add_<name>(subparsers)`` that declares its options and a ``_run_<name>(args)`` that does
+the work. Every user-facing failure is a :class:`~proprioterrain.errors.ProprioterrainError`, printed as one line
+on stderr with exit status 2; nothing prints a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from rich.console import Console
+
+from proprioterrain.errors import ProprioterrainError
+
+__all__ = ["main"]
+
+console = Console(stderr=True)
+out = Console()
+
+Runner = Callable[[argparse.Namespace], int | None]
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
+
+
+def _window(text: str) -> str:
+    """A window is N samples (``9``) or a duration in seconds (``0.5s``); validated by the features module."""
+    return text
+
+
+# ---------------------------------------------------------------------------------------------------- commands
+# (sub-commands are added below this line, one _add_/_run_ pair each)
+
+
+def _read_all(paths: Sequence[str]) -> list:  # type: ignore[type-arg]
+    from proprioterrain.io import expand_paths, read_recording
+    from proprioterrain.progress import track
+
+    files = expand_paths(paths)
+    return [read_recording(f) for f in track(files, "reading recordings", enabled=len(files) > 3)]
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("train", help="train the paper's classifier on labelled recordings")
+    p.add_argument("recordings", nargs="+", help="recording files (.parquet/.csv) or folders of them")
+    p.add_argument("--model", required=True, type=Path, help="model file to write (.npz)")
+    p.add_argument("--window", type=_window, default="9", help="window N in samples (9) or seconds (0.5s)")
+    p.add_argument("--features", type=_positive_int, default=22, help="number of FCQ mRMR features (22)")
+    p.add_argument("--variance", type=_fraction, default=0.65, help="PCA cumulative explained variance (0.65)")
+    p.add_argument("--neighbors", type=_positive_int, default=5, help="k of the KNN vote (5)")
+    p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
+    p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
+    p.set_defaults(run=_run_train)
+
+
+def _model_summary(model: object) -> dict:  # type: ignore[type-arg]
+    from proprioterrain.model import TerrainModel
+
+    assert isinstance(model, TerrainModel)
+    return {
+        "window": model.window,
+        "window_seconds": model.window_seconds,
+        "rate_hz": model.rate_hz,
+        "classes": list(model.classes),
+        "features": list(model.features),
+        "signals": model.signals,
+        "n_components": model.n_components,
+        "params": dict(model.params),
+        "n_train_windows": model.info.get("n_train_windows"),
+    }
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from proprioterrain.io import save_model, write_json
+    from proprioterrain.model import train
+
+    recs = _read_all(args.recordings)
+    model = train(
+        recs,
+        window=args.window,
+        n_features=args.features,
+        variance=args.variance,
+        n_neighbors=args.neighbors,
+        scale=not args.no_scale,
+    )
+    save_model(model, args.model)
+    summary = _model_summary(model)
+    out.print(
+        f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
+        f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
+        f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
+        f"{len(model.signals)} signals → {model.n_components} principal components; k = {model.n_neighbors}",
+        highlight=False,
+    )
+    out.print(f"model written to {args.model}", highlight=False)
+    if args.json:
+        write_json(summary, args.json)
+    return 0
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("evaluate", help="score a model on labelled recordings")
+    p.add_argument("recordings", nargs="+", help="recording files or folders")
+    p.add_argument("--model", required=True, type=Path)
+    p.add_argument("--stride", type=_positive_int, help="window stride in samples (default: the window, S = N)")
+    p.add_argument("--report", type=Path, help="folder for the confusion-matrix PNG and metrics.json")
+    p.add_argument("--json", type=Path, help="write the metrics as JSON")
+    p.set_defaults(run=_run_evaluate)
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.evaluation import classification_metrics, plot_confusion
+    from proprioterrain.io import load_model, write_json
+
+    model = load_model(args.model)
+    recs = _read_all(args.recordings)
+    win = model.windows(recs, stride=args.stride).labelled()
+    if len(win) == 0:
+        from proprioterrain.errors import InputError
+
+        raise InputError("no labelled windows in the recordings to evaluate on")
+    pred, _ = model.predict_windows(win)
+    metrics = classification_metrics(win.labels, pred, labels=model.classes)
+    metrics["model"] = str(args.model)
+    metrics["recordings"] = [r.meta.source for r in recs]
+    table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows")
+    for col in ("terrain", "precision", "recall", "F1", "windows"):
+        table.add_column(col, justify="right" if col != "terrain" else "left")
+    for lab, m in metrics["per_class"].items():
+        table.add_row(lab, f"{m['precision']:.3f}", f"{m['recall']:.3f}", f"{m['f1']:.3f}", str(m["support"]))
+    out.print(table)
+    if args.report:
+        png = plot_confusion(metrics, args.report / "confusion.png", title="proprioterrain evaluate")
+        write_json(metrics, args.report / "metrics.json")
+        out.print(f"report written to {args.report} ({png.name}, metrics.json)", highlight=False)
+    if args.json:
+        write_json(metrics, args.json)
+    return 0
+
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("predict", help="classify every window of a recording")
+    p.add_argument("recording", help="recording file (.parquet/.csv)")
+    p.add_argument("--model", required=True, type=Path)
+    p.add_argument("--stride", type=_positive_int, help="window stride in samples (default: the window)")
+    p.add_argument("--out", required=True, type=Path, help="CSV of time, label and vote fractions per window")
+    p.set_defaults(run=_run_predict)
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from proprioterrain.io import atomic_path, load_model, read_recording
+
+    model = load_model(args.model)
+    rec = read_recording(args.recording)
+    win = model.windows(rec, stride=args.stride)
+    labels, proba = model.predict_windows(win)
+    header = ["time", "label", *[f"p_{c}" for c in model.classes]]
+    with atomic_path(args.out) as tmp, tmp.open("w") as fh:
+        fh.write(",".join(header) + "\n")
+        for t, lab, row in zip(win.time, labels, proba, strict=True):
+            fh.write(f"{t:.6f},{lab}," + ",".join(f"{v:.4f}" for v in row) + "\n")
+    counts = {c: int(np.sum(labels == c)) for c in model.classes}
+    out.print(f"{len(win)} windows → {args.out}: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
+    return 0
+
+
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol")
+    p.add_argument("dataset", choices=["borealtc"], help="which benchmark")
+    p.add_argument("--data", required=True, type=Path, help="the data set's folder")
+    p.add_argument("--folds", type=_positive_int, default=5)
+    p.add_argument("--json", type=Path, help="write the results as JSON")
+    p.set_defaults(run=_run_benchmark)
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.borealtc import load_borealtc, run_benchmark
+    from proprioterrain.io import write_json
+    from proprioterrain.progress import progress_bar
+
+    data = load_borealtc(args.data)
+    for line in data.skipped:
+        console.print(f"[yellow]skipped[/] {line}", highlight=False)
+    out.print(f"BorealTC: {len(data.runs)} complete runs, terrains {', '.join(data.terrains)}", highlight=False)
+    with progress_bar() as bar:
+        task = bar.add_task("folds × pipelines", total=None)
+
+        def step(msg: str) -> None:
+            bar.console.print(msg, highlight=False)
+            bar.advance(task)
+
+        result = run_benchmark(data, folds=args.folds, progress=step)
+    table = Table(title="BorealTC, published protocol (5 s partitions, stratified 5-fold, 1.7 s windows)")
+    table.add_column("pipeline")
+    for f in range(args.folds):
+        table.add_column(f"fold {f + 1}", justify="right")
+    table.add_column("mean", justify="right", style="bold")
+    for res in result["pipelines"]:
+        table.add_row(res["name"], *[f"{x['accuracy']:.4f}" for x in res["folds"]], f"{res['accuracy']:.4f}")
+    for name, acc in result["published"].items():
+        table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}")
+    out.print(table)
+    if args.json:
+        write_json(result, args.json)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="proprioterrain",
+        description="Terrain classification for legged robots from proprioception alone.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, obj in sorted(globals().items()):
+        if name.startswith("_add_") and callable(obj):
+            obj(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    runner: Runner = args.run
+    try:
+        return int(runner(args) or 0)
+    except ProprioterrainError as err:
+        console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+        return 2
+    except KeyboardInterrupt:
+        console.print("[bold red]interrupted[/]")
+        return 130
+    except BrokenPipeError:
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""FCQ mRMR feature selection: ANOVA-F relevance over mean absolute Pearson redundancy.
+
+The paper selects its features with minimum-redundancy maximum-relevance in the FCQ form (F-statistic
+relevance, Correlation redundancy, Quotient), as the ``mrmr_selection`` package (0.2.8, ``mrmr_classif``)
+computes it. This module reproduces that ranking with NumPy instead of one pandas correlation per candidate
+and step, as a scikit-learn selector (so it fits in a ``Pipeline``) that keeps the pick order and the score of
+every pick.
+
+The algorithm, for ``k`` features:
+
+1. relevance ``F_j`` = ANOVA F of column ``j`` against the classes
+   (:func:`sklearn.feature_selection.f_classif`), NaN counted as 0; columns with ``F <= 0`` are never
+   selected;
+2. the first pick is the column of largest ``F``;
+3. each later step scores every remaining column ``F_j / mean_s max(|r(j, s)|, 0.001)`` over the selected
+   columns ``s`` (``r`` = Pearson correlation) and picks the best; a mean of exactly 1.0 is infinite
+   redundancy and scores 0. Ties go to the first column.
+
+Policies where the data are degenerate (``mrmr_selection`` leaves these to float noise):
+
+* constant columns have ``F = 0`` (``f_classif`` itself may return noise for them) and are never selected;
+* an exact duplicate of an earlier column (same values in every row) is never selected: it has the same ``F``
+  and the same correlations as its twin, so the twin (first column wins ties) is always picked first, after
+  which the duplicate's redundancy with it is exactly 1, i.e. infinite: it carries nothing new. Near-copies
+  (e.g. ``2 * x + 1``) are not special-cased; their ``|r|`` is clipped to 1;
+* asking for more features than are usable (non-constant, not a duplicate, ``F > 0``) warns, like
+  ``SelectKBest``, and keeps all usable ones: ``ranking_`` is then shorter than ``n_features``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from numbers import Integral
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from sklearn.base import BaseEstimator
+from sklearn.feature_selection import SelectorMixin, f_classif
+from sklearn.utils.multiclass import check_classification_targets
+from sklearn.utils.validation import check_is_fitted, check_X_y, validate_data
+
+from proprioterrain.errors import InputError
+
+__all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking"]
+
+REDUNDANCY_FLOOR = 0.001
+"""Smallest redundancy of a pair of columns (``mrmr_selection``'s ``FLOOR``): keeps the quotient finite."""
+
+FCQResult = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]
+
+
+def fcq_ranking(X: ArrayLike, y: ArrayLike, k: int | None = None) -> FCQResult:
+    """Rank the columns of ``X`` by FCQ mRMR for the class labels ``y``.
+
+    Parameters
+    ----------
+    X : array-like of shape (n_samples, n_columns)
+        Candidate features; finite values.
+    y : array-like of shape (n_samples,)
+        Class labels (at least two classes).
+    k : int or None
+        How many features to rank; ``None`` ranks every usable one without a warning. Each prefix of the
+        ranking is the FCQ selection of that size, so a tuner can fit once with the largest ``k`` and slice.
+
+    Returns
+    -------
+    ranking : ndarray of int, shape (min(k, n_usable),)
+        Column indices in pick order.
+    scores : ndarray of float, same shape
+        The FCQ score of each pick at its step (the first is its ``F``).
+    relevance : ndarray of float, shape (n_columns,)
+        ANOVA F of every column (0 for constant columns and where F is NaN).
+    """
+    X_arr, y_arr = check_X_y(X, y, dtype=np.float64)
+    check_classification_targets(y_arr)
+    if k is not None:
+        _check_k(k, "k")
+    return _fcq_ranking(X_arr, y_arr, k)
+
+
+class FCQSelector(SelectorMixin, BaseEstimator):
+    """Select ``n_features`` columns by FCQ mRMR (see the module docstring for the exact rule and policies).
+
+    Parameters
+    ----------
+    n_features : int, default 22
+        How many features to keep (the paper's tuned value is 22).
+
+    Attributes
+    ----------
+    ranking_ : ndarray of int
+        Selected column indices in pick order (may be shorter than ``n_features``).
+    scores_ : ndarray of float
+        FCQ score of each pick at its step.
+    relevance_ : ndarray of float, shape (n_features_in_,)
+        ANOVA F of every column (0 for constant columns).
+    n_features_in_ : int
+        Number of columns seen in ``fit``.
+    feature_names_in_ : ndarray of str
+        Column names, when ``fit`` was given a DataFrame with string column names.
+
+    ``transform`` returns the selected columns in their original order (as every scikit-learn selector);
+    use ``ranking_`` for the pick order.
+    """
+
+    def __init__(self, *, n_features: int = 22) -> None:
+        self.n_features = n_features
+
+    def fit(self, X: ArrayLike, y: ArrayLike) -> FCQSelector:
+        """Rank the columns of ``X`` for the class labels ``y`` and keep the first ``n_features``."""
+        _check_k(self.n_features, "n_features")
+        X_arr, y_arr = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y_arr)
+        self.ranking_, self.scores_, self.relevance_ = _fcq_ranking(X_arr, y_arr, int(self.n_features))
+        return self
+
+    def _get_support_mask(self) -> NDArray[np.bool_]:
+        check_is_fitted(self)
+        mask = np.zeros(self.n_features_in_, dtype=bool)
+        mask[self.ranking_] = True
+        return mask
+
+    def __sklearn_tags__(self) -> Any:
+        tags = super().__sklearn_tags__()
+        tags.target_tags.required = True
+        return tags
+
+
+def _check_k(k: object, name: str) -> None:
+    if isinstance(k, bool) or not isinstance(k, Integral) or k < 1:
+        raise InputError(f"{name} must be a positive integer, got {k!r}")
+
+
+def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
+    """The FCQ loop on validated arrays: incremental correlations, one matrix-vector product per step."""
+    if np.unique(y).size < 2:
+        raise InputError("FCQ selection needs at least two classes in y (ANOVA F is undefined for one class)")
+    relevance, usable = _relevance_and_usable(X, y)
+    n_usable = usable.size
+    if k is None:
+        k = n_usable
+    elif k > n_usable:
+        warnings.warn(
+            f"n_features={k} is greater than the {n_usable} usable features (non-constant, not an exact "
+            f"duplicate, F > 0); all {n_usable} are kept",
+            UserWarning,
+            stacklevel=3,
+        )
+        k = n_usable
+    ranking = np.empty(k, dtype=np.intp)
+    scores = np.empty(k, dtype=np.float64)
+    if k == 0:
+        return ranking, scores, relevance
+
+    relevance_u = relevance[usable]
+    Z = _standardise(X[:, usable])
+    redundancy_sum = np.zeros(n_usable)
+    available = np.ones(n_usable, dtype=bool)
+    pick = int(np.argmax(relevance_u))  # first maximum: ties go to the first column
+    ranking[0], scores[0] = usable[pick], relevance_u[pick]
+    for step in range(1, k):
+        available[pick] = False
+        r = np.abs(Z[:, pick] @ Z)
+        np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
+        redundancy_sum += r
+        mean_redundancy = redundancy_sum / step
+        step_scores = np.where(mean_redundancy == 1.0, 0.0, relevance_u / mean_redundancy)
+        step_scores[~available] = -1.0  # below every real score (those are >= 0)
+        pick = int(np.argmax(step_scores))
+        ranking[step], scores[step] = usable[pick], step_scores[pick]
+    return ranking, scores, relevance
+
+
+def _relevance_and_usable(
+    X: NDArray[np.float64], y: NDArray[Any]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """ANOVA F of every column (constants 0) and the indices of the usable columns, ascending."""
+    with warnings.catch_warnings():
+        # Constant (or within-class constant) columns make f_classif divide by zero; they are handled below.
+        warnings.filterwarnings("ignore", message=r"Features .* are constant", category=UserWarning)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f_values, _ = f_classif(X, y)
+    relevance = np.where(np.isnan(f_values), 0.0, f_values).astype(np.float64)
+    col_min, col_max = X.min(axis=0), X.max(axis=0)
+    constant = col_min == col_max
+    relevance[constant] = 0.0
+    duplicate = _exact_duplicates(X, np.flatnonzero(~constant), col_min, col_max)
+    usable = np.flatnonzero((relevance > 0) & ~duplicate)
+    return relevance, usable
+
+
+def _exact_duplicates(
+    X: NDArray[np.float64],
+    columns: NDArray[np.intp],
+    col_min: NDArray[np.float64],
+    col_max: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Mask of the columns equal in every row to an earlier column of ``columns``.
+
+    Columns are bucketed by exact values (min, max and three rows; ``+ 0.0`` folds -0.0 into 0.0) and compared
+    in full only within a bucket, so the cost is a few passes over ``X`` whatever the number of columns.
+    """
+    duplicate = np.zeros(X.shape[1], dtype=bool)
+    n_rows = X.shape[0]
+    keys = np.stack([col_min, col_max, X[0], X[n_rows // 2], X[-1]], axis=1) + 0.0
+    buckets: dict[bytes, list[int]] = {}
+    for j in columns.tolist():
+        twins = buckets.setdefault(keys[j].tobytes(), [])
+        if any(np.array_equal(X[:, t], X[:, j]) for t in twins):
+            duplicate[j] = True
+        else:
+            twins.append(j)
+    return duplicate
+
+
+def _standardise(Xu: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Centre each column and scale it to unit norm, in place: ``Z[:, a] @ Z[:, b]`` is then Pearson's r."""
+    Xu -= Xu.mean(axis=0)
+    norms = np.sqrt(np.einsum("ij,ij->j", Xu, Xu))
+    norms[norms == 0] = 1.0  # only from underflow; such a column then correlates with nothing
+    Xu /= norms
+    return Xu

@@ -1,0 +1,136 @@
+"""The ``spot_msgs`` message definitions the Spot drivers publish, shipped as text.
+
+Bags embed their own definitions, and a reader should use those; these texts exist for the cases where a bag
+embeds none (Humble-era ROS 2 ``.db3`` files) and for writing driver-identical bags. Field order is the wire
+format, so the texts follow the drivers field for field:
+
+- ROS 1 ``spot_ros`` since 2022-02-24: ``FootState`` carries a ``TerrainState terrain`` block;
+- ROS 1 ``spot_ros`` before that ("legacy"): ``FootState`` is position + contact only;
+- ROS 2 ``spot_ros2``: ``FootState`` is position + contact only.
+
+A typestore holds one definition per type name, so each layout is registered into its own store
+(:func:`typestore_for`).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "DOFS",
+    "DRIVER_JOINTS",
+    "FOOT_STATE",
+    "FOOT_STATE_ARRAY",
+    "FOOT_STATE_LEGACY",
+    "FOOT_STATE_ROS2",
+    "LEGS",
+    "ROS1_TOPICS",
+    "ROS2_TOPICS",
+    "TERRAIN_STATE",
+    "Layout",
+    "definitions",
+    "register_spot_msgs",
+    "typestore_for",
+]
+
+Layout = Literal["terrain", "legacy", "ros2"]
+
+# ---------------------------------------------------------------- driver conventions (spot-interface notes)
+LEGS = ("fl", "fr", "hl", "hr")
+"""Our leg names, in the drivers' foot order (FootStateArray.states[i] is LEGS[i])."""
+DOFS = ("hx", "hy", "kn")
+_DRIVER_LEG = {"fl": "front_left", "fr": "front_right", "hl": "rear_left", "hr": "rear_right"}
+_DRIVER_DOF = {"hx": "hip_x", "hy": "hip_y", "kn": "knee"}
+DRIVER_JOINTS: dict[str, str] = {
+    f"{_DRIVER_LEG[leg]}_{_DRIVER_DOF[dof]}": f"{leg}_{dof}" for leg in LEGS for dof in DOFS
+}
+"""Driver joint name (``front_left_hip_x`` ...) → our joint name (``fl_hx`` ...), in driver order."""
+
+ROS1_TOPICS = {
+    "joints": "/joint_states",
+    "feet": "/spot/status/feet",
+    "odometry": "/spot/odometry",
+    "twist": "/spot/odometry/twist",
+}
+"""Topic names of ROS 1 ``spot_ros``."""
+ROS2_TOPICS = {
+    "joints": "joint_states",
+    "feet": "status/feet",
+    "odometry": "odometry",
+    "twist": "odometry/twist",
+}
+"""Topic names of ROS 2 ``spot_ros2``, relative to the robot's namespace (``/<ns>/joint_states``)."""
+
+_CONTACT_CONSTANTS = """\
+uint8 CONTACT_UNKNOWN=0
+uint8 CONTACT_MADE=1
+uint8 CONTACT_LOST=2
+"""
+
+FOOT_STATE = (
+    _CONTACT_CONSTANTS
+    + """
+geometry_msgs/Point foot_position_rt_body
+uint8 contact
+spot_msgs/TerrainState terrain
+"""
+)
+
+FOOT_STATE_LEGACY = (
+    _CONTACT_CONSTANTS
+    + """
+geometry_msgs/Point foot_position_rt_body
+uint8 contact
+"""
+)
+
+FOOT_STATE_ROS2 = FOOT_STATE_LEGACY
+
+TERRAIN_STATE = """\
+float32 ground_mu_est
+string frame_name
+geometry_msgs/Vector3 foot_slip_distance_rt_frame
+geometry_msgs/Vector3 foot_slip_velocity_rt_frame
+geometry_msgs/Vector3 ground_contact_normal_rt_frame
+float32 visual_surface_ground_penetration_mean
+float32 visual_surface_ground_penetration_std
+"""
+
+FOOT_STATE_ARRAY = """\
+spot_msgs/FootState[] states
+"""
+
+
+def definitions(layout: Layout) -> dict[str, str]:
+    """Message type name (ROS 2 style, ``spot_msgs/msg/X``) → definition text for ``layout``."""
+    defs = {"spot_msgs/msg/FootStateArray": FOOT_STATE_ARRAY}
+    if layout == "terrain":
+        defs["spot_msgs/msg/FootState"] = FOOT_STATE
+        defs["spot_msgs/msg/TerrainState"] = TERRAIN_STATE
+    elif layout in ("legacy", "ros2"):
+        defs["spot_msgs/msg/FootState"] = FOOT_STATE_LEGACY
+    else:
+        raise ValueError(f"unknown spot_msgs layout {layout!r} (use terrain, legacy or ros2)")
+    return defs
+
+
+def register_spot_msgs(typestore: Typestore, layout: Layout = "terrain") -> Typestore:
+    """Register the ``spot_msgs`` types of ``layout`` in ``typestore`` (in place) and return it."""
+    types = {}
+    for name, text in definitions(layout).items():
+        types.update(get_types_from_msg(text, name))
+    typestore.register(types)
+    return typestore
+
+
+def typestore_for(layout: Layout) -> Typestore:
+    """A fresh typestore with the standard messages of the driver's ROS and the ``spot_msgs`` of ``layout``.
+
+    ROS 1 layouts (``terrain``, ``legacy``) use the Noetic store, ``ros2`` the Humble store (spot_ros2's
+    documented distro).
+    """
+    store = get_typestore(Stores.ROS2_HUMBLE if layout == "ros2" else Stores.ROS1_NOETIC)
+    return register_spot_msgs(store, layout)

@@ -1,0 +1,19 @@
+# The spot_msgs interface package for the ROS 2 node, built with plain CMake against the ROS 2 wheels
+# (tools/setup_ros2.sh). The .msg files are not kept here: setup_ros2.sh writes them into msg/ of a staging
+# copy of this folder from proprioterrain.spot_msgs, the project's one copy of the definitions.
+cmake_minimum_required(VERSION 3.16)
+project(spot_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+file(GLOB _msg_files RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/msg/*.msg")
+if(NOT _msg_files)
+  message(FATAL_ERROR "no msg/*.msg files: build this package with tools/setup_ros2.sh")
+endif()
+list(SORT _msg_files)
+
+rosidl_generate_interfaces(${PROJECT_NAME} ${_msg_files} DEPENDENCIES geometry_msgs)
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
