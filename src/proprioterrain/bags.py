@@ -185,9 +185,7 @@ def _messages(
 
     def foot(i: int, k: int) -> Any:
         fields: dict[str, Any] = {
-            "foot_position_rt_body": Point(
-                x=foot_xyz["x"][i, k], y=foot_xyz["y"][i, k], z=foot_xyz["z"][i, k]
-            ),
+            "foot_position_rt_body": Point(x=foot_xyz["x"][i, k], y=foot_xyz["y"][i, k], z=foot_xyz["z"][i, k]),
             "contact": int(contact[i, k]),
         }
         if terrain:

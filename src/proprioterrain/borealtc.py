@@ -88,9 +88,7 @@ def _read_stream(path: Path, columns: Sequence[str]) -> tuple[NDArray[np.float64
     return t, v
 
 
-def _merge(
-    streams: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], source: str
-) -> Recording:
+def _merge(streams: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]], source: str) -> Recording:
     """Put every stream on the fastest one's clock, holding each slower stream's last value."""
     rates = {k: 1.0 / float(np.median(np.diff(t))) for k, (t, _) in streams.items()}
     base = max(rates, key=lambda k: rates[k])
@@ -159,8 +157,9 @@ def _partitions(data: BorealTC, spec: FeatureSpec, seconds: float, window: int) 
 
 
 def _take(parts: Sequence[Partition], idx: NDArray[np.intp], strides: dict[str, int]) -> Windows:
-    return Windows.concat([parts[i].windows.subset(np.arange(0, len(parts[i].windows), strides[parts[i].terrain]))
-                           for i in idx])  # fmt: skip
+    return Windows.concat(
+        [parts[i].windows.subset(np.arange(0, len(parts[i].windows), strides[parts[i].terrain])) for i in idx]
+    )
 
 
 def _balanced_strides(parts: Sequence[Partition], idx: NDArray[np.intp], base: int) -> dict[str, int]:
@@ -196,17 +195,25 @@ def _validated(n_features: int, seed: int) -> Callable[..., Any]:
         groups = np.unique(train.groups)
         labels = np.array([train.labels[train.groups == g][0] for g in groups])
         split = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
-        fit_g, val_g = next(split.split(groups, labels))
+        fit_g, _ = next(split.split(groups, labels))
         fit_m = np.isin(train.groups, groups[fit_g])
         grid = score_grid(
-            train.X[fit_m], train.labels[fit_m], train.X[~fit_m], train.labels[~fit_m],
-            features=[n_features], variances=[round(v, 2) for v in np.arange(0.50, 0.995, 0.01)],
+            train.X[fit_m],
+            train.labels[fit_m],
+            train.X[~fit_m],
+            train.labels[~fit_m],
+            features=[n_features],
+            variances=[round(v, 2) for v in np.arange(0.50, 0.995, 0.01)],
             neighbors=list(range(1, 16, 2)),
-        )  # fmt: skip
+        )
         _, variance, k, val_acc = grid.best()
         est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k).fit(train.X, train.labels)
-        return est.predict(test.X), {"variance": variance, "neighbors": k, "validation_accuracy": val_acc,
-                                     "n_components": est.n_components_}  # fmt: skip
+        return est.predict(test.X), {
+            "variance": variance,
+            "neighbors": k,
+            "validation_accuracy": val_acc,
+            "n_components": est.n_components_,
+        }
 
     return run
 
@@ -258,8 +265,16 @@ def run_benchmark(
     best = max(results.values(), key=lambda r: r["accuracy"])
     return {
         "dataset": "BorealTC",
-        "protocol": {"partition_s": partition_s, "folds": folds, "seed": seed, "window_s": window_s,
-                     "stride_s": stride_s, "window_samples": window, "stride_samples": stride, "rate_hz": rate},
+        "protocol": {
+            "partition_s": partition_s,
+            "folds": folds,
+            "seed": seed,
+            "window_s": window_s,
+            "stride_s": stride_s,
+            "window_samples": window,
+            "stride_samples": stride,
+            "rate_hz": rate,
+        },
         "runs": len(data.runs),
         "partitions": len(parts),
         "skipped": data.skipped,
@@ -268,7 +283,7 @@ def run_benchmark(
         "best": best["name"],
         "pipelines": list(results.values()),
         "published": PUBLISHED,
-    }  # fmt: skip
+    }
 
 
 def _regroup(win: Windows, group: int) -> Windows:

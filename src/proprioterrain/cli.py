@@ -11,6 +11,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -47,7 +48,7 @@ def _window(text: str) -> str:
 # (sub-commands are added below this line, one _add_/_run_ pair each)
 
 
-def _read_all(paths: Sequence[str]) -> list:  # type: ignore[type-arg]
+def _read_all(paths: Sequence[str]) -> list[Any]:
     from proprioterrain.io import expand_paths, read_recording
     from proprioterrain.progress import track
 
@@ -55,7 +56,7 @@ def _read_all(paths: Sequence[str]) -> list:  # type: ignore[type-arg]
     return [read_recording(f) for f in track(files, "reading recordings", enabled=len(files) > 3)]
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train the paper's classifier on labelled recordings")
     p.add_argument("recordings", nargs="+", help="recording files (.parquet/.csv) or folders of them")
     p.add_argument("--model", required=True, type=Path, help="model file to write (.npz)")
@@ -68,7 +69,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.set_defaults(run=_run_train)
 
 
-def _model_summary(model: object) -> dict:  # type: ignore[type-arg]
+def _model_summary(model: object) -> dict[str, Any]:
     from proprioterrain.model import TerrainModel
 
     assert isinstance(model, TerrainModel)
@@ -113,7 +114,7 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_evaluate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a model on labelled recordings")
     p.add_argument("recordings", nargs="+", help="recording files or folders")
     p.add_argument("--model", required=True, type=Path)
@@ -155,7 +156,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_predict(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("predict", help="classify every window of a recording")
     p.add_argument("recording", help="recording file (.parquet/.csv)")
     p.add_argument("--model", required=True, type=Path)
@@ -183,7 +184,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_benchmark(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol")
     p.add_argument("dataset", choices=["borealtc"], help="which benchmark")
     p.add_argument("--data", required=True, type=Path, help="the data set's folder")

@@ -6,6 +6,7 @@ percentages in the cells), and a timeline of predicted against true terrain alon
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,12 +15,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import ArrayLike  # noqa: E402
-from sklearn.metrics import confusion_matrix, precision_recall_fscore_support  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import ArrayLike
+from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 
-from proprioterrain.signals import UNLABELLED  # noqa: E402
+from proprioterrain.signals import UNLABELLED
 
 __all__ = [
     "classification_metrics",
@@ -30,9 +31,7 @@ __all__ = [
 ]
 
 
-def classification_metrics(
-    y_true: ArrayLike, y_pred: ArrayLike, labels: Sequence[str] | None = None
-) -> dict[str, Any]:
+def classification_metrics(y_true: ArrayLike, y_pred: ArrayLike, labels: Sequence[str] | None = None) -> dict[str, Any]:
     """Accuracy, per-class precision/recall/F1/support and the confusion matrix (counts and row-normalised).
 
     Unlabelled samples (``""``) are left out. ``labels`` fixes the class order (default: sorted union).
@@ -55,7 +54,12 @@ def classification_metrics(
         "confusion_matrix": cm.tolist(),
         "confusion_matrix_normalized": np.round(norm, 6).tolist(),
         "per_class": {
-            lab: {"precision": float(prec[i]), "recall": float(rec[i]), "f1": float(f1[i]), "support": int(sup[i])}
+            lab: {
+                "precision": float(prec[i]),
+                "recall": float(rec[i]),
+                "f1": float(f1[i]),
+                "support": int(sup[i]),
+            }
             for i, lab in enumerate(order)
         },
     }
@@ -124,9 +128,7 @@ def plot_timeline(
     return out
 
 
-def transition_lags(
-    time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3
-) -> list[dict[str, Any]]:
+def transition_lags(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3) -> list[dict[str, Any]]:
     """Seconds from each true terrain change to the first *stable* correct prediction.
 
     A prediction is stable once ``stable`` consecutive predictions name the new terrain; the lag is measured to
@@ -144,7 +146,7 @@ def transition_lags(
     changes = lab_idx[1:][seq[1:] != seq[:-1]]
     bounds = [*changes.tolist(), t.size]
     prev = {int(c): str(yt[lab_idx[np.searchsorted(lab_idx, c) - 1]]) for c in changes}
-    for c, nxt in zip(bounds[:-1], bounds[1:], strict=True):
+    for c, nxt in itertools.pairwise(bounds):
         target = yt[c]
         hit = (yp[c:nxt] == target).astype(int)
         lag: float | None = None

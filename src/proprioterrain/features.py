@@ -73,7 +73,9 @@ class FeatureSpec:
         return cls(tuple(energy), tuple(mean))
 
 
-def default_spec(signals: Iterable[str], *, mean_for: Sequence[str] = ("penetration_mean", "penetration_std")) -> FeatureSpec:
+def default_spec(
+    signals: Iterable[str], *, mean_for: Sequence[str] = ("penetration_mean", "penetration_std")
+) -> FeatureSpec:
     """The paper's choice: energy of every feature signal, moving mean of the ground-penetration signals.
 
     Signals whose name ends with one of ``mean_for`` get the moving mean *instead of* the energy (the paper
@@ -166,9 +168,14 @@ class Windows:
 
     def subset(self, mask: NDArray[np.bool_] | NDArray[np.intp]) -> Windows:
         return Windows(
-            self.X[mask], self.names, self.time[mask], self.labels[mask], self.pure[mask], self.groups[mask],
+            self.X[mask],
+            self.names,
+            self.time[mask],
+            self.labels[mask],
+            self.pure[mask],
+            self.groups[mask],
             self.end[mask],
-        )  # fmt: skip
+        )
 
     def columns(self, names: Sequence[str]) -> NDArray[np.float64]:
         lookup = {n: i for i, n in enumerate(self.names)}
@@ -185,10 +192,14 @@ class Windows:
         if any(p.names != names for p in parts):
             raise InputError("windows have different feature columns")
         return cls(
-            np.concatenate([p.X for p in parts]), names, np.concatenate([p.time for p in parts]),
-            np.concatenate([p.labels for p in parts]), np.concatenate([p.pure for p in parts]),
-            np.concatenate([p.groups for p in parts]), np.concatenate([p.end for p in parts]),
-        )  # fmt: skip
+            np.concatenate([p.X for p in parts]),
+            names,
+            np.concatenate([p.time for p in parts]),
+            np.concatenate([p.labels for p in parts]),
+            np.concatenate([p.pure for p in parts]),
+            np.concatenate([p.groups for p in parts]),
+            np.concatenate([p.end for p in parts]),
+        )
 
 
 def _label_runs(labels: NDArray[np.str_]) -> NDArray[np.intp]:
@@ -235,13 +246,23 @@ def window_features(
             pure = (runs[ends] <= starts) & (lab != UNLABELLED)
             parts.append(
                 Windows(
-                    np.hstack([e, mu]), names, rec.time[ends], lab, pure,
-                    np.full(ends.size, g, dtype=np.intp), ends.astype(np.intp),
-                )  # fmt: skip
+                    np.hstack([e, mu]),
+                    names,
+                    rec.time[ends],
+                    lab,
+                    pure,
+                    np.full(ends.size, g, dtype=np.intp),
+                    ends.astype(np.intp),
+                )
             )
     if not parts:
         return Windows(
-            np.empty((0, len(names))), names, np.empty(0), np.empty(0, dtype="<U1"), np.empty(0, dtype=bool),
-            np.empty(0, dtype=np.intp), np.empty(0, dtype=np.intp),
-        )  # fmt: skip
+            np.empty((0, len(names))),
+            names,
+            np.empty(0),
+            np.empty(0, dtype="<U1"),
+            np.empty(0, dtype=bool),
+            np.empty(0, dtype=np.intp),
+            np.empty(0, dtype=np.intp),
+        )
     return Windows.concat(parts)

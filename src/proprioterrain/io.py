@@ -143,7 +143,9 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
             if raw:
                 meta = RecordingMeta.from_dict(json.loads(raw))
         elif src.suffix == ".csv":
-            opts = pacsv.ConvertOptions(column_types={TERRAIN: pa.string()}, strings_can_be_null=False)
+            opts = pacsv.ConvertOptions(
+                column_types={TERRAIN: pa.string()}, null_values=[""], strings_can_be_null=False
+            )
             table = pacsv.read_csv(src, convert_options=opts)
             side = src.with_name(src.name + ".json")
             if side.is_file():
@@ -228,7 +230,8 @@ def save_model(model: TerrainModel, path: str | os.PathLike[str]) -> Path:
     text = json.dumps(manifest, sort_keys=True, allow_nan=True)
     digest = _digest(text, arrays)
     with atomic_path(target) as tmp, tmp.open("wb") as fh:
-        np.savez(fh, manifest=np.array(text), digest=np.array(digest), **arrays)
+        payload: dict[str, Any] = {"manifest": np.array(text), "digest": np.array(digest), **arrays}
+        np.savez(fh, **payload)
     return target
 
 

@@ -48,7 +48,7 @@ def n_components_for(explained_variance_ratio: NDArray[np.float64], variance: fl
     ratio = np.asarray(explained_variance_ratio)
     if variance >= 1.0:
         return int(ratio.size)
-    return int(min(np.searchsorted(np.cumsum(ratio), variance, side="right") + 1, ratio.size))
+    return min(int(np.searchsorted(np.cumsum(ratio), variance, side="right")) + 1, int(ratio.size))
 
 
 def _package_version() -> str:
@@ -129,7 +129,8 @@ class TerrainModel:
     def kneighbors(self, Z: ArrayLike, k: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
         """Euclidean distances and indices of the ``k`` nearest training windows, nearest first."""
         k = self.n_neighbors if k is None else k
-        dist, idx = self._tree.query(np.atleast_2d(np.asarray(Z, dtype=np.float64)), k=k)
+        tree: cKDTree = self._tree  # type: ignore[attr-defined]
+        dist, idx = tree.query(np.atleast_2d(np.asarray(Z, dtype=np.float64)), k=k)
         dist = np.asarray(dist, dtype=np.float64).reshape(-1, k)
         idx = np.asarray(idx, dtype=np.intp).reshape(-1, k)
         return dist, idx
@@ -183,7 +184,7 @@ def _novelty_threshold(points: NDArray[np.float64], k: int) -> float:
     return value if value > 0 else 1.0
 
 
-class TerrainClassifier(ClassifierMixin, BaseEstimator):  # type: ignore[misc]
+class TerrainClassifier(ClassifierMixin, BaseEstimator):
     """FCQ mRMR → StandardScaler → PCA(variance) → KNN(k), on a feature matrix.
 
     Parameters
@@ -206,7 +207,8 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):  # type: ignore[misc]
         self.scale = scale
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> TerrainClassifier:
-        X, y = validate_data(self, X, y)
+        X_, y_ = validate_data(self, X, y)
+        X, y = np.asarray(X_, dtype=np.float64), np.asarray(y_)
         check_classification_targets(y)
         if not 0.0 < float(self.variance) <= 1.0:
             raise ValueError(f"variance must be in (0, 1], got {self.variance}")
@@ -261,14 +263,17 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):  # type: ignore[misc]
         return np.asarray(Xv[:, self.selected_], dtype=np.float64)
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
-        return self.model_.predict_proba(self._selected(X))
+        X_sel = self._selected(X)
+        return self.model_.predict_proba(X_sel)
 
     def predict(self, X: ArrayLike) -> NDArray[Any]:
-        return np.asarray(self.classes_[self.model_.predict_index(self._selected(X))])
+        X_sel = self._selected(X)
+        return np.asarray(self.classes_[self.model_.predict_index(X_sel)])
 
-    def transform(self, X: ArrayLike) -> NDArray[np.float64]:
+    def project(self, X: ArrayLike) -> NDArray[np.float64]:
         """PCA coordinates of ``X`` (for plots of the training clusters)."""
-        return self.model_.project(self._selected(X))
+        X_sel = self._selected(X)
+        return self.model_.project(X_sel)
 
 
 def train(
@@ -305,7 +310,8 @@ def train(
     classes = np.unique(win.labels)
     if classes.size < 2:
         raise InputError(f"need labelled windows of at least two terrains, found {classes.tolist() or 'none'}")
-    est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=n_neighbors, scale=scale)
+    k_features = min(n_features, len(spec.names))  # "22 features, or all candidates if fewer"
+    est = TerrainClassifier(n_features=k_features, variance=variance, n_neighbors=n_neighbors, scale=scale)
     est.fit(win.X, win.labels)
     fitted = est.model_
     names = [spec.names[i] for i in est.selected_]

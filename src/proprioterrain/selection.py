@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
-from sklearn.feature_selection import SelectorMixin, f_classif
+from sklearn.feature_selection import SelectorMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, check_X_y, validate_data
 
@@ -134,16 +134,21 @@ def _check_k(k: object, name: str) -> None:
 
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
     """The FCQ loop on validated arrays: incremental correlations, one matrix-vector product per step."""
-    if np.unique(y).size < 2:
+    classes, y_codes = np.unique(y, return_inverse=True)
+    if classes.size < 2:
         raise InputError("FCQ selection needs at least two classes in y (ANOVA F is undefined for one class)")
-    relevance, usable = _relevance_and_usable(X, y)
-    n_usable = usable.size
+    Z, relevance = _standardise_and_relevance(X, y_codes.ravel(), classes.size)
+    unusable = _constant_columns(X, Z)
+    relevance[unusable] = 0.0
+    unusable |= _exact_duplicates(X, unusable)
+    usable = (relevance > 0) & ~unusable
+    n_usable = int(usable.sum())
     if k is None:
         k = n_usable
     elif k > n_usable:
         warnings.warn(
-            f"n_features={k} is greater than the {n_usable} usable features (non-constant, not an exact "
-            f"duplicate, F > 0); all {n_usable} are kept",
+            f"asked for {k} features but only {n_usable} are usable (non-constant, not an exact duplicate, "
+            f"F > 0); all {n_usable} are kept",
             UserWarning,
             stacklevel=3,
         )
@@ -153,71 +158,84 @@ def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQR
     if k == 0:
         return ranking, scores, relevance
 
-    relevance_u = relevance[usable]
-    Z = _standardise(X[:, usable])
-    redundancy_sum = np.zeros(n_usable)
-    available = np.ones(n_usable, dtype=bool)
-    pick = int(np.argmax(relevance_u))  # first maximum: ties go to the first column
-    ranking[0], scores[0] = usable[pick], relevance_u[pick]
-    for step in range(1, k):
+    # Unusable columns stay in Z (dropping them would copy Z) but can never be picked.
+    available = usable
+    redundancy_sum = np.zeros(X.shape[1])
+    step_scores = np.where(available, relevance, -1.0)
+    for step in range(k):
+        if step > 0:
+            r = np.abs(Z[:, ranking[step - 1]] @ Z)
+            np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
+            redundancy_sum += r
+            mean_redundancy = redundancy_sum / step
+            with np.errstate(invalid="ignore"):  # inf F over inf redundancy is replaced just below
+                step_scores = relevance / mean_redundancy
+            step_scores[mean_redundancy == 1.0] = 0.0
+            step_scores[~available] = -1.0  # below every real score (those are >= 0)
+        pick = int(np.argmax(step_scores))  # first maximum: ties go to the first column
         available[pick] = False
-        r = np.abs(Z[:, pick] @ Z)
-        np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
-        redundancy_sum += r
-        mean_redundancy = redundancy_sum / step
-        step_scores = np.where(mean_redundancy == 1.0, 0.0, relevance_u / mean_redundancy)
-        step_scores[~available] = -1.0  # below every real score (those are >= 0)
-        pick = int(np.argmax(step_scores))
-        ranking[step], scores[step] = usable[pick], step_scores[pick]
+        ranking[step], scores[step] = pick, step_scores[pick]
     return ranking, scores, relevance
 
 
-def _relevance_and_usable(
-    X: NDArray[np.float64], y: NDArray[Any]
-) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """ANOVA F of every column (constants 0) and the indices of the usable columns, ascending."""
-    with warnings.catch_warnings():
-        # Constant (or within-class constant) columns make f_classif divide by zero; they are handled below.
-        warnings.filterwarnings("ignore", message=r"Features .* are constant", category=UserWarning)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f_values, _ = f_classif(X, y)
-    relevance = np.where(np.isnan(f_values), 0.0, f_values).astype(np.float64)
-    col_min, col_max = X.min(axis=0), X.max(axis=0)
-    constant = col_min == col_max
-    relevance[constant] = 0.0
-    duplicate = _exact_duplicates(X, np.flatnonzero(~constant), col_min, col_max)
-    usable = np.flatnonzero((relevance > 0) & ~duplicate)
-    return relevance, usable
+def _standardise_and_relevance(
+    X: NDArray[np.float64], y_codes: NDArray[np.intp], n_classes: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Columns centred and scaled to unit norm (``Z[:, a] @ Z[:, b]`` is Pearson's r) and their ANOVA F.
 
-
-def _exact_duplicates(
-    X: NDArray[np.float64],
-    columns: NDArray[np.intp],
-    col_min: NDArray[np.float64],
-    col_max: NDArray[np.float64],
-) -> NDArray[np.bool_]:
-    """Mask of the columns equal in every row to an earlier column of ``columns``.
-
-    Columns are bucketed by exact values (min, max and three rows; ``+ 0.0`` folds -0.0 into 0.0) and compared
-    in full only within a bucket, so the cost is a few passes over ``X`` whatever the number of columns.
+    F is ``f_classif``'s one-way ANOVA formula evaluated on the centred columns, which the standardisation
+    computes anyway: no extra pass over the data, and no cancellation for columns with a large offset.
     """
+    n_samples = X.shape[0]
+    Z = X - X.mean(axis=0)
+    ss_total = np.einsum("ij,ij->j", Z, Z)
+    one_hot = np.zeros((n_samples, n_classes))
+    one_hot[np.arange(n_samples), y_codes] = 1.0
+    class_sums = one_hot.T @ Z
+    class_counts = np.bincount(y_codes, minlength=n_classes).astype(np.float64)
+    square_of_sum = class_sums.sum(axis=0) ** 2 / n_samples  # ~0 after centring; kept for the exact formula
+    ss_between = (class_sums**2 / class_counts[:, None]).sum(axis=0) - square_of_sum
+    ss_within = ss_total - square_of_sum - ss_between
+    with np.errstate(divide="ignore", invalid="ignore"):  # one class per sample, or within-class constant
+        f_values = (ss_between / (n_classes - 1)) / (ss_within / (n_samples - n_classes))
+    relevance = np.where(np.isnan(f_values), 0.0, f_values)
+    norms = np.sqrt(ss_total)
+    norms[norms == 0] = 1.0  # constant columns (never picked)
+    Z /= norms
+    return Z, relevance
+
+
+def _sample_rows(n_rows: int) -> NDArray[np.intp]:
+    """A fixed spread of up to 16 row indices, for cheap exact pre-tests on columns."""
+    return np.unique(np.linspace(0, n_rows - 1, 16).astype(np.intp))
+
+
+def _constant_columns(X: NDArray[np.float64], Z: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Mask of the columns holding one value in every row.
+
+    A constant column is constant after centring too, so only columns whose centred values agree on a few
+    sample rows are checked in full, on the original values.
+    """
+    rows = _sample_rows(X.shape[0])
+    maybe = np.flatnonzero((Z[rows] == Z[rows[0]]).all(axis=0))
+    constant = np.zeros(X.shape[1], dtype=bool)
+    constant[maybe] = [bool((X[:, j] == X[0, j]).all()) for j in maybe.tolist()]
+    return constant
+
+
+def _exact_duplicates(X: NDArray[np.float64], skip: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Mask of the columns equal in every row to an earlier column (columns in ``skip`` are ignored).
+
+    Columns are bucketed by their exact values on a few sample rows (``+ 0.0`` folds -0.0 into 0.0) and
+    compared in full only within a bucket.
+    """
+    keys = X[_sample_rows(X.shape[0])].T + 0.0
     duplicate = np.zeros(X.shape[1], dtype=bool)
-    n_rows = X.shape[0]
-    keys = np.stack([col_min, col_max, X[0], X[n_rows // 2], X[-1]], axis=1) + 0.0
     buckets: dict[bytes, list[int]] = {}
-    for j in columns.tolist():
+    for j in np.flatnonzero(~skip).tolist():
         twins = buckets.setdefault(keys[j].tobytes(), [])
         if any(np.array_equal(X[:, t], X[:, j]) for t in twins):
             duplicate[j] = True
         else:
             twins.append(j)
     return duplicate
-
-
-def _standardise(Xu: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Centre each column and scale it to unit norm, in place: ``Z[:, a] @ Z[:, b]`` is then Pearson's r."""
-    Xu -= Xu.mean(axis=0)
-    norms = np.sqrt(np.einsum("ij,ij->j", Xu, Xu))
-    norms[norms == 0] = 1.0  # only from underflow; such a column then correlates with nothing
-    Xu /= norms
-    return Xu

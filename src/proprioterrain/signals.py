@@ -11,6 +11,7 @@ the operator commanded (e.g. ``cmd.linear.x``); they describe the run and are ne
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -242,8 +243,7 @@ class Recording:
     def segments(self, max_periods: float = 2.0) -> Iterator[tuple[int, int]]:
         """``(start, stop)`` index ranges of the gap-free stretches; no window may span two of them."""
         bounds = [0, *self.gaps(max_periods).tolist(), len(self)]
-        for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
-            yield start, stop
+        yield from itertools.pairwise(bounds)
 
     def terrains(self) -> list[str]:
         """The distinct terrain labels present, sorted (unlabelled excluded)."""

@@ -1,0 +1,82 @@
+"""The BorealTC loader on a folder of its layout, and the published protocol on the real data set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from proprioterrain.borealtc import load_borealtc, run_benchmark
+from proprioterrain.cli import main
+from proprioterrain.errors import InputError
+
+from conftest import shared_data
+
+
+def _write_run(folder: Path, run: str, level: float, seconds: float = 12.0, *, shuffle_columns: bool = False) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(int(level * 100) + int(run))
+    t = np.arange(0, seconds, 0.01)
+    cols = ["wx", "wy", "wz", "ax", "ay", "az"]
+    if shuffle_columns:
+        cols = cols[::-1]
+    imu = np.column_stack([t, *[rng.normal(0, level, t.size) for _ in cols]])
+    np.savetxt(folder / f"imu_{run}.csv", imu, delimiter=",", header="time," + ",".join(cols), comments="")
+    tp = np.arange(0.02, seconds, 1 / 6.5)
+    pro = np.column_stack([tp, np.full(tp.size, level), tp * 0 + 2, tp, tp * 3])
+    np.savetxt(folder / f"pro_{run}.csv", pro, delimiter=",", header="time,curL,curR,velL,velR", comments="")
+
+
+def test_loader_merges_streams_and_reports_incomplete_runs(tmp_path: Path) -> None:
+    _write_run(tmp_path / "A", "00", 0.1)
+    _write_run(tmp_path / "B", "00", 1.0, shuffle_columns=True)
+    (tmp_path / "B" / "pro_01.csv").write_text("time,curL,curR,velL,velR\n0,1,1,1,1\n")
+    data = load_borealtc(tmp_path)
+    assert data.terrains == ["A", "B"]
+    assert data.skipped == ["B/01: no imu_01.csv"]
+    rec = data.runs[0].recording
+    assert rec.time[0] == pytest.approx(0.02)  # starts once both streams have started
+    assert rec.measured_rate == pytest.approx(100.0)
+    # held last value: at imu time 0.5 the latest wheel sample is the one at 0.02 + 3/6.5
+    i = int(np.argmin(np.abs(rec.time - 0.5)))
+    assert rec.signal("pro.velL")[i] == pytest.approx(0.02 + 3 / 6.5)
+    assert set(rec.labels.tolist()) == {"A"}
+
+
+def test_loader_errors(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no complete"):
+        load_borealtc(tmp_path)
+    (tmp_path / "A").mkdir()
+    (tmp_path / "A" / "imu_00.csv").write_text("time,wx\n0,1\n0.01,2\n")
+    (tmp_path / "A" / "pro_00.csv").write_text("time,curL,curR,velL,velR\n0,1,1,1,1\n0.1,1,1,1,1\n")
+    with pytest.raises(InputError, match="missing columns wy"):
+        load_borealtc(tmp_path)
+
+
+def test_protocol_on_a_small_synthetic_set(tmp_path: Path) -> None:
+    for c, level in (("A", 0.1), ("B", 1.0), ("C", 3.0)):
+        for r in range(3):
+            _write_run(tmp_path / c, f"0{r}", level, seconds=26)
+    result = run_benchmark(load_borealtc(tmp_path), folds=3)
+    assert result["partitions"] == 9 * 5
+    names = [p["name"] for p in result["pipelines"]]
+    assert names[:3] == ["paper", "paper-unscaled", "validated"]
+    for p in result["pipelines"]:
+        assert len(p["folds"]) == 3
+        assert p["accuracy"] == pytest.approx(np.mean([f["accuracy"] for f in p["folds"]]))
+    assert result["accuracy"] == max(p["accuracy"] for p in result["pipelines"])
+    assert result["accuracy"] > 0.9
+
+
+def test_real_borealtc_reaches_the_paper_pipeline_target(tmp_path: Path) -> None:
+    root = shared_data("borealtc")
+    out = tmp_path / "boreal.json"
+    assert main(["benchmark", "borealtc", "--data", str(root), "--json", str(out)]) == 0
+    import json
+
+    result = json.loads(out.read_text())
+    paper = next(p for p in result["pipelines"] if p["name"] == "paper")
+    assert result["runs"] == 68
+    assert paper["accuracy"] >= 0.85
+    assert len(paper["folds"]) == 5
