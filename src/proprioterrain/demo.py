@@ -1,0 +1,154 @@
+"""The paper's experiment plan, run end to end on the MuJoCo Spot simulator (``make demo``).
+
+Mirrors Section III of the paper: ~30 s of walking per terrain at 1 m/s for training (from several seeds, with a
+validation split held out by seed); 60 s per terrain at 1.0 and 0.5 m/s with other seeds for testing ("another
+day"); and a mixed course concrete → grass → rocks at 1 m/s, classified at every sample (S = 1) to measure the lag
+at transitions. Every figure it prints is SIMULATED and says so.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from proprioterrain.evaluation import (
+    classification_metrics,
+    mean_lag,
+    plot_confusion,
+    plot_timeline,
+    transition_lags,
+)
+from proprioterrain.io import save_model, write_json
+from proprioterrain.model import PAPER, TerrainModel, train
+from proprioterrain.signals import Recording
+
+__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo"]
+
+TERRAINS = ("concrete", "grass", "rocks")
+#: the paper's offline figures (real Spot), for side-by-side printing
+PAPER_RESULTS = {"accuracy_1.0": 0.97, "accuracy_0.5": 0.94, "mixed_accuracy": 0.86, "validation_accuracy": 0.95}
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """How much to simulate; the defaults follow the paper's data collection."""
+
+    train_seeds: tuple[int, ...] = (1, 2, 3)
+    train_seconds: float = 12.0
+    test_seeds: tuple[int, ...] = (101,)
+    test_seconds: float = 60.0
+    test_speeds: tuple[float, ...] = (1.0, 0.5)
+    mixed_seed: int = 201
+    train_speed: float = 1.0
+    workers: int = 2
+
+
+Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
+
+
+def plot_clusters(model: TerrainModel, recordings: Sequence[Recording], path: Path) -> Path:
+    """The training windows in the first two principal components, one colour per terrain."""
+    import matplotlib.pyplot as plt
+
+    win = model.windows(recordings).training()
+    Z = model.project(win.columns(model.features))
+    fig, ax = plt.subplots(figsize=(5.5, 4.5), dpi=120)
+    for lab in model.classes:
+        m = win.labels == lab
+        ax.scatter(Z[m, 0], Z[m, 1] if Z.shape[1] > 1 else np.zeros(m.sum()), s=10, alpha=0.7, label=lab)
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2" if Z.shape[1] > 1 else "(one component kept)")
+    ax.set_title(f"training windows in PCA space (SIMULATED)\n{model.n_components} components kept")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _validation_accuracy(train_recs: Sequence[Recording], held_out_seed: int) -> float:
+    """Paper-settings accuracy on one training seed held out (grouped, so adjacent windows don't leak)."""
+    fit = [r for r in train_recs if r.meta.extra.get("seed") != held_out_seed]
+    val = [r for r in train_recs if r.meta.extra.get("seed") == held_out_seed]
+    model = train(fit, **_paper_kwargs())
+    win = model.windows(val).training()
+    pred, _ = model.predict_windows(win)
+    return float(np.mean(pred == win.labels))
+
+
+def _paper_kwargs() -> dict[str, Any]:
+    return {
+        "window": PAPER["window"],
+        "n_features": PAPER["n_features"],
+        "variance": PAPER["variance"],
+        "n_neighbors": PAPER["n_neighbors"],
+    }
+
+
+def run_demo(
+    out: Path,
+    simulate: Simulate,
+    plan: DemoPlan = DemoPlan(),
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Simulate, train at the paper's settings, evaluate, write figures and ``results.json`` into ``out``."""
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    jobs: list[dict[str, Any]] = []
+    for terrain in TERRAINS:
+        for seed in plan.train_seeds:
+            jobs.append({"role": "train", "terrain": terrain, "speed": plan.train_speed,
+                         "duration": plan.train_seconds, "seed": seed})  # fmt: skip
+        for speed in plan.test_speeds:
+            for seed in plan.test_seeds:
+                jobs.append({"role": f"test-{speed}", "terrain": terrain, "speed": speed,
+                             "duration": plan.test_seconds, "seed": seed + int(speed * 10)})  # fmt: skip
+    jobs.append({"role": "mixed", "course": "mixed", "speed": 1.0, "seed": plan.mixed_seed})
+    log(f"simulating {len(jobs)} runs on {plan.workers} worker(s) (MuJoCo Spot)…")
+    recs = simulate(jobs, plan.workers)
+    by_role: dict[str, list[Recording]] = {}
+    for job, rec in zip(jobs, recs, strict=True):
+        by_role.setdefault(job["role"], []).append(rec)
+    sim_seconds = time.perf_counter() - started
+
+    train_recs = by_role["train"]
+    val_acc = float(np.mean([_validation_accuracy(train_recs, s) for s in plan.train_seeds]))
+    model = train(train_recs, **_paper_kwargs())
+    save_model(model, out / "model.npz")
+    plot_clusters(model, train_recs, out / "pca_clusters.png")
+
+    results: dict[str, Any] = {
+        "simulated": True,
+        "note": "SIMULATED data (MuJoCo Spot, hand-written trot): not real-robot accuracy",
+        "settings": {**_paper_kwargs(), "rate_hz": model.rate_hz, "n_components": model.n_components},
+        "plan": plan.__dict__ | {"train_seeds": list(plan.train_seeds), "test_seeds": list(plan.test_seeds)},
+        "validation_accuracy": val_acc,
+        "paper": PAPER_RESULTS,
+    }
+    for speed in plan.test_speeds:
+        win = model.windows(by_role[f"test-{speed}"]).labelled()
+        pred, _ = model.predict_windows(win)
+        metrics = classification_metrics(win.labels, pred, labels=model.classes)
+        plot_confusion(metrics, out / f"confusion_{speed:.1f}ms.png", title=f"SIMULATED offline test at {speed} m/s")
+        results[f"accuracy_{speed}"] = metrics["accuracy"]
+        results[f"metrics_{speed}"] = metrics
+
+    mixed = by_role["mixed"][0]
+    win = model.windows(mixed, stride=1)
+    pred, _ = model.predict_windows(win)
+    keep = win.labels != ""
+    lags = transition_lags(win.time, win.labels, pred)
+    results["mixed_accuracy"] = float(np.mean(pred[keep] == win.labels[keep]))
+    results["mixed_lag_s"] = mean_lag(lags)
+    results["mixed_transitions"] = lags
+    plot_timeline(win.time, win.labels, pred, out / "mixed_timeline.png", labels=model.classes,
+                  title="SIMULATED mixed course at 1 m/s, S = 1")  # fmt: skip
+    results["seconds"] = {"simulation": sim_seconds, "total": time.perf_counter() - started}
+    write_json(results, out / "results.json")
+    return results
