@@ -89,3 +89,22 @@ def test_console_script_reports_one_line_without_traceback(tmp_path: Path) -> No
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and str(bad) in proc.stderr
+
+
+def test_extend_adds_a_terrain_without_reselecting(tmp_path: Path) -> None:
+    from proprioterrain.io import load_model, read_recording
+
+    for s, t in enumerate(["concrete", "grass", "rocks"]):
+        write_recording(synthetic_recording([t], seed=s), tmp_path / f"{t}.parquet")
+    old, new = tmp_path / "old.npz", tmp_path / "new.npz"
+    files = [str(tmp_path / f"{t}.parquet") for t in ("concrete", "grass")]
+    assert main(["train", *files, "--model", str(old), "--features", "6", "--variance", "0.9"]) == 0
+    assert main(["extend", "--model", str(old), str(tmp_path / "rocks.parquet"), "--out", str(new)]) == 0
+    before, after = load_model(old), load_model(new)
+    assert before.classes == ("concrete", "grass")
+    assert after.classes == ("concrete", "grass", "rocks")
+    assert after.features == before.features
+    assert after.train_points.shape[0] > before.train_points.shape[0]
+    rocks = read_recording(write_recording(synthetic_recording(["rocks"], seed=77), tmp_path / "r2.parquet"))
+    pred, _ = after.predict_windows(after.windows(rocks))
+    assert np.mean(pred == "rocks") > 0.8

@@ -114,6 +114,28 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_extend(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "extend", help="add labelled recordings (e.g. a new terrain) to a model without re-selecting features"
+    )
+    p.add_argument("recordings", nargs="+", help="recording files or folders to add")
+    p.add_argument("--model", required=True, type=Path, help="the trained model")
+    p.add_argument("--out", required=True, type=Path, help="the extended model to write")
+    p.set_defaults(run=_run_extend)
+
+
+def _run_extend(args: argparse.Namespace) -> int:
+    from proprioterrain.io import load_model, save_model
+    from proprioterrain.model import extend
+
+    model = load_model(args.model)
+    new = extend(model, _read_all(args.recordings))
+    save_model(new, args.out)
+    added = ", ".join(f"{k} +{v}" for k, v in new.info["extended_with"].items())
+    out.print(f"{args.out}: {len(new.classes)} terrains ({', '.join(new.classes)}); windows added: {added}")
+    return 0
+
+
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a model on labelled recordings")
     p.add_argument("recordings", nargs="+", help="recording files or folders")

@@ -190,6 +190,7 @@ _MODEL_ARRAYS = (
     "pca_mean",
     "components",
     "explained_variance_ratio",
+    "train_features",
     "train_points",
     "train_labels",
 )
@@ -268,6 +269,7 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
             pca_mean=data["pca_mean"].astype(np.float64),
             components=data["components"].astype(np.float64),
             explained_variance_ratio=data["explained_variance_ratio"].astype(np.float64),
+            train_features=data["train_features"].astype(np.float64),
             train_points=data["train_points"].astype(np.float64),
             train_labels=data["train_labels"].astype(np.intp),
             n_neighbors=int(manifest["n_neighbors"]),
@@ -287,6 +289,7 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
         or model.scale_std.shape != (k,)
         or f[1:] != (k,)
         or model.train_points.shape[1:] != (f[0],)
+        or model.train_features.shape != (model.train_points.shape[0], k)
         or model.train_labels.shape != (model.train_points.shape[0],)
         or model.train_labels.min(initial=0) < 0
         or model.train_labels.max(initial=0) >= len(model.classes)

@@ -34,6 +34,8 @@ __all__ = [
     "RATE_TOLERANCE",
     "TerrainClassifier",
     "TerrainModel",
+    "extend",
+    "fit_projection",
     "n_components_for",
     "train",
 ]
@@ -61,8 +63,9 @@ def _package_version() -> str:
 class TerrainModel:
     """A fitted pipeline as arrays: select → scale → project → nearest neighbours.
 
-    ``features`` are the selected feature names in mRMR order; ``train_points`` the projected training windows
-    and ``train_labels`` their class indices into ``classes``. ``window`` (samples) and ``rate_hz`` are 0/NaN
+    ``features`` are the selected feature names in mRMR order; ``train_features`` the training windows' values of
+    those features (kept so a model can be extended with new data, see :func:`extend`), ``train_points`` their
+    projection and ``train_labels`` their class indices into ``classes``. ``window`` (samples) and ``rate_hz`` are 0/NaN
     for a bare estimator fit on a feature matrix.
     """
 
@@ -73,6 +76,7 @@ class TerrainModel:
     pca_mean: NDArray[np.float64]
     components: NDArray[np.float64]
     explained_variance_ratio: NDArray[np.float64]
+    train_features: NDArray[np.float64]
     train_points: NDArray[np.float64]
     train_labels: NDArray[np.intp]
     n_neighbors: int
@@ -184,6 +188,55 @@ def _novelty_threshold(points: NDArray[np.float64], k: int) -> float:
     return value if value > 0 else 1.0
 
 
+def fit_projection(
+    X_selected: NDArray[np.float64],
+    y_idx: NDArray[np.intp],
+    *,
+    features: tuple[str, ...],
+    classes: tuple[str, ...],
+    variance: float,
+    n_neighbors: int,
+    scale: bool = True,
+    n_features: int | None = None,
+) -> TerrainModel:
+    """Scale → PCA at ``variance`` → KNN index, on already-selected feature columns (no FCQ here).
+
+    Shared by :class:`TerrainClassifier` and :func:`extend`, which adds windows to a model without re-selecting.
+    """
+    if scale:
+        scaler = StandardScaler().fit(X_selected)
+        mu, sd = scaler.mean_, scaler.scale_
+    else:
+        mu, sd = np.zeros(X_selected.shape[1]), np.ones(X_selected.shape[1])
+    Z = (X_selected - mu) / sd
+    pca = PCA(svd_solver="full").fit(Z)
+    c = n_components_for(pca.explained_variance_ratio_, variance)
+    components = pca.components_[:c]
+    points = (Z - pca.mean_) @ components.T
+    k = min(n_neighbors, points.shape[0])
+    return TerrainModel(
+        features=features,
+        classes=classes,
+        scale_mean=np.asarray(mu, dtype=np.float64),
+        scale_std=np.asarray(sd, dtype=np.float64),
+        pca_mean=np.asarray(pca.mean_, dtype=np.float64),
+        components=np.asarray(components, dtype=np.float64),
+        explained_variance_ratio=np.asarray(pca.explained_variance_ratio_, dtype=np.float64),
+        train_features=np.ascontiguousarray(X_selected, dtype=np.float64),
+        train_points=np.ascontiguousarray(points, dtype=np.float64),
+        train_labels=np.asarray(y_idx, dtype=np.intp),
+        n_neighbors=k,
+        novelty_threshold=_novelty_threshold(points, k),
+        params={
+            "n_features": int(n_features if n_features is not None else len(features)),
+            "variance": float(variance),
+            "n_neighbors": int(n_neighbors),
+            "scale": bool(scale),
+        },
+        info={"n_train_windows": int(X_selected.shape[0])},
+    )
+
+
 class TerrainClassifier(ClassifierMixin, BaseEstimator):
     """FCQ mRMR → StandardScaler → PCA(variance) → KNN(k), on a feature matrix.
 
@@ -221,40 +274,19 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
         sel = np.asarray(selector.ranking_, dtype=np.intp)
         if sel.size == 0:  # nothing relevant: keep every column rather than fail
             sel = np.arange(X.shape[1])
-        Xs = X[:, sel]
-        if self.scale:
-            scaler = StandardScaler().fit(Xs)
-            mu, sd = scaler.mean_, scaler.scale_
-        else:
-            mu, sd = np.zeros(sel.size), np.ones(sel.size)
-        Z = (Xs - mu) / sd
-        pca = PCA(svd_solver="full").fit(Z)
-        c = n_components_for(pca.explained_variance_ratio_, float(self.variance))
-        components = pca.components_[:c]
-        points = (Z - pca.mean_) @ components.T
-        k = min(int(self.n_neighbors), points.shape[0])
-        self.n_components_ = c
         self.selected_ = sel
-        self.model_ = TerrainModel(
+        self.model_ = fit_projection(
+            X[:, sel],
+            y_idx,
             features=tuple(names[i] for i in sel),
             classes=tuple(str(c_) for c_ in self.classes_),
-            scale_mean=np.asarray(mu, dtype=np.float64),
-            scale_std=np.asarray(sd, dtype=np.float64),
-            pca_mean=np.asarray(pca.mean_, dtype=np.float64),
-            components=np.asarray(components, dtype=np.float64),
-            explained_variance_ratio=np.asarray(pca.explained_variance_ratio_, dtype=np.float64),
-            train_points=np.ascontiguousarray(points, dtype=np.float64),
-            train_labels=np.asarray(y_idx, dtype=np.intp),
-            n_neighbors=k,
-            novelty_threshold=_novelty_threshold(points, k),
-            params={
-                "n_features": int(self.n_features),
-                "variance": float(self.variance),
-                "n_neighbors": int(self.n_neighbors),
-                "scale": bool(self.scale),
-            },
-            info={"n_train_windows": int(X.shape[0]), "n_candidates": int(X.shape[1])},
+            variance=float(self.variance),
+            n_neighbors=int(self.n_neighbors),
+            scale=bool(self.scale),
+            n_features=int(self.n_features),
         )
+        self.model_ = replace(self.model_, info={**self.model_.info, "n_candidates": int(X.shape[1])})
+        self.n_components_ = self.model_.n_components
         return self
 
     def _selected(self, X: ArrayLike) -> NDArray[np.float64]:
@@ -325,3 +357,33 @@ def train(
         "numpy_version": np.__version__,
     }
     return replace(fitted, features=tuple(names), window=n, rate_hz=rate, info=info)
+
+
+def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel:
+    """Add labelled recordings — more data, or a new terrain — to a trained model without re-running FCQ.
+
+    The selected features stay; standardisation, PCA and the neighbour index are refitted on old and new
+    windows together, at the model's own variance threshold and k. Cheap enough to run in the field.
+    """
+    if not recordings:
+        raise InputError("no recordings to add")
+    win = model.windows(recordings).training()
+    if len(win) == 0:
+        raise InputError("the new recordings hold no labelled windows")
+    old = np.asarray(model.classes)[model.train_labels]
+    labels = np.concatenate([old, win.labels])
+    classes, y_idx = np.unique(labels, return_inverse=True)
+    X = np.vstack([model.train_features, win.columns(model.features)])
+    fitted = fit_projection(
+        X,
+        y_idx,
+        features=model.features,
+        classes=tuple(str(c) for c in classes),
+        variance=float(model.params["variance"]),
+        n_neighbors=int(model.params["n_neighbors"]),
+        scale=bool(model.params["scale"]),
+        n_features=int(model.params["n_features"]),
+    )
+    added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
+    info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
+    return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info)

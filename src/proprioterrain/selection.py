@@ -39,6 +39,7 @@ from sklearn.base import BaseEstimator
 from sklearn.feature_selection import SelectorMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, check_X_y, validate_data
+from threadpoolctl import threadpool_limits
 
 from proprioterrain.errors import InputError
 
@@ -46,6 +47,8 @@ __all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking"]
 
 REDUNDANCY_FLOOR = 0.001
 """Smallest redundancy of a pair of columns (``mrmr_selection``'s ``FLOOR``): keeps the quotient finite."""
+
+_BLOCK_ROWS = 512  # rows per block of the centring pass: ~1 MB at 250 columns, stays in cache
 
 FCQResult = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]
 
@@ -133,12 +136,23 @@ def _check_k(k: object, name: str) -> None:
 
 
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
-    """The FCQ loop on validated arrays: incremental correlations, one matrix-vector product per step."""
+    """FCQ on validated arrays, with BLAS on one thread.
+
+    The work is memory-bound (one pass over the data to centre it, then one matrix-vector product per step):
+    a second BLAS thread barely helps on an idle machine and makes it several times slower when the cores
+    are shared.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fcq_steps(X, y, k)
+
+
+def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
+    """The FCQ loop: incremental correlations of the last pick with every column, running redundancy sums."""
     classes, y_codes = np.unique(y, return_inverse=True)
     if classes.size < 2:
         raise InputError("FCQ selection needs at least two classes in y (ANOVA F is undefined for one class)")
-    Z, relevance = _standardise_and_relevance(X, y_codes.ravel(), classes.size)
-    unusable = _constant_columns(X, Z)
+    C, norms, relevance = _centre_and_relevance(X, y_codes.ravel(), classes.size)
+    unusable = _constant_columns(X, C)
     relevance[unusable] = 0.0
     unusable |= _exact_duplicates(X, unusable)
     usable = (relevance > 0) & ~unusable
@@ -150,7 +164,7 @@ def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQR
             f"asked for {k} features but only {n_usable} are usable (non-constant, not an exact duplicate, "
             f"F > 0); all {n_usable} are kept",
             UserWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         k = n_usable
     ranking = np.empty(k, dtype=np.intp)
@@ -158,13 +172,14 @@ def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQR
     if k == 0:
         return ranking, scores, relevance
 
-    # Unusable columns stay in Z (dropping them would copy Z) but can never be picked.
+    # Unusable columns stay in C (dropping them would copy it) but can never be picked.
     available = usable
     redundancy_sum = np.zeros(X.shape[1])
     step_scores = np.where(available, relevance, -1.0)
     for step in range(k):
         if step > 0:
-            r = np.abs(Z[:, ranking[step - 1]] @ Z)
+            last = ranking[step - 1]
+            r = np.abs(C[:, last] @ C) / (norms * norms[last])
             np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
             redundancy_sum += r
             mean_redundancy = redundancy_sum / step
@@ -178,20 +193,27 @@ def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQR
     return ranking, scores, relevance
 
 
-def _standardise_and_relevance(
+def _centre_and_relevance(
     X: NDArray[np.float64], y_codes: NDArray[np.intp], n_classes: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Columns centred and scaled to unit norm (``Z[:, a] @ Z[:, b]`` is Pearson's r) and their ANOVA F.
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The centred columns, their norms (``C[:, a] @ C[:, b] / (norm_a * norm_b)`` is Pearson's r) and ANOVA F.
 
-    F is ``f_classif``'s one-way ANOVA formula evaluated on the centred columns, which the standardisation
-    computes anyway: no extra pass over the data, and no cancellation for columns with a large offset.
+    F is ``f_classif``'s one-way ANOVA formula evaluated on the centred columns: the sums it needs come out of
+    the same cache-sized blocks that write ``C`` (one pass over ``X``), and centring avoids the cancellation
+    ``f_classif`` suffers on columns with a large offset.
     """
-    n_samples = X.shape[0]
-    Z = X - X.mean(axis=0)
-    ss_total = np.einsum("ij,ij->j", Z, Z)
+    n_samples, n_columns = X.shape
+    mean = X.mean(axis=0)
     one_hot = np.zeros((n_samples, n_classes))
     one_hot[np.arange(n_samples), y_codes] = 1.0
-    class_sums = one_hot.T @ Z
+    C = np.empty_like(X)
+    ss_total = np.zeros(n_columns)
+    class_sums = np.zeros((n_classes, n_columns))
+    for start in range(0, n_samples, _BLOCK_ROWS):
+        rows = slice(start, start + _BLOCK_ROWS)
+        block = np.subtract(X[rows], mean, out=C[rows])
+        ss_total += np.einsum("ij,ij->j", block, block)
+        class_sums += one_hot[rows].T @ block
     class_counts = np.bincount(y_codes, minlength=n_classes).astype(np.float64)
     square_of_sum = class_sums.sum(axis=0) ** 2 / n_samples  # ~0 after centring; kept for the exact formula
     ss_between = (class_sums**2 / class_counts[:, None]).sum(axis=0) - square_of_sum
@@ -201,8 +223,7 @@ def _standardise_and_relevance(
     relevance = np.where(np.isnan(f_values), 0.0, f_values)
     norms = np.sqrt(ss_total)
     norms[norms == 0] = 1.0  # constant columns (never picked)
-    Z /= norms
-    return Z, relevance
+    return C, norms, relevance
 
 
 def _sample_rows(n_rows: int) -> NDArray[np.intp]:
@@ -210,14 +231,14 @@ def _sample_rows(n_rows: int) -> NDArray[np.intp]:
     return np.unique(np.linspace(0, n_rows - 1, 16).astype(np.intp))
 
 
-def _constant_columns(X: NDArray[np.float64], Z: NDArray[np.float64]) -> NDArray[np.bool_]:
+def _constant_columns(X: NDArray[np.float64], C: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Mask of the columns holding one value in every row.
 
     A constant column is constant after centring too, so only columns whose centred values agree on a few
     sample rows are checked in full, on the original values.
     """
     rows = _sample_rows(X.shape[0])
-    maybe = np.flatnonzero((Z[rows] == Z[rows[0]]).all(axis=0))
+    maybe = np.flatnonzero((C[rows] == C[rows[0]]).all(axis=0))
     constant = np.zeros(X.shape[1], dtype=bool)
     constant[maybe] = [bool((X[:, j] == X[0, j]).all()) for j in maybe.tolist()]
     return constant
