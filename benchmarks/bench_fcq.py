@@ -5,7 +5,8 @@ correlated structure: class-dependent latent factors mixed sparsely into the fea
 (energy-like, skewed), each with its own offset and scale. Both selectors run in this one invocation on the
 same data; the rankings must be identical. ``mrmr`` runs in a subprocess because importing it installs a
 global ``warnings.filterwarnings("ignore")``; its time is measured inside that process, around the
-``mrmr_classif`` call only.
+``mrmr_classif`` call only. Ours is timed before and after every mrmr run (the machine is shared; the
+median over all its fits is reported). Ours always uses one BLAS thread; so does mrmr with ``n_jobs=1``.
 
     .venv/bin/python benchmarks/bench_fcq.py                      # full size, mrmr with n_jobs=1
     .venv/bin/python benchmarks/bench_fcq.py --mrmr-jobs 1 -1     # also mrmr's default n_jobs=-1
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -35,6 +37,8 @@ from proprioterrain.io import write_json
 from proprioterrain.selection import FCQSelector
 
 DEFAULT_JSON = Path(__file__).parent / "results" / "fcq.json"
+
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 # Runs in a fresh interpreter: reads the arrays, times mrmr_classif alone, prints the ranking as JSON.
 _MRMR_SCRIPT = """
@@ -70,9 +74,7 @@ def make_windows(
     return X, y
 
 
-def time_ours(
-    X: NDArray[np.float64], y: NDArray[np.int64], k: int, repeats: int
-) -> tuple[list[int], list[float]]:
+def time_ours(X: NDArray[np.float64], y: NDArray[np.int64], k: int, repeats: int) -> tuple[list[int], list[float]]:
     """Fit ``FCQSelector`` ``repeats`` times; the ranking and each wall time in seconds."""
     times = []
     selector = FCQSelector(n_features=k)
@@ -84,9 +86,17 @@ def time_ours(
 
 
 def time_mrmr(data_path: Path, k: int, n_jobs: int, repeats: int) -> dict[str, Any]:
-    """Run ``mrmr_classif`` in a subprocess; its ranking (column indices) and wall times."""
+    """Run ``mrmr_classif`` in a subprocess; its ranking (column indices) and wall times.
+
+    With ``n_jobs=1`` the subprocess gets one BLAS/OpenMP thread, as ours uses: that is mrmr's fastest and
+    steadiest setting on a shared machine (unlimited, it measured 9.4 s instead of 2.4 s under load).
+    Other ``n_jobs`` run with the environment as it is (joblib limits its workers' threads itself).
+    """
     cmd = [sys.executable, "-c", _MRMR_SCRIPT, str(data_path), str(k), str(n_jobs), str(repeats)]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    env = dict(os.environ)
+    if n_jobs == 1:
+        env.update({name: "1" for name in _THREAD_VARIABLES})
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if done.returncode != 0:
         raise SystemExit(f"mrmr subprocess failed: {done.stderr.strip().splitlines()[-1:]}")
     result: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
@@ -100,47 +110,54 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--classes", type=int, default=3)
     parser.add_argument("--k", type=int, default=22, help="features to select")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeats", type=int, default=7, help="fits of ours (median reported)")
+    parser.add_argument("--repeats", type=int, default=7, help="fits of ours per round (median over all reported)")
     parser.add_argument("--mrmr-repeats", type=int, default=1, help="fits of mrmr per n_jobs value")
     parser.add_argument("--mrmr-jobs", type=int, nargs="+", default=[1], help="mrmr n_jobs values to time")
-    parser.add_argument(
-        "--json", type=Path, default=DEFAULT_JSON, help=f"results file (default {DEFAULT_JSON})"
-    )
+    parser.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"results file (default {DEFAULT_JSON})")
     args = parser.parse_args(argv)
     console = Console()
 
     X, y = make_windows(args.windows, args.features, args.classes, args.seed)
     with console.status("FCQSelector..."):
         ours_ranking, ours_times = time_ours(X, y, args.k, args.repeats)
-    ours_s = statistics.median(ours_times)
-    console.print(f"ours  FCQSelector: median {ours_s * 1e3:.1f} ms over {args.repeats} fits")
+    console.print(f"ours  FCQSelector: median {statistics.median(ours_times) * 1e3:.1f} ms over {args.repeats} fits")
 
-    runs = []
-    mrmr_version = None
+    mrmr_runs = []
     with tempfile.TemporaryDirectory() as tmp:
         data_path = Path(tmp) / "windows.npz"
         np.savez(data_path, X=X, y=y)
         for n_jobs in args.mrmr_jobs:
             with console.status(f"mrmr_classif n_jobs={n_jobs}..."):
                 mrmr = time_mrmr(data_path, args.k, n_jobs, args.mrmr_repeats)
-            mrmr_s, mrmr_version = statistics.median(mrmr["seconds"]), mrmr["version"]
-            same = mrmr["ranking"] == ours_ranking
-            runs.append(
-                {
-                    "n_jobs": n_jobs,
-                    "seconds": mrmr["seconds"],
-                    "median_s": mrmr_s,
-                    "speedup": mrmr_s / ours_s,
-                    "ranking": mrmr["ranking"],
-                    "identical_ranking": same,
-                }
-            )
-            console.print(
-                f"mrmr  n_jobs={n_jobs}: {mrmr_s:.2f} s  ratio {mrmr_s / ours_s:.0f}x  "
-                f"ranking {'identical' if same else 'DIFFERENT'}"
-            )
-            if not same:
-                console.print(f"  ours {ours_ranking}\n  mrmr {mrmr['ranking']}")
+            mrmr_runs.append((n_jobs, mrmr))
+            console.print(f"mrmr  n_jobs={n_jobs}: median {statistics.median(mrmr['seconds']):.2f} s")
+            # Ours again after each mrmr run, so both see the same (shared, varying) machine load.
+            with console.status("FCQSelector..."):
+                ours_times += time_ours(X, y, args.k, args.repeats)[1]
+    ours_s = statistics.median(ours_times)
+    console.print(f"ours  FCQSelector: median {ours_s * 1e3:.1f} ms over all {len(ours_times)} fits")
+
+    runs = []
+    mrmr_version = None
+    for n_jobs, mrmr in mrmr_runs:
+        mrmr_s, mrmr_version = statistics.median(mrmr["seconds"]), mrmr["version"]
+        same = mrmr["ranking"] == ours_ranking
+        runs.append(
+            {
+                "n_jobs": n_jobs,
+                "blas_threads": 1 if n_jobs == 1 else "default",
+                "seconds": mrmr["seconds"],
+                "median_s": mrmr_s,
+                "speedup": mrmr_s / ours_s,
+                "ranking": mrmr["ranking"],
+                "identical_ranking": same,
+            }
+        )
+        console.print(
+            f"mrmr n_jobs={n_jobs} / ours: {mrmr_s / ours_s:.0f}x  ranking {'identical' if same else 'DIFFERENT'}"
+        )
+        if not same:
+            console.print(f"  ours {ours_ranking}\n  mrmr {mrmr['ranking']}")
 
     results = {
         "benchmark": "fcq",

@@ -12,9 +12,9 @@ PACKAGES=(
     ros-core python3-rospy python3-rosbag python3-genpy python3-rostopic rosbash
     python3-std-msgs python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-venv
 )
-# What the node imports (cli → rich, spot_msgs → rosbags, streaming/model → numpy, scikit-learn); the version
-# ranges are taken from pyproject.toml so there is one place that pins them.
-NODE_DEPS=(numpy scipy scikit-learn rich rosbags)
+# What the node imports (cli → rich, spot_msgs → rosbags, streaming/model → numpy, scipy, scikit-learn,
+# io.load_model → pyarrow); the version ranges are taken from pyproject.toml, the one place that pins them.
+NODE_DEPS=(numpy scipy scikit-learn pyarrow rich rosbags)
 
 system() {
     local missing=() pkg
@@ -38,7 +38,7 @@ venv() {
     local dir="${1:-.venv-ros1}"
     /usr/bin/python3 -c 'import rospy, rosbag, genpy' 2>/dev/null \
         || { echo "setup_ros1: Debian ROS 1 is not installed (run: sudo tools/setup_ros1.sh system)" >&2; exit 1; }
-    /usr/bin/python3 -m venv --system-site-packages "$dir"
+    /usr/bin/python3 -m venv --clear --system-site-packages "$dir"
     mapfile -t specs < <(/usr/bin/python3 - "${NODE_DEPS[@]}" <<'PYEOF'
 import re, sys, tomllib
 deps = tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]

@@ -115,10 +115,14 @@ class _Columns:
         return np.column_stack([self(n) for n in names])
 
 
-def _stamp_ns(time: NDArray[np.float64], path: Path) -> NDArray[np.int64]:
-    ns = np.rint(np.asarray(time, dtype=np.float64) * 1e9)
-    if ns[0] < 0 or ns[-1] > 2**63 - 1 - 10_000:
-        raise InputError(f"{path}: sample times must be non-negative seconds to be written as bag time")
+def _stamp_ns(time: NDArray[np.float64], offset: float, path: Path) -> NDArray[np.int64]:
+    ns = np.rint((np.asarray(time, dtype=np.float64) + offset) * 1e9)
+    if ns[0] < 0:
+        raise InputError(
+            f"{path}: samples start at {time[0] + offset:g} s but bag time cannot be negative (use time_offset)"
+        )
+    if ns[-1] > 2**63 - 1 - 10_000:
+        raise InputError(f"{path}: sample times beyond what bag time can hold")
     return ns.astype(np.int64)
 
 
@@ -274,13 +278,18 @@ def write_spot_bag(
     joint_prefix: str = "",
     storage: Storage | None = None,
     embed_definitions: bool = True,
+    compression: Literal["none", "bz2", "lz4"] = "none",
+    time_offset: float = 0.0,
 ) -> Path:
     """Write ``rec`` as a Spot driver bag at ``path`` (format from the suffix, see the module doc); return it.
 
     ``driver`` defaults to what the suffix implies and must agree with it. ``namespace`` and ``joint_prefix``
     apply to ROS 2 (``joint_prefix="spot/"`` gives ``spot/front_left_hip_x``); ``footstate_layout`` to ROS 1
     (``"legacy"`` = the pre-2022 FootState without the terrain block; ROS 2 never has it).
-    ``embed_definitions=False`` (sqlite3 only) writes a Humble-era bag that embeds no message definitions.
+    ``embed_definitions=False`` (sqlite3 only) writes a Humble-era bag that embeds no message definitions;
+    ``compression`` (ROS 1 only) compresses the chunks as ``rosbag record --bz2/--lz4`` does.
+    ``time_offset`` (s) is added to the sample times (bag time cannot be negative: a simulated run starting at
+    0 with jitter needs one, e.g. ``1.7e9``); ingest then returns the shifted times.
     """
     target = Path(path)
     implied, store_kind, bare = bag_format(target, storage)
@@ -289,12 +298,14 @@ def write_spot_bag(
         raise InputError(f"{target}: a {target.suffix or 'folder'} path holds a {implied} bag, not {driver}")
     if footstate_layout not in ("terrain", "legacy"):
         raise InputError(f"{target}: unknown footstate_layout {footstate_layout!r} (use terrain or legacy)")
+    if compression != "none" and driver != "ros1":
+        raise InputError(f"{target}: compression={compression!r} applies to ROS 1 bags only")
     if not embed_definitions and store_kind != "sqlite3":
         raise InputError(f"{target}: only sqlite3 bags can be written without message definitions")
     layout: Layout = footstate_layout if driver == "ros1" else "ros2"
     store = typestore_for(layout)
     ros1 = driver == "ros1"
-    stamps = _stamp_ns(rec.time, target)
+    stamps = _stamp_ns(rec.time, time_offset, target)
     make = _messages(rec, store, ros1=ros1, terrain=layout == "terrain", joint_prefix=joint_prefix)
     topics = _topics(driver, namespace)
     serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
@@ -309,7 +320,10 @@ def write_spot_bag(
     if ros1:
         with atomic_path(target) as tmp:
             tmp.unlink()
-            with Writer1(tmp) as w1:
+            w1 = Writer1(tmp)
+            if compression != "none":
+                w1.set_compression(Writer1.CompressionFormat[compression.upper()])
+            with w1:
                 fill(w1)
         return target
 

@@ -48,6 +48,52 @@ def _window(text: str) -> str:
 # (sub-commands are added below this line, one _add_/_run_ pair each)
 
 
+def _add_ingest(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "ingest",
+        help="turn Spot driver bags (ROS 1/ROS 2/MCAP) and SDK .bddf logs into labelled recordings",
+        description="One Parquet recording per input. The measured rate, every gap longer than two periods and "
+        "the signal groups a source lacks are reported.",
+    )
+    p.add_argument("paths", nargs="+", help="bags (.bag .mcap .db3, ROS 2 bag folders), .bddf logs, or folders")
+    lab = p.add_mutually_exclusive_group()
+    lab.add_argument("--terrain", metavar="NAME", help="one terrain label for every sample of every input")
+    lab.add_argument(
+        "--labels",
+        metavar="FILE",
+        type=Path,
+        help="CSV or YAML intervals (start, end, terrain; optional clock: relative|absolute)",
+    )
+    p.add_argument("--speed", metavar="M_S", type=float, help="the run's commanded forward speed (meta.speed)")
+    for stream in ("joints", "feet", "odometry", "twist"):
+        p.add_argument(f"--topic-{stream}", metavar="TOPIC", help=f"use this topic for the {stream} stream")
+    p.add_argument("--joint-prefix", metavar="PREFIX", help="required joint-name prefix, e.g. 'spot/' (ROS 2)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.set_defaults(run=_run_ingest)
+
+
+def _run_ingest(args: argparse.Namespace) -> int:
+    from proprioterrain.ingest import describe, ingest
+
+    topics = {s: t for s in ("joints", "feet", "odometry", "twist") if (t := getattr(args, f"topic_{s}"))}
+
+    def report(src: Path, rec: Any, target: Path) -> None:
+        out.print(f"{src} → {target}: {describe(rec)}", highlight=False, soft_wrap=True)
+
+    ingest(
+        args.paths,
+        args.out,
+        terrain=args.terrain,
+        labels=args.labels,
+        speed=args.speed,
+        topics=topics,
+        joint_prefix=args.joint_prefix,
+        progress=True,
+        report=report,
+    )
+    return 0
+
+
 def _read_all(paths: Sequence[str]) -> list[Any]:
     from proprioterrain.io import expand_paths, read_recording
     from proprioterrain.progress import track
@@ -247,6 +293,137 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     if args.json:
         write_json(result, args.json)
     return 0
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="stream a recording or a bag through the online (S = 1) classifier")
+    p.add_argument(
+        "source", metavar="RECORDING_OR_BAG", help="recording (.parquet/.csv), bag (.bag/.mcap/.db3/folder) or .bddf"
+    )
+    p.add_argument("--model", required=True, type=Path, help="trained model file")
+    p.add_argument("--realtime", action="store_true", help="pace the samples at their recorded rate")
+    p.add_argument("--out", type=Path, help="folder for timeline.csv and timeline.png")
+    p.add_argument("--json", type=Path, help="write accuracy, mean and per-transition lags as JSON")
+    p.add_argument("--labels", type=Path, help="intervals file (start,end,terrain) labelling the source")
+    p.add_argument("--smoothing", default="none", help="temporal smoothing: none, majority:M or ema:ALPHA (none)")
+    p.add_argument(
+        "--unknown-threshold", type=float, default=1.0, help="novelty above which the label is unknown (1; inf: never)"
+    )
+    p.set_defaults(run=_run_replay)
+
+
+def _run_replay(args: argparse.Namespace) -> int:
+    import math
+
+    from proprioterrain.io import write_json
+    from proprioterrain.replay import read_source, replay, summarize, write_outputs
+    from proprioterrain.streaming import StreamingClassifier
+
+    clf = StreamingClassifier.load(args.model, smoothing=args.smoothing, unknown_threshold=args.unknown_threshold)
+    rec = read_source(args.source, labels=args.labels)
+    timeline = replay(clf, rec, realtime=args.realtime, progress=True)
+    summary = summarize(timeline)
+    threshold = args.unknown_threshold if math.isfinite(args.unknown_threshold) else None
+    result = {
+        "source": str(args.source),
+        "model": str(args.model),
+        "realtime": bool(args.realtime),
+        "smoothing": args.smoothing,
+        "unknown_threshold": threshold,
+        **summary,
+    }
+    out.print(
+        f"replayed {summary['n_samples']} samples in {summary['elapsed_s']:.2f} s: {summary['n_predictions']} "
+        f"predictions, {summary['n_unknown']} unknown, {summary['n_problems']} skipped or reset",
+        highlight=False,
+    )
+    if summary["accuracy"] is None:
+        out.print("no labelled predictions: accuracy and transition lag not computed (see --labels)", highlight=False)
+    else:
+        lags = summary["transitions"]
+        found = sum(x["lag_s"] is not None for x in lags)
+        lag = "n/a" if summary["lag_s"] is None else f"{summary['lag_s']:.2f} s"
+        out.print(
+            f"accuracy {summary['accuracy']:.3f} over {summary['n_scored']} labelled predictions; "
+            f"mean transition lag {lag} ({found} of {len(lags)} transitions recognised)",
+            highlight=False,
+        )
+    if args.out:
+        result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
+        out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
+    if args.json:
+        write_json(result, args.json)
+    return 0
+
+
+def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
+    """Options shared by the ROS 1 and ROS 2 nodes (see proprioterrain.ros.common.NodeConfig)."""
+    p.add_argument("--model", required=True, type=Path, help="trained model file, loaded once at start-up")
+    p.add_argument("--namespace", help=f"the driver's namespace (default: {default_ns})")
+    for name, default in (
+        ("joint-states", "joint_states"),
+        ("feet", "status/feet"),
+        ("twist", "odometry/twist"),
+        ("label", "terrain/label"),
+        ("probabilities", "terrain/probabilities"),
+        ("cost", "terrain/cost"),
+        ("reason", "terrain/reason"),
+    ):
+        p.add_argument(f"--{name}-topic", metavar="TOPIC", help=f"topic (default <namespace>/{default})")
+    p.add_argument(
+        "--burst-window",
+        type=float,
+        default=0.015,
+        metavar="S",
+        help="seconds within which one robot state's joint states, feet and twist arrive (0.015)",
+    )
+
+
+def _ros_node_config(args: argparse.Namespace) -> Any:
+    from proprioterrain.ros.common import NodeConfig
+
+    return NodeConfig(
+        model=args.model,
+        namespace=args.namespace,
+        joint_states_topic=args.joint_states_topic,
+        feet_topic=args.feet_topic,
+        twist_topic=args.twist_topic,
+        label_topic=args.label_topic,
+        probabilities_topic=args.probabilities_topic,
+        cost_topic=args.cost_topic,
+        reason_topic=args.reason_topic,
+        burst_window=args.burst_window,
+    )
+
+
+def _add_ros2(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ros2", help="run the ROS 2 terrain node on the spot_ros2 driver's topics")
+    _ros_node_options(p, "the root, as spot_ros2 without a spot_name")
+    p.add_argument(
+        "--ros-args",
+        nargs=argparse.REMAINDER,
+        default=[],
+        help="everything after it goes to ROS 2 (e.g. --ros-args -p namespace:=/spot)",
+    )
+    p.set_defaults(run=_run_ros2)
+
+
+def _run_ros2(args: argparse.Namespace) -> int:
+    from proprioterrain.ros import ros2_node
+
+    return ros2_node.run(_ros_node_config(args), args.ros_args)
+
+
+def _add_ros1(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ros1", help="run the ROS 1 terrain node on the spot_ros driver's topics")
+    _ros_node_options(p, "/spot; joint_states stays at the root")
+    p.set_defaults(run=_run_ros1)
+
+
+def _run_ros1(args: argparse.Namespace) -> int:
+    from proprioterrain.ros import ros1_node
+
+    return ros1_node.main(_ros_node_config(args))
 
 
 # ---------------------------------------------------------------------------------------------------- main

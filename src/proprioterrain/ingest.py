@@ -39,6 +39,7 @@ import csv
 import itertools
 import math
 import os
+import struct
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +60,7 @@ __all__ = [
     "INPUT_SUFFIXES",
     "Interval",
     "Labels",
+    "describe",
     "expand_inputs",
     "ingest",
     "label_recordings",
@@ -89,6 +91,7 @@ TERRAIN_FIELDS = {
 }
 _VECTOR_TERRAIN = ("slip_distance", "slip_velocity", "contact_normal")
 _MAX_SCANNED_LAYOUTS = 16
+_U32 = struct.Struct("<I")
 
 Columns = dict[str, NDArray[np.float64]]
 
@@ -241,40 +244,70 @@ def _layout_for(store: Typestore, typename: str, raw: bytes, ref: Any, ros1: boo
     raise _LayoutError(f"cannot map the byte layout of {typename}")
 
 
-def _decode(store: Typestore, typename: str, raws: Sequence[bytes], *, ros1: bool) -> list[_Group]:
+@dataclass
+class _Raw:
+    """Serialized messages of one topic: message ``i`` is ``buf[starts[i] : starts[i] + lengths[i]]``."""
+
+    buf: bytes
+    starts: NDArray[np.int64]
+    lengths: NDArray[np.int64]
+
+    @classmethod
+    def from_list(cls, raws: Sequence[bytes]) -> _Raw:
+        lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
+        starts = np.zeros(len(raws), dtype=np.int64)
+        np.cumsum(lengths[:-1], out=starts[1:])
+        return cls(b"".join(raws), starts, lengths)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    def get(self, i: int) -> bytes:
+        start = int(self.starts[i])
+        return self.buf[start : start + int(self.lengths[i])]
+
+    def block(self, rows: NDArray[np.intp], size: int) -> NDArray[np.uint8]:
+        """Messages ``rows`` (all ``size`` bytes long) as a ``(len(rows), size)`` byte matrix."""
+        view = memoryview(self.buf)
+        joined = b"".join([view[s : s + size] for s in self.starts[rows].tolist()])
+        return np.frombuffer(joined, dtype=np.uint8).reshape(rows.size, size)
+
+
+def _decode(store: Typestore, typename: str, raws: _Raw, *, ros1: bool) -> list[_Group]:
     """Decode messages of one type into groups of identical layout (usually one group)."""
     deserialize = store.deserialize_ros1 if ros1 else store.deserialize_cdr
-    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
+    lengths = raws.lengths
     remaining = np.arange(len(raws))
     groups: list[_Group] = []
     scans = 0
     while remaining.size:
         first = int(remaining[0])
-        ref = deserialize(raws[first], typename)
+        raw = raws.get(first)
+        ref = deserialize(raw, typename)
         # big-endian CDR (never seen from a driver) is decoded one message at a time
-        big_endian = not ros1 and raws[first][1] != 1
-        layout = None if big_endian else _layout_for(store, typename, raws[first], ref, ros1)
+        big_endian = not ros1 and raw[1] != 1
+        layout = None if big_endian else _layout_for(store, typename, raw, ref, ros1)
         if layout is None or scans >= _MAX_SCANNED_LAYOUTS:
             rows = remaining[:1]
-            values = _object_values(ref, layout, raws[first], store, typename, ros1)
+            values = _object_values(ref, layout, store, typename, ros1)
         else:
             scans += 1
             cand = remaining[lengths[remaining] == layout.size]
-            block = np.frombuffer(b"".join(raws[i] for i in cand), dtype=np.uint8).reshape(cand.size, layout.size)
+            block = raws.block(cand, layout.size)
+            ok = np.ones(cand.size, dtype=bool)
             if layout.const:
                 idx = np.concatenate([np.arange(a, b) for a, b in layout.const])
-                ok = np.all(block[:, idx] == block[0, idx], axis=1) if idx.size else np.ones(cand.size, bool)
-            else:
-                ok = np.ones(cand.size, dtype=bool)
+                if idx.size:
+                    ok = np.all(block[:, idx] == block[0, idx], axis=1)
             rows = cand[ok]
-            values = _extract(block[ok], layout)
+            values = _extract(block[ok] if not ok.all() else block, layout)
         groups.append(_Group(rows=rows, values=values, ref=ref))
         remaining = np.setdiff1d(remaining, rows, assume_unique=True)
     return groups
 
 
 def _object_values(
-    ref: Any, layout: _Layout | None, raw: bytes, store: Typestore, typename: str, ros1: bool
+    ref: Any, layout: _Layout | None, store: Typestore, typename: str, ros1: bool
 ) -> dict[str, NDArray[Any]]:
     """Leaves of one message as a group of one row (the path for irregular or big-endian messages)."""
     if layout is None:
@@ -286,9 +319,9 @@ def _object_values(
     return out
 
 
-def _gather(groups: list[_Group], n: int, path: str, width: int | None = None) -> NDArray[np.float64]:
-    """One leaf across all groups as float64 rows (``width`` columns for arrays)."""
-    out = np.zeros((n,) if width is None else (n, width))
+def _gather(groups: list[_Group], n: int, path: str) -> NDArray[np.float64]:
+    """One scalar leaf across all groups, as float64."""
+    out = np.zeros(n)
     for g in groups:
         out[g.rows] = g.values[path]
     return out
@@ -392,43 +425,149 @@ def _read_streams(
             raise InputError(f"{path}: bag holds no messages")
         chosen, driver = _choose_topics(path, reader.connections, overrides)
         store: Typestore = reader.typestore
-        raws: dict[int, list[bytes]] = {c.id: [] for c in chosen.values()}
-        times: dict[int, list[int]] = {c.id: [] for c in chosen.values()}
-        total = sum(max(int(c.msgcount), 0) for c in chosen.values())
-        try:
-            from proprioterrain.progress import progress_bar
-
-            with progress_bar(enabled=progress, transient=True) as bar:
-                task = bar.add_task(f"reading {path.name}", total=total or None)
-                for k, (conn, ts, raw) in enumerate(reader.messages(connections=list(chosen.values()))):
-                    raws[conn.id].append(bytes(raw))
-                    times[conn.id].append(ts)
-                    if k % 8192 == 8191:
-                        bar.advance(task, 8192)
-        except InputError:
-            raise
-        except Exception as err:
-            raise InputError(f"{path}: unreadable bag ({_first_line(err)})") from None
+        wanted = {c.id: int(c.msgcount) for c in chosen.values()}
+        loaded = None
+        if driver == "ros1":
+            try:
+                loaded = _scan_ros1(path, wanted)
+            except _LayoutError:
+                loaded = None  # unusual bag: rosbags' reader below handles it
+        if loaded is None:
+            loaded = _read_with_rosbags(path, reader, list(chosen.values()), progress)
     finally:
         reader.close()
     ros1 = driver == "ros1"
     streams: dict[str, _Stream] = {}
     for stream, conn in chosen.items():
-        if not raws[conn.id]:
+        raws, receive = loaded[conn.id]
+        if not len(raws):
             continue
         try:
-            groups = _decode(store, conn.msgtype, raws[conn.id], ros1=ros1)
+            groups = _decode(store, conn.msgtype, raws, ros1=ros1)
         except _LayoutError as err:
             raise InputError(f"{path}: topic {conn.topic}: unsupported message layout ({err})") from None
         except Exception as err:
             raise InputError(f"{path}: topic {conn.topic}: undecodable message ({_first_line(err)})") from None
-        order = np.asarray(times[conn.id], dtype=np.int64)
-        streams[stream] = _Stream(conn.topic, order, groups)
+        streams[stream] = _Stream(conn.topic, receive, groups)
     if "joints" not in streams:
         raise InputError(f"{path}: no {MSGTYPES['joints']} messages")
     info["driver"] = driver
     info["topics"] = {s: st.topic for s, st in streams.items()}
     return streams, store, driver, info
+
+
+def _read_with_rosbags(
+    path: Path, reader: Any, conns: Sequence[Any], progress: bool
+) -> dict[int, tuple[_Raw, NDArray[np.int64]]]:
+    """Raw messages and receive times of ``conns`` through rosbags' own readers (any format)."""
+    from proprioterrain.progress import progress_bar
+
+    raws: dict[int, list[bytes]] = {c.id: [] for c in conns}
+    times: dict[int, list[int]] = {c.id: [] for c in conns}
+    total = sum(max(int(c.msgcount), 0) for c in conns)
+    try:
+        with progress_bar(enabled=progress, transient=True) as bar:
+            task = bar.add_task(f"reading {path.name}", total=total or None)
+            for k, (conn, ts, raw) in enumerate(reader.messages(connections=conns)):
+                raws[conn.id].append(bytes(raw))
+                times[conn.id].append(ts)
+                if k % 8192 == 8191:
+                    bar.advance(task, 8192)
+    except Exception as err:  # damaged data surfaces here as struct, zstd, sqlite or rosbags errors
+        raise InputError(f"{path}: unreadable bag ({_first_line(err)})") from None
+    return {cid: (_Raw.from_list(raws[cid]), np.asarray(times[cid], dtype=np.int64)) for cid in raws}
+
+
+_ROS1_MAGIC = b"#ROSBAG V2.0\n"
+_OP_MSGDATA, _OP_INDEX, _OP_CHUNK = 0x02, 0x04, 0x05
+
+
+def _ros1_header(buf: bytes, pos: int, end: int) -> dict[bytes, bytes]:
+    fields = {}
+    while pos < end:
+        (size,) = _U32.unpack_from(buf, pos)
+        field = buf[pos + 4 : pos + 4 + size]
+        name, sep, value = field.partition(b"=")
+        if not sep:
+            raise _LayoutError("record header field without '='")
+        fields[name] = value
+        pos += 4 + size
+    return fields
+
+
+def _gather_u32(buf: NDArray[np.uint8], offsets: NDArray[np.int64]) -> NDArray[np.int64]:
+    if offsets.size and (offsets.min() < 0 or offsets.max() + 4 > buf.size):
+        raise _LayoutError("record offset outside its chunk")
+    return buf[offsets[:, None] + np.arange(4)].copy().view("<u4")[:, 0].astype(np.int64)
+
+
+def _scan_ros1(path: Path, wanted: Mapping[int, int]) -> dict[int, tuple[_Raw, NDArray[np.int64]]]:
+    """Raw messages of the ``wanted`` connections of a ROS 1 bag, located with the bag's chunk indexes.
+
+    The per-chunk index records give every message's time and offset, so each chunk is decompressed once and
+    its messages are sliced out with numpy, without a Python step per message. Raises :class:`_LayoutError`
+    on anything unexpected (the caller then uses rosbags' reader, which reports real damage).
+    """
+    import bz2
+
+    data = path.read_bytes()
+    if not data.startswith(_ROS1_MAGIC):
+        raise _LayoutError("not a ROS 1 bag v2.0")
+    chunks: list[bytes] = []
+    entries: dict[int, list[tuple[int, NDArray[np.uint32]]]] = {cid: [] for cid in wanted}
+    pos, size = len(_ROS1_MAGIC), len(data)
+    try:
+        while pos < size:
+            (hlen,) = _U32.unpack_from(data, pos)
+            header = _ros1_header(data, pos + 4, pos + 4 + hlen)
+            pos += 4 + hlen
+            (dlen,) = _U32.unpack_from(data, pos)
+            dpos, pos = pos + 4, pos + 4 + dlen
+            if pos > size:
+                raise _LayoutError("record runs past the end of the file")
+            op = header.get(b"op", b"\xff")[0]
+            if op == _OP_CHUNK:
+                kind = header.get(b"compression", b"none")
+                body = data[dpos:pos]
+                if kind == b"bz2":
+                    body = bz2.decompress(body)
+                elif kind == b"lz4":
+                    import lz4.frame
+
+                    body = lz4.frame.decompress(body)
+                elif kind != b"none":
+                    raise _LayoutError(f"chunk compression {kind!r}")
+                chunks.append(body)
+            elif op == _OP_INDEX and chunks:
+                (cid,) = _U32.unpack_from(header[b"conn"])
+                if cid in entries:
+                    (count,) = _U32.unpack_from(header[b"count"])
+                    table = np.frombuffer(data, dtype="<u4", count=3 * count, offset=dpos).reshape(count, 3)
+                    entries[cid].append((len(chunks) - 1, table))
+    except (KeyError, IndexError, ValueError, struct.error, OSError) as err:
+        raise _LayoutError(f"bag structure ({err})") from None
+    bases = np.zeros(len(chunks) + 1, dtype=np.int64)
+    np.cumsum([len(c) for c in chunks], out=bases[1:])
+    flat = b"".join(chunks)
+    arr = np.frombuffer(flat, dtype=np.uint8)
+    out: dict[int, tuple[_Raw, NDArray[np.int64]]] = {}
+    for cid, tables in entries.items():
+        if not tables:
+            starts = np.zeros(0, dtype=np.int64)
+            times = np.zeros(0, dtype=np.int64)
+        else:
+            starts = np.concatenate([bases[c] + t[:, 2].astype(np.int64) for c, t in tables])
+            times = np.concatenate([t[:, 0].astype(np.int64) * 1_000_000_000 + t[:, 1] for _, t in tables])
+        if starts.size != wanted[cid]:
+            raise _LayoutError("index counts disagree with the connection's message count")
+        hlen = _gather_u32(arr, starts)
+        dlen = _gather_u32(arr, starts + 4 + hlen)
+        data_starts = starts + 8 + hlen
+        if data_starts.size and (data_starts + dlen).max() > arr.size:
+            raise _LayoutError("message runs past its chunk")
+        order = np.argsort(times, kind="stable")
+        out[cid] = (_Raw(flat, data_starts[order], dlen[order]), times[order])
+    return out
 
 
 # ====================================================================================== streams → columns
@@ -757,7 +896,11 @@ def read_bag(
     if src.is_file() and src.suffix not in BAG_SUFFIXES:
         raise InputError(f"{src}: not a bag (expected .bag, .mcap, .db3 or a ROS 2 bag folder)")
     streams, _, driver, info = _read_streams(src, topics or {}, progress)
-    assembled = _assemble(src, streams, joint_prefix)
+    try:
+        assembled = _assemble(src, streams, joint_prefix)
+    except (KeyError, AttributeError) as err:  # the bag defines a driver type without a field the driver's has
+        field = err.args[0] if isinstance(err, KeyError) else getattr(err, "name", None) or _first_line(err)
+        raise InputError(f"{src}: a message definition in the bag lacks the field {field!r}") from None
     kind = {"ros1": "ros1 bag"}.get(driver, f"ros2 {_ros2_storage(src)}")
     return _finish(src, assembled.time, assembled.columns, {**info, **assembled.extra}, speed=speed, source_kind=kind)
 
@@ -1098,6 +1241,18 @@ def label_recordings(recs: Sequence[Recording], labels: Labels) -> list[Recordin
                 return iv
         return None
 
+    def span(clock: Clock) -> str:
+        parts = [f"0..{hi - lo:.3f}" if clock == "relative" else f"{lo:.3f}..{hi:.3f}" for lo, hi, _ in spans]
+        where = "s from the start" if clock == "relative" else "s absolute bag time"
+        return f"{', '.join(parts)} {where}"
+
+    def out_of_range(bad: Interval, clocks: Sequence[Clock]) -> InputError:
+        spans_text = " or ".join(span(c) for c in clocks)
+        return InputError(
+            f"{labels.path}: interval {bad.terrain} {bad.start:g}..{bad.end:g} s is out of range "
+            f"(recording spans {spans_text})"
+        )
+
     clock = labels.clock
     if clock is None:
         rel_bad, abs_bad = all_fit("relative"), all_fit("absolute")
@@ -1106,17 +1261,12 @@ def label_recordings(recs: Sequence[Recording], labels: Labels) -> list[Recordin
                 f"{labels.path}: interval times fit both seconds-from-start and absolute bag time; "
                 "say which with a clock column/key (relative or absolute)"
             )
+        if rel_bad is not None and abs_bad is not None:
+            raise out_of_range(rel_bad, ("relative", "absolute"))
         clock = "relative" if rel_bad is None else "absolute"
     bad = all_fit(clock)
     if bad is not None:
-        where = "seconds from the start" if clock == "relative" else "absolute bag time"
-        span = ", ".join(
-            f"{0.0:g}..{hi - lo:g}" if clock == "relative" else f"{lo:.3f}..{hi:.3f}" for lo, hi, _ in spans
-        )
-        raise InputError(
-            f"{labels.path}: interval {bad.terrain} {bad.start:g}..{bad.end:g} s is out of range "
-            f"({where}; recording spans {span} s)"
-        )
+        raise out_of_range(bad, (clock,))
     out = []
     for rec in recs:
         t = rec.time - rec.time[0] if clock == "relative" else rec.time
@@ -1218,3 +1368,30 @@ def ingest(
             report(p, rec, target)
         results.append((target, rec))
     return results
+
+
+def describe(rec: Recording, max_gaps: int = 5) -> str:
+    """One line about an ingested recording: size, measured rate, gaps, missing groups, dropped samples."""
+    extra = rec.meta.extra
+    parts = [f"{len(rec)} samples, {rec.duration:.1f} s, {rec.measured_rate:.2f} Hz measured, {rec.n_signals} signals"]
+    gaps = extra.get("gaps", [])
+    if gaps:
+        listed = ", ".join(f"at {g['after']:.2f} s ({g['seconds']:.2f} s)" for g in gaps[:max_gaps])
+        more = f" +{len(gaps) - max_gaps} more" if len(gaps) > max_gaps else ""
+        parts.append(f"{len(gaps)} gap(s) > 2 periods: {listed}{more}")
+    else:
+        parts.append("no gaps")
+    dropped = {k: v for k, v in (extra.get("dropped_unmatched") or {}).items() if v}
+    if dropped:
+        parts.append("samples dropped (no matching message): " + ", ".join(f"{k} {v}" for k, v in dropped.items()))
+    if extra.get("duplicate_stamps_dropped"):
+        parts.append(f"{extra['duplicate_stamps_dropped']} duplicate stamps dropped")
+    if extra.get("missing"):
+        parts.append("absent: " + ", ".join(extra["missing"]))
+    if extra.get("vel_body_skipped"):
+        parts.append(f"no body.vel_body ({extra['vel_body_skipped']})")
+    if rec.labels is not None:
+        parts.append(
+            "labels: " + (", ".join(rec.terrains()) or "none") + f" ({int((rec.labels == '').sum())} unlabelled)"
+        )
+    return "; ".join(parts)

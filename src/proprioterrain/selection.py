@@ -8,9 +8,9 @@ every pick.
 
 The algorithm, for ``k`` features:
 
-1. relevance ``F_j`` = ANOVA F of column ``j`` against the classes
-   (:func:`sklearn.feature_selection.f_classif`), NaN counted as 0; columns with ``F <= 0`` are never
-   selected;
+1. relevance ``F_j`` = one-way ANOVA F of column ``j`` against the classes (the formula of
+   :func:`sklearn.feature_selection.f_classif`, evaluated on centred columns so that large offsets cost no
+   digits), NaN counted as 0; columns with ``F <= 0`` are never selected;
 2. the first pick is the column of largest ``F``;
 3. each later step scores every remaining column ``F_j / mean_s max(|r(j, s)|, 0.001)`` over the selected
    columns ``s`` (``r`` = Pearson correlation) and picks the best; a mean of exactly 1.0 is infinite
@@ -29,6 +29,7 @@ Policies where the data are degenerate (``mrmr_selection`` leaves these to float
 
 from __future__ import annotations
 
+import functools
 import warnings
 from numbers import Integral
 from typing import Any
@@ -39,7 +40,7 @@ from sklearn.base import BaseEstimator
 from sklearn.feature_selection import SelectorMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, check_X_y, validate_data
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from proprioterrain.errors import InputError
 
@@ -142,8 +143,14 @@ def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQR
     a second BLAS thread barely helps on an idle machine and makes it several times slower when the cores
     are shared.
     """
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _threadpools().limit(limits=1, user_api="blas"):
         return _fcq_steps(X, y, k)
+
+
+@functools.cache
+def _threadpools() -> ThreadpoolController:
+    """The process's thread pools, inspected once (that takes ~1 ms; limiting them then takes ~50 µs)."""
+    return ThreadpoolController()
 
 
 def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
@@ -183,8 +190,7 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
             np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
             redundancy_sum += r
             mean_redundancy = redundancy_sum / step
-            with np.errstate(invalid="ignore"):  # inf F over inf redundancy is replaced just below
-                step_scores = relevance / mean_redundancy
+            step_scores = relevance / mean_redundancy
             step_scores[mean_redundancy == 1.0] = 0.0
             step_scores[~available] = -1.0  # below every real score (those are >= 0)
         pick = int(np.argmax(step_scores))  # first maximum: ties go to the first column
@@ -203,10 +209,10 @@ def _centre_and_relevance(
     ``f_classif`` suffers on columns with a large offset.
     """
     n_samples, n_columns = X.shape
-    mean = X.mean(axis=0)
+    mean = (np.ones(n_samples) @ X) / n_samples  # BLAS: ~3x faster than X.mean(axis=0)
     one_hot = np.zeros((n_samples, n_classes))
     one_hot[np.arange(n_samples), y_codes] = 1.0
-    C = np.empty_like(X)
+    C = np.empty(X.shape)  # C order whatever the order of X: rows of blocks are contiguous
     ss_total = np.zeros(n_columns)
     class_sums = np.zeros((n_classes, n_columns))
     for start in range(0, n_samples, _BLOCK_ROWS):

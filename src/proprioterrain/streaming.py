@@ -1,7 +1,7 @@
 """The paper's online phase: classify every new sample (S = 1) from the last N samples, in real time.
 
 :class:`StreamingClassifier` keeps only the signals the model reads, in a :class:`Rolling` window of the last
-``N`` samples whose per-signal mean and energy (eq. 1 and 2) are running Welford sums, recomputed exactly every
+``N`` samples whose per-signal mean and energy (eq. 1 and 2) come from running sums, recomputed exactly every
 ``recompute_every`` samples so rounding never accumulates. Each accepted sample, once the window is full, is
 classified exactly as the offline pipeline classifies the same window (``model.windows(rec, stride=1)`` then
 ``model.predict_windows``): same features, same projection, same k-d tree, so the same labels.
@@ -55,47 +55,63 @@ DEFAULT_COSTS: Mapping[str, float] = {"concrete": 0.2, "grass": 0.4, "rocks": 0.
 
 # ---------------------------------------------------------------------------------------------------- window
 class EnergyMean:
-    """Mean and energy Σ(x − x̄)² of a multiset of vectors under ``update``/``revert`` (Welford add/remove).
+    """Mean and energy Σ(x − x̄)² of a multiset of vectors under ``update``/``revert``, from running sums.
 
-    ``recompute(rows)`` replaces the running state by the exact two-pass values of ``rows``.
+    The sums are Σ(x − c) and Σ(x − c)² about a shift ``c`` (the first vector, then the exact window mean at
+    every :meth:`recompute`), so signals with a large offset or a drift (odometry positions) keep their
+    precision; :meth:`recompute` replaces the running state by the exact two-pass values of the window.
     """
 
     def __init__(self, n_signals: int) -> None:
         self.n = 0
-        self.mean = np.zeros(n_signals)
-        self.m2 = np.zeros(n_signals)
+        self.shift = np.zeros(n_signals)
+        self.s1 = np.zeros(n_signals)
+        self.s2 = np.zeros(n_signals)
 
     def update(self, x: NDArray[np.float64]) -> None:
+        if self.n == 0:
+            self.shift = x.copy()
         self.n += 1
-        delta = x - self.mean
-        self.mean += delta / self.n
-        self.m2 += delta * (x - self.mean)
+        d = x - self.shift
+        self.s1 += d
+        d *= d
+        self.s2 += d
 
     def revert(self, x: NDArray[np.float64]) -> None:
         self.n -= 1
         if self.n == 0:
-            self.mean.fill(0.0)
-            self.m2.fill(0.0)
+            self.reset()
             return
-        delta = x - self.mean
-        self.mean -= delta / self.n
-        self.m2 -= delta * (x - self.mean)
+        d = x - self.shift
+        self.s1 -= d
+        d *= d
+        self.s2 -= d
 
     def recompute(self, rows: NDArray[np.float64]) -> None:
         self.n = rows.shape[0]
-        self.mean = rows.mean(axis=0)
-        dev = rows - self.mean
-        self.m2 = np.einsum("ks,ks->s", dev, dev)
+        self.shift = rows.mean(axis=0)
+        dev = rows - self.shift
+        self.s1 = dev.sum(axis=0)
+        self.s2 = np.einsum("ks,ks->s", dev, dev)
 
     def reset(self) -> None:
         self.n = 0
-        self.mean.fill(0.0)
-        self.m2.fill(0.0)
+        self.s1.fill(0.0)
+        self.s2.fill(0.0)
+
+    @property
+    def mean(self) -> NDArray[np.float64]:
+        return np.asarray(self.shift + self.s1 / self.n)
 
     @property
     def energy(self) -> NDArray[np.float64]:
-        """Σ(x − x̄)², clipped at 0 (running sums may dip a rounding error below it)."""
-        return np.maximum(self.m2, 0.0)
+        """Σ(x − x̄)², clipped at 0 (the running sums may dip a rounding error below it)."""
+        return np.maximum(self.s2 - self.s1 * (self.s1 / self.n), 0.0)
+
+    def stacked(self) -> NDArray[np.float64]:
+        """Energy of every signal followed by the mean of every signal, in one array (the hot path)."""
+        m = self.s1 / self.n
+        return np.concatenate((np.maximum(self.s2 - self.s1 * m, 0.0), self.shift + m))
 
 
 class _Statistic(Protocol):
@@ -112,7 +128,7 @@ class Rolling:
     Memory is the ``deque`` of ``size`` rows of the tracked signals.
     """
 
-    def __init__(self, obj: _Statistic, size: int, *, recompute_every: int = 256) -> None:
+    def __init__(self, obj: _Statistic, size: int, *, recompute_every: int = 64) -> None:
         if size < 1 or recompute_every < 1:
             raise InputError(f"window size and recompute period must be positive (got {size}, {recompute_every})")
         self.obj = obj
@@ -282,7 +298,7 @@ class StreamingClassifier:
         unknown_threshold: float | None = 1.0,
         smoothing: str | Smoothing | None = None,
         max_gap_periods: float = 2.0,
-        recompute_every: int = 256,
+        recompute_every: int = 64,
     ) -> None:
         if model.window < 2 or not math.isfinite(model.rate_hz) or model.rate_hz <= 0:
             raise ModelError("model has no window/sampling rate (fit by train() on recordings to stream it)")
@@ -379,8 +395,7 @@ class StreamingClassifier:
         """The current window's feature row in the model's feature order (None until the buffer is full)."""
         if not self._rolling.full:
             return None
-        stats = np.concatenate((self._stats.energy, self._stats.mean))
-        return np.asarray(stats[self._take])
+        return np.asarray(self._stats.stacked()[self._take])
 
     # ------------------------------------------------------------------ input
     def _push(self, t: float, x: NDArray[np.float64]) -> int:
@@ -396,12 +411,10 @@ class StreamingClassifier:
         if x.shape != (len(self.signals),):
             self._reason = f"sample has {x.size} values, the model reads {len(self.signals)}: sample skipped"
             return _SKIPPED
-        if not math.isfinite(x.dot(x)):
-            bad = np.flatnonzero(~np.isfinite(x))
-            if bad.size:
-                i = int(bad[0])
-                self._reason = f"signal {self.signals[i]} is {x[i]} (nan/inf): sample skipped"
-                return _SKIPPED
+        if not np.isfinite(x).all():
+            i = int(np.flatnonzero(~np.isfinite(x))[0])
+            self._reason = f"signal {self.signals[i]} is {x[i]} (nan/inf; None counts as nan): sample skipped"
+            return _SKIPPED
         code = _ACCEPTED
         self._reason = ""
         if last is not None and t - last > self.max_gap:
@@ -485,26 +498,31 @@ class StreamingClassifier:
         return self._classify(t)
 
     # ------------------------------------------------------------------ output
-    def _problem(self, t: float) -> Prediction:
-        return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), math.nan, self._unknown_cost, self._reason)
+    def _problem(self, t: float, novelty: float = math.nan) -> Prediction:
+        return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), novelty, self._unknown_cost, self._reason)
 
     def _classify(self, t: float) -> Prediction:
-        stats = self._stats
-        row = np.concatenate((np.maximum(stats.m2, 0.0), stats.mean))[self._take]
+        row = self._stats.stacked()[self._take]
         z = ((row - self._scale_mean) / self._scale_std - self._pca_mean) @ self._components_t
-        dist, idx = self._tree.query(z, k=self._k)
-        if self._k == 1:
+        try:
+            dist, idx = self._tree.query(z, k=self._k)
+        except ValueError:  # z overflowed to inf/nan
+            dist = idx = None
+        if self._k == 1 and idx is not None:
             dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+        if idx is None or dist[-1] == math.inf:  # or the distances did: the tree reports no neighbour
+            self._reason = "window features out of range (distance to the training set overflows): not classified"
+            return self._problem(t, math.inf)
         votes = self._train_labels[idx]
         proba = np.bincount(votes, minlength=self._n_classes) / self._k
-        zero = dist == 0.0
-        weights = zero.astype(np.float64) if zero.any() else 1.0 / dist
+        # as scikit-learn's weights="distance": exact matches (the nearest comes first) take all the weight
+        weights = (dist == 0.0).astype(np.float64) if dist[0] == 0.0 else 1.0 / dist
         weighted = np.bincount(votes, weights=weights, minlength=self._n_classes) / weights.sum()
         best = int(proba.argmax())
         if self.smoothing is not None:
             proba = self.smoothing(proba, best)
             best = int(proba.argmax())
-        novelty = float(dist.mean()) / self._novelty_threshold
+        novelty = float(np.add.reduce(dist)) / self._k / self._novelty_threshold
         knn_label = self.classes[best]
         if novelty > self.unknown_threshold:
             label, cost = UNKNOWN, self._unknown_cost

@@ -74,6 +74,8 @@ WINDOW = 1  # cells each side of the robot's cell
 N_SLOTS = (2 * WINDOW + 1) ** 2
 _PARK = -50.0  # z of unused pool geoms (they are also collision-disabled)
 _OFFSET = 1 << 31  # cell indices → non-negative seed words
+RIGID_FRICTION = (0.004, 1.0)  # solref of the friction directions on height fields (see the module doc)
+FEET = ("fl", "fr", "hl", "hr")
 
 
 @dataclass(frozen=True)
@@ -322,6 +324,8 @@ class TerrainPool:
             )
             common = {"priority": 2, "condim": 3, "contype": 0, "conaffinity": 0, "pos": [0, 0, _PARK]}
             spec.worldbody.add_geom(name=f"hf{s}", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=f"hf{s}", **common)
+            for leg in FEET:
+                spec.add_pair(name=f"hf{s}_{leg}", geomname1=f"hf{s}", geomname2=f"{leg}_foot", condim=3)
             spec.worldbody.add_geom(
                 name=f"base{s}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CELL / 2, CELL / 2, 0.05], **common
             )
@@ -335,9 +339,15 @@ class TerrainPool:
         mujoco = import_mujoco()
         gid = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)  # noqa: E731
         self.model = model
+        # the broad phase filters on each body's OR of its geoms' bits, fixed at compile time (pool geoms start
+        # disabled): the world body must advertise the terrain bit
+        model.body_contype[0] |= TERRAIN_BIT
         self.hf_geom = np.array([gid(f"hf{s}") for s in range(N_SLOTS)])
         self.base_geom = np.array([gid(f"base{s}") for s in range(N_SLOTS)])
         self.rock_geom = np.array([[gid(f"rock{s}_{k}") for k in range(ROCKS_PER_CELL)] for s in range(N_SLOTS)])
+        self.hf_pairs = np.array(
+            [[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in FEET] for s in range(N_SLOTS)]
+        )
         self.hf_id = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, f"hf{s}") for s in range(N_SLOTS)])
         self.is_rock = np.zeros(model.ngeom, dtype=bool)
         self.is_rock[self.rock_geom.ravel()] = True
@@ -382,8 +392,13 @@ class TerrainPool:
             adr = m.hfield_adr[hid]
             data = (cell.heights + HF_AMPLITUDE) / (2 * HF_AMPLITUDE)
             m.hfield_data[adr : adr + HF_N * HF_N] = np.clip(data, 0.0, 1.0).ravel()
-            active = np.array([hf])
             m.geom_pos[hf] = [cx, cy, -HF_AMPLITUDE]
+            pairs = self.hf_pairs[slot]
+            m.pair_friction[pairs, :2] = cell.friction
+            m.pair_solref[pairs] = cell.solref
+            m.pair_solimp[pairs, :3] = cell.solimp
+            m.pair_solreffriction[pairs] = RIGID_FRICTION
+            return
         else:
             assert cell.rocks is not None and cell.rock_friction is not None
             active = np.concatenate([[base], rocks])
@@ -394,7 +409,7 @@ class TerrainPool:
             m.geom_rbound[rocks] = r
             m.geom_aabb[rocks, 3:] = r[:, None]
             m.geom_friction[rocks, 0] = cell.rock_friction
-        m.geom_friction[active[:1], 0] = cell.friction
+        m.geom_friction[base, 0] = cell.friction
         m.geom_solref[active] = cell.solref
         m.geom_solimp[active, :3] = cell.solimp
         m.geom_contype[active] = TERRAIN_BIT

@@ -1,0 +1,199 @@
+"""Replay a recording or a bag through the streaming classifier, as fast as possible or at the recorded rate.
+
+The adapter between files and :mod:`proprioterrain.streaming`: it reads the source (a ``.parquet``/``.csv``
+recording via :func:`proprioterrain.io.read_recording`, anything else as a bag or SDK log via
+:func:`proprioterrain.ingest.read_input`), feeds every sample to a
+:class:`~proprioterrain.streaming.StreamingClassifier` exactly as a live node would, and keeps the per-sample
+:class:`Timeline`. :func:`summarize` scores it against the recording's labels with
+:mod:`proprioterrain.evaluation` (accuracy over the samples that got a prediction, "unknown" counting as wrong;
+transition lags).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proprioterrain.evaluation import classification_metrics, mean_lag, plot_timeline, transition_lags
+from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
+from proprioterrain.progress import progress_bar
+from proprioterrain.signals import UNLABELLED, Recording
+from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+
+__all__ = ["Timeline", "read_source", "replay", "summarize", "write_outputs", "write_timeline_csv"]
+
+NO_PREDICTION = ""
+_PROGRESS_STEP = 1000
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """One row per replayed sample. ``label`` is ``""`` where the classifier gave no prediction (buffer
+    filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled."""
+
+    time: NDArray[np.float64]
+    truth: NDArray[np.str_]
+    label: NDArray[np.str_]
+    knn_label: NDArray[np.str_]
+    reason: NDArray[np.str_]
+    novelty: NDArray[np.float64]
+    cost: NDArray[np.float64]
+    probabilities: NDArray[np.float64]
+    weighted_probabilities: NDArray[np.float64]
+    classes: tuple[str, ...]
+    elapsed_s: float
+
+    def __len__(self) -> int:
+        return int(self.time.size)
+
+    @property
+    def predicted(self) -> NDArray[np.bool_]:
+        """Samples that received a prediction."""
+        return np.asarray(self.label != NO_PREDICTION)
+
+
+def read_source(path: str | os.PathLike[str], *, labels: str | os.PathLike[str] | None = None) -> Recording:
+    """A recording file (``.parquet``/``.csv``), or a bag / SDK log read by :func:`proprioterrain.ingest.read_input`
+    (ROS 1 ``.bag``, ROS 2 folder, ``.mcap``, ``.db3``, ``.bddf``). ``labels`` (an intervals file, see
+    :func:`proprioterrain.ingest.read_labels`) labels the samples, replacing any labels the source has."""
+    src = Path(path)
+    if src.suffix in RECORDING_SUFFIXES:
+        rec = read_recording(src)
+    else:
+        from proprioterrain.ingest import read_input
+
+        rec = read_input(src)
+    if labels is None:
+        return rec
+    from proprioterrain.ingest import label_recordings, read_labels
+
+    return label_recordings([rec.with_labels(None)], read_labels(labels))[0]
+
+
+def replay(
+    clf: StreamingClassifier,
+    rec: Recording,
+    *,
+    realtime: bool = False,
+    progress: bool = False,
+    clock: Callable[[], float] = _time.monotonic,
+    sleep: Callable[[float], None] = _time.sleep,
+) -> Timeline:
+    """Feed every sample of ``rec`` to ``clf`` (reset first) and collect what it says about each.
+
+    ``realtime`` paces the samples at their recorded time stamps on ``clock``. A recording lacking the
+    model's signals or sampled at another rate is refused (:class:`~proprioterrain.errors.ModelError`).
+    """
+    name = rec.meta.source or "recording"
+    clf.require(rec.names, source=name)
+    clf.check_rate(rec.measured_rate, source=name)
+    clf.reset()
+    n, c = len(rec), len(clf.classes)
+    values = np.ascontiguousarray(rec.values[:, rec.index_of(clf.signals)])
+    stamps = rec.time.tolist()
+    label = np.full(n, NO_PREDICTION, dtype=object)
+    knn = np.full(n, NO_PREDICTION, dtype=object)
+    reason = np.full(n, "", dtype=object)
+    novelty = np.full(n, math.nan)
+    cost = np.full(n, math.nan)
+    proba = np.zeros((n, c))
+    weighted = np.zeros((n, c))
+    start = clock()
+    with progress_bar(enabled=progress, transient=True) as bar:
+        task = bar.add_task(f"replaying {Path(name).name}", total=n)
+        for i in range(n):
+            if realtime:
+                wait = start + (stamps[i] - stamps[0]) - clock()
+                if wait > 0:
+                    sleep(wait)
+            pred = clf.update_array(stamps[i], values[i])
+            if pred is None:
+                reason[i] = clf.status
+            else:
+                label[i], knn[i], reason[i] = pred.label, pred.knn_label, pred.reason
+                novelty[i], cost[i] = pred.novelty, pred.cost
+                proba[i] = [pred.probabilities[k] for k in clf.classes]
+                weighted[i] = [pred.weighted_probabilities[k] for k in clf.classes]
+            if i % _PROGRESS_STEP == _PROGRESS_STEP - 1:
+                bar.advance(task, _PROGRESS_STEP)
+    elapsed = clock() - start
+    truth = rec.labels if rec.labels is not None else np.full(n, UNLABELLED)
+    return Timeline(
+        rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
+        reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
+    )  # fmt: skip
+
+
+def summarize(tl: Timeline) -> dict[str, Any]:
+    """Accuracy over the labelled samples that got a prediction, transition lags, and counts.
+
+    ``accuracy``/``lag_s``/``metrics`` are None when nothing labelled was predicted (e.g. a bag without labels).
+    """
+    scored = tl.predicted & (tl.truth != UNLABELLED)
+    lags = transition_lags(tl.time, tl.truth, tl.label)
+    metrics = classification_metrics(tl.truth[scored], tl.label[scored], labels=tl.classes) if scored.any() else None
+    return {
+        "accuracy": None if metrics is None else metrics["accuracy"],
+        "lag_s": mean_lag(lags),
+        "transitions": lags,
+        "n_samples": len(tl),
+        "n_predictions": int(tl.predicted.sum()),
+        "n_scored": int(scored.sum()),
+        "n_unknown": int(np.sum(tl.label == UNKNOWN)),
+        "n_problems": int(np.sum(tl.predicted & (tl.reason != ""))),
+        "elapsed_s": tl.elapsed_s,
+        "samples_per_s": len(tl) / tl.elapsed_s if tl.elapsed_s > 0 else None,
+        "metrics": metrics,
+    }
+
+
+def write_timeline_csv(tl: Timeline, path: str | os.PathLike[str]) -> Path:
+    """One CSV row per sample: time, true and predicted terrain, novelty, cost, reason, vote fractions."""
+    target = Path(path)
+    header = [
+        "time", "true", "label", "knn_label", "novelty", "cost", "reason",
+        *[f"p_{c}" for c in tl.classes], *[f"w_{c}" for c in tl.classes],
+    ]  # fmt: skip
+    with atomic_path(target) as tmp, tmp.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        for i in range(len(tl)):
+            got = bool(tl.predicted[i])
+            writer.writerow(
+                [
+                    f"{tl.time[i]:.6f}",
+                    tl.truth[i],
+                    tl.label[i],
+                    tl.knn_label[i],
+                    f"{tl.novelty[i]:.6g}" if got else "",
+                    f"{tl.cost[i]:.6g}" if got else "",
+                    tl.reason[i],
+                    *[f"{v:.6g}" if got else "" for v in tl.probabilities[i]],
+                    *[f"{v:.6g}" if got else "" for v in tl.weighted_probabilities[i]],
+                ]
+            )
+    return target
+
+
+def write_outputs(tl: Timeline, out: str | os.PathLike[str], *, title: str = "") -> dict[str, str]:
+    """``timeline.csv`` and ``timeline.png`` (predicted against true terrain) in the folder ``out``."""
+    folder = Path(out)
+    csv_path = write_timeline_csv(tl, folder / "timeline.csv")
+    png = folder / "timeline.png"
+    with atomic_path(png) as tmp:
+        staged = tmp.with_suffix(".png")  # matplotlib picks the format from the suffix
+        try:
+            plot_timeline(tl.time, tl.truth, tl.label, staged, labels=tl.classes, title=title)
+            staged.replace(tmp)
+        finally:
+            staged.unlink(missing_ok=True)
+    return {"timeline_csv": str(csv_path), "timeline_png": str(png)}

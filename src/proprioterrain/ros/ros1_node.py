@@ -1,0 +1,204 @@
+"""The ROS 1 terrain node (rospy) on the ``spot_ros`` driver's topics — the driver that publishes the terrain block.
+
+Subscribes to ``/joint_states`` (``sensor_msgs/JointState``, at the root as ``spot_ros`` publishes it),
+``<ns>/status/feet`` (``spot_msgs/FootStateArray``) and ``<ns>/odometry/twist``
+(``geometry_msgs/TwistWithCovarianceStamped``), ``<ns>`` = ``/spot`` by default; publishes the same four topics
+as the ROS 2 node (:mod:`proprioterrain.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
+``<ns>/terrain/cost``, ``<ns>/terrain/reason``. Topic names and the namespace are command-line options.
+
+The ``spot_msgs`` classes are generated at run time with ``genpy`` from the project's definitions
+(:mod:`proprioterrain.spot_msgs`), in both driver layouts: with the terrain block (since 2022) and without
+("legacy"). The feet topic is subscribed untyped and each connection decoded by the MD5 sum its publisher
+announces, so both driver versions work.
+
+rospy is Debian's and imports only under Debian's Python: the ``ros1`` sub-command re-executes itself under the
+project's ROS 1 venv (``.venv-ros1``, made by ``make ros1``) or ``$PROPRIOTERRAIN_ROS1_PYTHON`` when the
+current interpreter has no rospy.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from proprioterrain.errors import InputError
+from proprioterrain.ros.common import (
+    NodeConfig,
+    NodeCore,
+    Output,
+    Problem,
+    load_classifier,
+    probability_layout,
+)
+from proprioterrain.ros.interfaces import ros1_definition
+
+__all__ = ["find_ros1_python", "main", "ros1_environment", "run"]
+
+NODE_NAME = "proprioterrain_terrain"
+FEET_TYPE = "spot_msgs/FootStateArray"
+PYTHON_ENV = "PROPRIOTERRAIN_ROS1_PYTHON"
+_REEXEC_GUARD = "_PROPRIOTERRAIN_ROS1_REEXEC"
+_LAUNCH = "import sys; from proprioterrain.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+# ---------------------------------------------------------------------------------------------------- where
+def have_rospy() -> bool:
+    return importlib.util.find_spec("rospy") is not None
+
+
+def find_ros1_python() -> Path | None:
+    """The interpreter to run the ROS 1 node with: ``$PROPRIOTERRAIN_ROS1_PYTHON``, else the repository's
+    ``.venv-ros1`` (for a source checkout), else None."""
+    explicit = os.environ.get(PYTHON_ENV)
+    if explicit:
+        return Path(explicit)
+    repo = Path(__file__).resolve().parents[3]
+    candidate = repo / ".venv-ros1" / "bin" / "python"
+    return candidate if (repo / "pyproject.toml").is_file() and candidate.exists() else None
+
+
+def ros1_environment(env: Mapping[str, str] | None = None, prefix: str | None = None) -> dict[str, str]:
+    """``env`` without what the ROS 2 wheels' bootstrapper added for this venv (``prefix``): its library folders
+    on ``LD_LIBRARY_PATH`` and its guard variable, so Debian's ROS 1 loads Debian's libraries only."""
+    env = dict(os.environ if env is None else env)
+    root = os.path.realpath(sys.prefix if prefix is None else prefix)
+    parts = [p for p in env.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p]
+    kept = [p for p in parts if not (os.path.realpath(p) + os.sep).startswith(root + os.sep)]
+    if kept:
+        env["LD_LIBRARY_PATH"] = os.pathsep.join(kept)
+    else:
+        env.pop("LD_LIBRARY_PATH", None)
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    return env
+
+
+def main(config: NodeConfig) -> int:
+    """Run the node here if rospy imports, else re-execute the sub-command under the ROS 1 interpreter."""
+    if have_rospy():
+        return run(config)
+    python = find_ros1_python()
+    if python is None or os.environ.get(_REEXEC_GUARD):
+        raise InputError(
+            "ROS 1 (Debian's rospy) is not available to this Python: install it with "
+            "`sudo tools/setup_ros1.sh system` and `make ros1`, or set PROPRIOTERRAIN_ROS1_PYTHON"
+        )
+    env = ros1_environment()
+    env[_REEXEC_GUARD] = "1"
+    argv = [str(python), "-c", _LAUNCH, "ros1", *config.to_argv()]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execve(str(python), argv, env)
+    return 1  # not reached
+
+
+# ---------------------------------------------------------------------------------------------------- the node
+def feet_classes() -> dict[str, Any]:
+    """MD5 sum → genpy class of ``spot_msgs/FootStateArray``, for both ``spot_ros`` layouts."""
+    from genpy.dynamic import generate_dynamic
+
+    classes = {}
+    for layout in ("terrain", "legacy"):
+        text, md5 = ros1_definition(FEET_TYPE, layout)
+        cls = generate_dynamic(FEET_TYPE, text)[FEET_TYPE]
+        classes[md5] = cls
+    return classes
+
+
+class _Node:
+    """Wires rospy subscriptions and publishers to a :class:`NodeCore`."""
+
+    def __init__(self, config: NodeConfig, classifier: Any) -> None:
+        import rospy
+        from geometry_msgs.msg import TwistWithCovarianceStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
+
+        self._rospy = rospy
+        self._types = (Float32, Float32MultiArray, MultiArrayDimension, String)
+        self.config = config
+        self.topics = t = config.topics("ros1")
+        self.core = NodeCore(classifier, rospy.logwarn, config.burst_window)
+        self._feet_classes = feet_classes()
+        self._label = rospy.Publisher(t.label, String, queue_size=10)
+        self._reason = rospy.Publisher(t.reason, String, queue_size=10)
+        self._proba = rospy.Publisher(t.probabilities, Float32MultiArray, queue_size=10)
+        self._cost = rospy.Publisher(t.cost, Float32, queue_size=10)
+        # tcp_nodelay: without it Nagle's algorithm can hold a burst's small messages past the burst window
+        rospy.Subscriber(t.joint_states, JointState, self._on_joint_states, queue_size=20, tcp_nodelay=True)
+        rospy.Subscriber(t.feet, rospy.AnyMsg, self._on_feet, queue_size=20, tcp_nodelay=True)
+        rospy.Subscriber(t.twist, TwistWithCovarianceStamped, self._on_twist, queue_size=20, tcp_nodelay=True)
+        self._poller = threading.Thread(target=self._poll, name="burst-window", daemon=True)
+        self._poller.start()
+        rospy.loginfo(
+            f"model {config.model} ({len(classifier.signals)} signals); "
+            f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
+            f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
+        )
+
+    def _on_joint_states(self, msg: Any) -> None:
+        self._publish(self.core.on_joint_states(msg, time.monotonic()))
+
+    def _on_twist(self, msg: Any) -> None:
+        self._publish(self.core.on_twist(msg, time.monotonic()))
+
+    def _on_feet(self, raw: Any) -> None:
+        now = time.monotonic()
+        header = getattr(raw, "_connection_header", None) or {}
+        md5 = header.get("md5sum", "")
+        cls = self._feet_classes.get(md5)
+        if cls is None:
+            kind = header.get("type", "?")
+            problem = Problem("feet.type", f"feet topic carries {kind} (md5 {md5}), not a known {FEET_TYPE} layout")
+            self._publish(self.core.on_bad_feet(problem, now))
+            return
+        try:
+            msg = cls().deserialize(raw._buff)
+        except Exception as err:
+            self._publish(self.core.on_bad_feet(Problem("feet.unreadable", f"undecodable feet message: {err}"), now))
+            return
+        self._publish(self.core.on_feet(msg, now))
+
+    def _poll(self) -> None:
+        period = max(self.config.burst_window / 2, 0.002)
+        while not self._rospy.is_shutdown():
+            self._publish(self.core.poll(time.monotonic()))
+            time.sleep(period)
+
+    def _publish(self, outputs: Sequence[Output]) -> None:
+        Float32, Float32MultiArray, MultiArrayDimension, String = self._types
+        for out in outputs:
+            try:
+                if out.probabilities is not None:
+                    n = len(out.probabilities)
+                    dim = MultiArrayDimension(label=probability_layout(out.probabilities), size=n, stride=n)
+                    msg = Float32MultiArray(data=[float(v) for v in out.probabilities.values()])
+                    msg.layout.dim = [dim]
+                    self._proba.publish(msg)
+                if out.cost is not None:
+                    self._cost.publish(Float32(data=float(out.cost)))
+                self._reason.publish(String(data=out.reason))
+                self._label.publish(String(data=out.label))
+            except Exception as err:  # e.g. while shutting down: count it, keep going
+                self.core.problem(Problem("publish", f"could not publish: {err!r}"))
+
+    def summary(self) -> str:
+        counts = ", ".join(f"{k} ×{v}" for k, v in sorted(self.core.counts.items()))
+        return f"problems seen: {counts}" if counts else "no problems seen"
+
+
+def run(config: NodeConfig) -> int:
+    """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
+    classifier = load_classifier(config.model, "ros1")
+    import rospy
+
+    rospy.init_node(NODE_NAME, argv=[sys.argv[0]])
+    node = _Node(config, classifier)
+    rospy.spin()
+    rospy.loginfo(node.summary())
+    return 0

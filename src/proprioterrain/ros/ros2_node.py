@@ -1,0 +1,165 @@
+"""The ROS 2 terrain node (rclpy, Fast DDS) on the ``spot_ros2`` driver's topics.
+
+Subscribes with sensor-data QoS (best effort) to ``<ns>/joint_states`` (``sensor_msgs/JointState``),
+``<ns>/status/feet`` (``spot_msgs/FootStateArray``) and ``<ns>/odometry/twist``
+(``geometry_msgs/TwistWithCovarianceStamped``); publishes, reliably, ``<ns>/terrain/label`` (``std_msgs/String``),
+``<ns>/terrain/probabilities`` (``std_msgs/Float32MultiArray``; one dimension whose label is the comma-separated
+class names), ``<ns>/terrain/cost`` (``std_msgs/Float32``) and ``<ns>/terrain/reason`` (``std_msgs/String``,
+empty when the label is trustworthy). ``<ns>`` is the root by default (``spot_ros2`` without a ``spot_name``).
+
+ROS parameters (initialised from the command line, overridable with ``--ros-args -p name:=value``): ``model``,
+``namespace``, ``joint_states_topic``, ``feet_topic``, ``twist_topic``, ``label_topic``, ``probabilities_topic``,
+``cost_topic``, ``reason_topic`` (empty = the default under the namespace) and ``burst_window`` (s).
+
+Needs the ROS 2 wheels and the ``spot_msgs`` interface package in the interpreter's environment (``make ros2``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import fields
+from typing import Any
+
+from proprioterrain.errors import InputError
+from proprioterrain.ros.common import (
+    NodeConfig,
+    NodeCore,
+    Output,
+    Problem,
+    load_classifier,
+    probability_layout,
+    with_overrides,
+)
+
+__all__ = ["run"]
+
+NODE_NAME = "proprioterrain_terrain"
+
+
+def _import_ros() -> Any:
+    try:
+        import rclpy
+        import spot_msgs.msg  # noqa: F401  (the interface package built by make ros2)
+    except ImportError as err:
+        raise InputError(
+            f"ROS 2 is not installed in this Python environment ({err}); install it with `make ros2`"
+        ) from err
+    return rclpy
+
+
+def _make_node(rclpy: Any, config: NodeConfig) -> Any:
+    """Create the node (a subclass of rclpy's ``Node``, defined here so the module imports without ROS)."""
+    from geometry_msgs.msg import TwistWithCovarianceStamped
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from spot_msgs.msg import FootStateArray
+    from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
+
+    class TerrainNode(Node):
+        """Streams the driver's messages through the classifier and publishes label, probabilities, cost."""
+
+        def __init__(self, config: NodeConfig) -> None:
+            super().__init__(NODE_NAME)
+            params: dict[str, Any] = {}
+            for f in fields(config):
+                value = getattr(config, f.name)
+                default = float(value) if f.name == "burst_window" else ("" if value is None else str(value))
+                params[f.name] = self.declare_parameter(f.name, default).value
+            self.config = with_overrides(config, params)
+            self.topics = self.config.topics("ros2")
+            self.classifier = load_classifier(self.config.model, "ros2")
+            log = self.get_logger()
+            self.core = NodeCore(self.classifier, log.warning, self.config.burst_window)
+            t = self.topics
+
+            def publisher(kind: Any, topic: str) -> Any:
+                events = PublisherEventCallbacks(matched=self._matched(topic, "subscriber"))
+                return self.create_publisher(kind, topic, 10, event_callbacks=events)
+
+            def subscribe(kind: Any, topic: str, callback: Any) -> None:
+                events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher"))
+                self.create_subscription(kind, topic, callback, qos_profile_sensor_data, event_callbacks=events)
+
+            self._label = publisher(String, t.label)
+            self._reason = publisher(String, t.reason)
+            self._proba = publisher(Float32MultiArray, t.probabilities)
+            self._cost = publisher(Float32, t.cost)
+            subscribe(JointState, t.joint_states, self._on_joint_states)
+            subscribe(FootStateArray, t.feet, self._on_feet)
+            subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
+            self.create_timer(max(self.config.burst_window / 2, 0.002), self._on_timer)
+            log.info(
+                f"model {self.config.model} ({len(self.classifier.signals)} signals); "
+                f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
+                f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
+            )
+
+        def _matched(self, topic: str, peer: str) -> Any:
+            """A matched-event callback logging how many peers ``topic`` has: is the driver (or a user) there?"""
+
+            def callback(info: Any) -> None:
+                if info.current_count_change:
+                    self.get_logger().info(f"{topic}: {info.current_count} {peer}(s) matched")
+
+            return callback
+
+        def _on_joint_states(self, msg: Any) -> None:
+            self._publish(self.core.on_joint_states(msg, time.monotonic()))
+
+        def _on_feet(self, msg: Any) -> None:
+            self._publish(self.core.on_feet(msg, time.monotonic()))
+
+        def _on_twist(self, msg: Any) -> None:
+            self._publish(self.core.on_twist(msg, time.monotonic()))
+
+        def _on_timer(self) -> None:
+            self._publish(self.core.poll(time.monotonic()))
+
+        def _publish(self, outputs: Sequence[Output]) -> None:
+            for out in outputs:
+                try:
+                    if out.probabilities is not None:
+                        msg = Float32MultiArray()
+                        n = len(out.probabilities)
+                        msg.layout.dim = [
+                            MultiArrayDimension(label=probability_layout(out.probabilities), size=n, stride=n)
+                        ]
+                        msg.data = [float(v) for v in out.probabilities.values()]
+                        self._proba.publish(msg)
+                    if out.cost is not None:
+                        self._cost.publish(Float32(data=float(out.cost)))
+                    self._reason.publish(String(data=out.reason))
+                    self._label.publish(String(data=out.label))
+                except Exception as err:  # e.g. during shutdown: log, keep going
+                    self.core.problem(Problem("publish", f"could not publish: {err!r}"))
+
+        def summary(self) -> str:
+            counts = ", ".join(f"{k} ×{v}" for k, v in sorted(self.core.counts.items()))
+            return f"problems seen: {counts}" if counts else "no problems seen"
+
+    return TerrainNode(config)
+
+
+def run(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
+    """Run the node until interrupted (Ctrl-C or SIGTERM); the model is loaded once, before spinning."""
+    rclpy = _import_ros()
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=["proprioterrain", "--ros-args", *ros_args] if ros_args else None)
+    node = None
+    try:
+        node = _make_node(rclpy, config)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            # the context is already shut down after Ctrl-C/SIGTERM, so not through the ROS logger
+            print(f"[{NODE_NAME}] {node.summary()}", file=sys.stderr, flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,213 @@
+"""What the ROS 1 ``spot_ros`` driver would publish about the simulated robot, sample by sample.
+
+Columns, named per the 144-signal scheme of the Spot interface notes, only those the ROS 1 driver (2022+)
+publishes: ``joint.<j>.{position,velocity,load}`` (no acceleration), the 16 ``foot.<leg>.*`` signals with the
+terrain block, ``body.odom.{position,orientation}.*``, ``body.vel_odom.*`` and ``body.vel_body.*`` (the odom
+twist rotated into the trunk frame, as ``/spot/odometry_corrected``); plus the operator's command
+``cmd.linear.x``, ``cmd.linear.y``, ``cmd.angular.z`` (run descriptors, never features). No IMU columns: the
+driver publishes none.
+
+**Instantaneous, not averaged.** The driver copies the robot state at its acquisition time every 60 ms, so
+each sample is a snapshot: joint and body signals are the physics state at the sample's 2 ms physics step (the
+16.7 Hz samples of the ~2.9 Hz gait alias its impacts, as on the robot). The foot-state block is the state of a
+100 Hz foot estimator at its last tick before acquisition, which itself integrates or filters:
+
+- ``contact``: 1 (made) when the foot's normal force exceeds 20 N, 2 (lost) below 8 N (hysteresis);
+- ``slip_velocity``: tangential velocity of the foot *at the contact point* (not the rolling sphere's centre),
+  odom frame; ``slip_distance``: its integral since touchdown; both 0 in swing... and distance held;
+- ``contact_normal``: force-weighted contact normal, odom frame;
+- ``ground_mu_est``: starts at 0.8 and relaxes (τ 0.3 s, during contact) towards the friction of what the foot
+  stands on, with a per-run gain error (σ 3 %);
+- ``penetration_mean``/``_std``: depth of the foot's bottom below the *visual* ground estimate (see
+  :mod:`proprioterrain.sim.terrain`: noisy, per-run and per-cell biased), mean and spread since touchdown, the
+  spread combined with the visual estimate's own uncertainty;
+- in swing the terrain block holds its last stance values except ``slip_velocity`` (0), as an estimator would.
+
+**Noise** (on by default; ``noise=False`` gives the simulator's values): joint position σ 0.2 mrad, velocity
+σ 0.02 rad/s, load σ 0.3 N·m plus a per-run, per-joint gain error σ 2 %; foot position σ 1 mm; slip velocity
+σ 5 mm/s; contact normal σ 0.01; friction estimate σ 0.01; penetration σ 2 mm per sample; odometry: position
+drifts as a random walk (σ 5 mm/√s) plus a per-run scale error (σ 1 % of distance), heading drifts (σ 2 mrad/√s),
+twist σ 1 cm/s and 0.01 rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proprioterrain.sim.model import FOOT_RADIUS, JOINTS
+from proprioterrain.spot_msgs import LEGS
+
+__all__ = ["COMMAND_NAMES", "SIGNAL_NAMES", "FootEstimator", "Odometry", "quat_to_mat"]
+
+_FOOT_FIELDS = (
+    *(f"position_rt_body.{a}" for a in "xyz"),
+    "contact",
+    "ground_mu_est",
+    *(f"slip_distance.{a}" for a in "xyz"),
+    *(f"slip_velocity.{a}" for a in "xyz"),
+    *(f"contact_normal.{a}" for a in "xyz"),
+    "penetration_mean",
+    "penetration_std",
+)
+SIGNAL_NAMES: tuple[str, ...] = (
+    *(f"joint.{j}.{q}" for j in JOINTS for q in ("position", "velocity", "load")),
+    *(f"foot.{leg}.{f}" for leg in LEGS for f in _FOOT_FIELDS),
+    *(f"body.odom.position.{a}" for a in "xyz"),
+    *(f"body.odom.orientation.{a}" for a in "xyzw"),
+    *(f"body.vel_odom.{k}.{a}" for k in ("linear", "angular") for a in "xyz"),
+    *(f"body.vel_body.{k}.{a}" for k in ("linear", "angular") for a in "xyz"),
+)
+"""The driver signals, in column order (119)."""
+COMMAND_NAMES = ("cmd.linear.x", "cmd.linear.y", "cmd.angular.z")
+
+CONTACT_MADE, CONTACT_LOST = 1.0, 2.0
+_F_ON, _F_OFF = 20.0, 8.0
+_MU_PRIOR, _MU_TAU = 0.8, 0.3
+
+
+def quat_to_mat(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrix of a MuJoCo (w, x, y, z) quaternion."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass
+class NoiseLevels:
+    """Per-sample standard deviations (0 everywhere when noise is off)."""
+
+    joint_pos: float = 2e-4
+    joint_vel: float = 0.02
+    joint_load: float = 0.3
+    load_gain: float = 0.02
+    foot_pos: float = 1e-3
+    slip_vel: float = 5e-3
+    normal: float = 0.01
+    mu: float = 0.01
+    mu_gain: float = 0.03
+    penetration: float = 2e-3
+    odom_walk: float = 5e-3
+    odom_scale: float = 0.01
+    yaw_walk: float = 2e-3
+    twist_lin: float = 0.01
+    twist_ang: float = 0.01
+
+    @classmethod
+    def off(cls) -> NoiseLevels:
+        return cls(**{k: 0.0 for k in cls.__dataclass_fields__})
+
+
+class FootEstimator:
+    """Per-foot contact, slip, friction and penetration estimates, updated at the control tick."""
+
+    def __init__(self, mu_gain: float) -> None:
+        self.mu_gain = mu_gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.contact = np.zeros(4, dtype=bool)
+        self.slip_distance = np.zeros((4, 3))
+        self.slip_velocity = np.zeros((4, 3))
+        self.normal = np.tile([0.0, 0.0, 1.0], (4, 1))
+        self.mu = np.full(4, _MU_PRIOR)
+        self.pen_n = np.zeros(4)
+        self.pen_sum = np.zeros(4)
+        self.pen_sq = np.zeros(4)
+        self.pen_sd_map = np.zeros(4)
+
+    def update(
+        self,
+        dt: float,
+        force: NDArray[np.float64],
+        normal: NDArray[np.float64],
+        v_point: NDArray[np.float64],
+        mu_true: NDArray[np.float64],
+        penetration: NDArray[np.float64],
+        map_sd: NDArray[np.float64],
+    ) -> None:
+        """``force`` (4,) normal force; ``normal`` (4, 3) unit normals; ``v_point`` (4, 3) contact-point velocity;
+        ``mu_true`` friction under each foot; ``penetration`` depth below the visual ground (4,)."""
+        contact = np.where(self.contact, force > _F_OFF, force > _F_ON)
+        touchdown = contact & ~self.contact
+        self.contact = contact
+        self.slip_distance[touchdown] = 0.0
+        self.pen_n[touchdown] = self.pen_sum[touchdown] = self.pen_sq[touchdown] = 0.0
+        if contact.any():
+            n = normal[contact]
+            v = v_point[contact]
+            vt = v - np.sum(v * n, axis=1, keepdims=True) * n
+            self.slip_velocity[contact] = vt
+            self.slip_distance[contact] += vt * dt
+            self.normal[contact] = n
+            self.mu[contact] += (mu_true[contact] * self.mu_gain - self.mu[contact]) * (dt / _MU_TAU)
+            pen = penetration[contact]
+            self.pen_n[contact] += 1.0
+            self.pen_sum[contact] += pen
+            self.pen_sq[contact] += pen * pen
+            self.pen_sd_map[contact] = map_sd[contact]
+        self.slip_velocity[~contact] = 0.0
+
+    def penetration(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        n = np.maximum(self.pen_n, 1.0)
+        mean = self.pen_sum / n
+        var = np.maximum(self.pen_sq / n - mean * mean, 0.0)
+        return mean, np.sqrt(var + self.pen_sd_map**2)
+
+
+class Odometry:
+    """Spot's kinematic odometry: the true pose seen through a slowly drifting odom frame."""
+
+    def __init__(self, rng: np.random.Generator, noise: NoiseLevels) -> None:
+        self.rng = rng
+        self.noise = noise
+        self.scale = 1.0 + float(rng.normal(0.0, noise.odom_scale))
+        self.offset = np.zeros(3)
+        self.yaw = 0.0
+        self.last_pos: NDArray[np.float64] | None = None
+
+    def reset_reference(self) -> None:
+        self.last_pos = None
+
+    def advance(self, dt: float, pos: NDArray[np.float64]) -> None:
+        """Accumulate drift over ``dt`` as the trunk moved to ``pos`` (world)."""
+        nz = self.noise
+        if self.last_pos is not None:
+            step = pos - self.last_pos
+            self.offset += (self.scale - 1.0) * step + self.rng.normal(0.0, nz.odom_walk * math.sqrt(dt), 3) * [1, 1, 0.2]
+            self.yaw += float(self.rng.normal(0.0, nz.yaw_walk * math.sqrt(dt)))
+        self.last_pos = pos.copy()
+
+    def rotation(self) -> NDArray[np.float64]:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def foot_fields(est: FootEstimator, foot_rt_body: NDArray[np.float64], rot_odom: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The (4, 16) foot-state block (no noise); world vectors are expressed in the odom frame."""
+    mean, sd = est.penetration()
+    contact = np.where(est.contact, CONTACT_MADE, CONTACT_LOST)
+    return np.column_stack(
+        [
+            foot_rt_body,
+            contact,
+            est.mu,
+            est.slip_distance @ rot_odom.T,
+            est.slip_velocity @ rot_odom.T,
+            est.normal @ rot_odom.T,
+            mean,
+            sd,
+        ]
+    )
+
+
+def foot_bottom(foot_centre_z: NDArray[np.float64]) -> NDArray[np.float64]:
+    return foot_centre_z - FOOT_RADIUS

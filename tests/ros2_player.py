@@ -1,0 +1,70 @@
+"""Play a Spot driver bag into ROS 2 as the driver would: its stored CDR bytes on the driver's topics, with the
+driver's message types, at the recorded pace (sensor-data QoS). Run by tests/test_ros2.py in its own process:
+
+    python tests/ros2_player.py BAG [--wait S]
+
+Once every topic has a matched subscription (bounded by ``--wait``; exit status 3 if that never happens) it
+prints ``READY`` and starts publishing when a line arrives on its standard input: matching is not symmetric in
+time, and the test first waits for the subscriber's side to report its match too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from geometry_msgs.msg import TwistWithCovarianceStamped
+from rclpy.qos import qos_profile_sensor_data
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import JointState
+from spot_msgs.msg import FootStateArray
+
+TYPES = {
+    "sensor_msgs/msg/JointState": JointState,
+    "spot_msgs/msg/FootStateArray": FootStateArray,
+    "geometry_msgs/msg/TwistWithCovarianceStamped": TwistWithCovarianceStamped,
+}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("bag", type=Path)
+    parser.add_argument("--wait", type=float, default=20.0, help="seconds to wait for subscribers")
+    args = parser.parse_args()
+    rclpy.init()
+    node = rclpy.create_node("bag_player")
+    try:
+        with AnyReader([args.bag]) as reader:
+            conns = [c for c in reader.connections if c.msgtype in TYPES]
+            pubs = {c.topic: node.create_publisher(TYPES[c.msgtype], c.topic, qos_profile_sensor_data) for c in conns}
+            deadline = time.monotonic() + args.wait
+            while not all(p.get_subscription_count() > 0 for p in pubs.values()):
+                if time.monotonic() > deadline:
+                    missing = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+                    print(f"no subscriber on {missing}", file=sys.stderr)
+                    return 3
+                time.sleep(0.02)
+            print("READY", flush=True)
+            sys.stdin.readline()
+            start, first = time.monotonic(), None
+            count = 0
+            for conn, stamp, raw in reader.messages(connections=conns):
+                first = stamp if first is None else first
+                delay = start + (stamp - first) * 1e-9 - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                pubs[conn.topic].publish(bytes(raw))
+                count += 1
+            print(f"played {count} messages", flush=True)
+            time.sleep(0.5)  # let best-effort writers flush before the participant goes away
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""Shared by the ROS node tests: a terrain recording with every driver signal, a real model trained on it, a driver
+bag with deliberate defects, and what the streaming classifier says about the same data.
+
+The defects (by joint_states index ``k``; each sample is one driver burst: joint_states, feet, odometry, twist):
+
+- every joint_states also carries an arm joint (to be ignored) and, for ROS 2, the ``spot/`` name prefix;
+- ``missing_joint``: joint_states without one leg joint the model reads;
+- ``nan``: a NaN in a joint value the model reads;
+- ``three_feet``: a feet message with three feet (twice, so "logged once per kind" can be checked);
+- ``no_feet``: the feet message is missing;
+- ``no_twist``: the twist is missing (the node then uses the previous one);
+- ``bad_lengths``: joint_states whose velocity array is one short (unusable: the node skips the burst).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from proprioterrain.bags import MSGTYPES, write_spot_bag
+from proprioterrain.features import FeatureSpec
+from proprioterrain.io import save_model
+from proprioterrain.model import train
+from proprioterrain.signals import Recording, RecordingMeta
+from proprioterrain.spot_msgs import DOFS, DRIVER_JOINTS, LEGS, typestore_for
+from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+
+Driver = Literal["ros1", "ros2"]
+
+RATE = 16.7
+STYLE = {"concrete": (0.2, 0.001, 0.9), "grass": (0.7, 0.02, 0.5)}  # noise scale, penetration, friction
+ARM_JOINT = "arm_sh0"
+DEFECTS = {
+    "missing_joint": (14,),
+    "nan": (30,),
+    "three_feet": (50, 56),
+    "no_feet": (64,),
+    "no_twist": (76,),
+    "bad_lengths": (92,),
+}
+#: model features: one or two signals of every kind the nodes convert (terrain block: ROS 1 only)
+FEATURES = {
+    "ros1": FeatureSpec(
+        energy=(
+            "joint.fl_kn.load",
+            "joint.hr_hy.velocity",
+            "joint.fr_hx.position",
+            "foot.hl.slip_velocity.x",
+            "foot.fr.contact_normal.z",
+            "body.vel_odom.linear.z",
+        ),
+        mean=("foot.fl.penetration_mean", "foot.hr.ground_mu_est", "foot.fl.position_rt_body.z"),
+    ),
+    "ros2": FeatureSpec(
+        energy=("joint.fl_kn.load", "joint.hr_hy.velocity", "joint.fr_hx.position", "body.vel_odom.linear.z"),
+        mean=("foot.fl.position_rt_body.z", "foot.hr.contact"),
+    ),
+}
+MISSING_JOINT = "front_left_knee"  # the model reads joint.fl_kn.load
+NAN_JOINT = "rear_right_hip_y"  # the model reads joint.hr_hy.velocity
+
+
+def _f32(x: np.ndarray) -> np.ndarray:
+    """What survives a float32 message field."""
+    return x.astype(np.float32).astype(np.float64)
+
+
+def terrain_recording(terrains: tuple[str, ...], n_each: int, seed: int, *, terrain_block: bool = True) -> Recording:
+    """Every signal the ROS 1 driver topics carry (ROS 2: without the terrain block), terrain-dependent."""
+    rng = np.random.default_rng(seed)
+    cols: dict[str, list[np.ndarray]] = {}
+    labels: list[str] = []
+
+    def add(name: str, values: np.ndarray) -> None:
+        cols.setdefault(name, []).append(values)
+
+    for terrain in terrains:
+        scale, pen, mu = STYLE[terrain]
+        phase = np.arange(n_each) * 2 * np.pi * 2.9 / RATE + rng.uniform(0, 2 * np.pi)
+        for leg in LEGS:
+            for dof in DOFS:
+                j = f"joint.{leg}_{dof}"
+                add(f"{j}.position", 0.5 + 0.1 * np.sin(phase) + rng.normal(0, 0.02 * scale, n_each))
+                add(f"{j}.velocity", np.cos(phase) + rng.normal(0, scale, n_each))
+                add(f"{j}.load", 20 + 5 * np.sin(phase) + rng.normal(0, 3 * scale, n_each))
+            f = f"foot.{leg}"
+            for axis, base in zip("xyz", (0.3, 0.2, -0.5), strict=True):
+                add(f"{f}.position_rt_body.{axis}", base + rng.normal(0, 0.01 * scale, n_each))
+            add(f"{f}.contact", np.where(rng.random(n_each) < 0.1 * scale, 2.0, 1.0))
+            if terrain_block:
+                add(f"{f}.ground_mu_est", _f32(mu + rng.normal(0, 0.02, n_each)))
+                add(f"{f}.penetration_mean", _f32(pen + rng.normal(0, 0.002, n_each)))
+                add(f"{f}.penetration_std", _f32(pen / 3 + rng.normal(0, 0.001, n_each)))
+                for v in ("slip_distance", "slip_velocity"):
+                    for axis in "xyz":
+                        add(f"{f}.{v}.{axis}", rng.normal(0, 0.01 * scale, n_each))
+                for axis, base in zip("xyz", (0.0, 0.0, 1.0), strict=True):
+                    add(f"{f}.contact_normal.{axis}", base + rng.normal(0, 0.02 * scale, n_each))
+        for kind in ("linear", "angular"):
+            for axis in "xyz":
+                base = 1.0 if (kind, axis) == ("linear", "x") else 0.0
+                add(f"body.vel_odom.{kind}.{axis}", base + rng.normal(0, 0.05 * scale, n_each))
+        labels += [terrain] * n_each
+    n = n_each * len(terrains)
+    time = 100.0 + np.arange(n) / RATE
+    signals = {k: np.concatenate(v) for k, v in cols.items()}
+    meta = RecordingMeta(source=f"ros-test-{seed}", rate_hz=RATE)
+    return Recording.from_arrays(time, signals, labels=np.array(labels), meta=meta)
+
+
+def trained_model(driver: Driver, path: Path) -> Path:
+    """Train the paper's pipeline (window 5) on one recording per terrain and save it; return the file."""
+    recs = [terrain_recording((t,), 200, seed=10 + i, terrain_block=driver == "ros1") for i, t in enumerate(STYLE)]
+    spec = FEATURES[driver]
+    model = train(recs, window=5, n_features=len(spec.names), spec=spec)
+    return save_model(model, path)
+
+
+# ---------------------------------------------------------------------------------------------------- bags
+def _rewrite(msg: Any, key: str, k: int, prefix: str) -> Any | None:
+    """The defective version of message ``key`` of burst ``k`` (None = drop it)."""
+    if key == "joints":
+        names = [*msg.name, prefix + ARM_JOINT]
+        pos, vel, eff = (
+            np.append(np.asarray(a, dtype=np.float64), 0.25) for a in (msg.position, msg.velocity, msg.effort)
+        )
+        if k in DEFECTS["missing_joint"]:
+            keep = [i for i, n in enumerate(names) if n != prefix + MISSING_JOINT]
+            names, pos, vel, eff = [names[i] for i in keep], pos[keep], vel[keep], eff[keep]
+        if k in DEFECTS["nan"]:
+            vel[names.index(prefix + NAN_JOINT)] = math.nan
+        if k in DEFECTS["bad_lengths"]:
+            vel = vel[:-1]
+        msg.name, msg.position, msg.velocity, msg.effort = names, pos, vel, eff
+        return msg
+    if key == "feet":
+        if k in DEFECTS["no_feet"]:
+            return None
+        if k in DEFECTS["three_feet"]:
+            msg.states = msg.states[:3]
+        return msg
+    if key == "twist" and k in DEFECTS["no_twist"]:
+        return None
+    return msg
+
+
+def defective_bag(rec: Recording, path: Path, driver: Driver) -> Path:
+    """``rec`` as the driver's bag (:func:`write_spot_bag`), then rewritten with :data:`DEFECTS`."""
+    from rosbags.rosbag1 import Reader as Reader1
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import Reader as Reader2
+    from rosbags.rosbag2 import Writer as Writer2
+
+    ros1 = driver == "ros1"
+    clean = path.with_name(path.name + ".clean" + (".bag" if ros1 else ""))
+    prefix = "" if ros1 else "spot/"
+    write_spot_bag(rec, clean, driver=driver, namespace="spot", joint_prefix=prefix)
+    store = typestore_for("terrain" if ros1 else "ros2")
+    kinds = {v: k for k, v in MSGTYPES.items()}
+    decode = store.deserialize_ros1 if ros1 else store.deserialize_cdr
+    encode = store.serialize_ros1 if ros1 else store.serialize_cdr
+    reader = Reader1(clean) if ros1 else Reader2(clean)
+    writer = Writer1(path) if ros1 else Writer2(path, version=9)
+    index = dict.fromkeys(MSGTYPES, -1)
+    with reader, writer:
+        out = {}
+        for conn in reader.connections:
+            typename = conn.msgtype if "/msg/" in conn.msgtype else conn.msgtype.replace("/", "/msg/")
+            out[conn.id] = (writer.add_connection(conn.topic, typename, typestore=store), typename)
+        for conn, stamp, raw in reader.messages():
+            wconn, typename = out[conn.id]
+            key = kinds[typename]
+            index[key] += 1
+            msg = _rewrite(decode(raw, typename), key, index[key], prefix)
+            if msg is not None:
+                writer.write(wconn, stamp, encode(msg, typename))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------- expected
+def _stamp(t: float) -> float:
+    """The header stamp the node reads back: ns-rounded, then ``sec + nanosec·1e-9`` as the node computes it."""
+    ns = round(t * 1e9)
+    return float(ns // 1_000_000_000) + float(ns % 1_000_000_000) * 1e-9
+
+
+@dataclass(frozen=True)
+class Expected:
+    """Per joint_states: label and reason; per prediction (not while the window fills): probabilities, cost."""
+
+    labels: list[str]
+    reasons: list[str]
+    probabilities: list[dict[str, float]]
+    costs: list[float]
+
+
+def expected_samples(rec: Recording) -> Iterator[tuple[float, dict[str, float] | None]]:
+    """What the node should hand the classifier per burst (None: the burst is unusable), built from ``rec``."""
+    names = list(rec.names)
+    twist = [n for n in names if n.startswith("body.")]
+    joint_of = {ours: driver for driver, ours in DRIVER_JOINTS.items()}
+    for k in range(len(rec.time)):
+        if k in DEFECTS["bad_lengths"]:
+            yield _stamp(float(rec.time[k])), None
+            continue
+        row = dict(zip(names, rec.values[k].tolist(), strict=True))
+        sample = {n: v for n, v in row.items() if not n.startswith("body.")}
+        if k in DEFECTS["no_twist"]:
+            prev = dict(zip(names, rec.values[k - 1].tolist(), strict=True))
+            sample.update({n: prev[n] for n in twist})
+        else:
+            sample.update({n: row[n] for n in twist})
+        if k in DEFECTS["missing_joint"]:
+            sample = {
+                n: v
+                for n, v in sample.items()
+                if not (n.startswith("joint.") and joint_of[n.split(".")[1]] == MISSING_JOINT)
+            }
+        if k in DEFECTS["nan"]:
+            ours = DRIVER_JOINTS[NAN_JOINT]
+            sample[f"joint.{ours}.velocity"] = math.nan
+        if k in DEFECTS["three_feet"] or k in DEFECTS["no_feet"]:
+            sample = {n: v for n, v in sample.items() if not n.startswith("foot.")}
+        yield _stamp(float(rec.time[k])), sample
+
+
+def expected_outputs(rec: Recording, model: Path) -> Expected:
+    """Labels and reasons of a fresh streaming classifier fed :func:`expected_samples` (the node's contract:
+    one output per joint_states; ``unknown`` with the classifier's status while the window fills)."""
+    clf = StreamingClassifier.load(model)
+    out = Expected([], [], [], [])
+    for t, sample in expected_samples(rec):
+        if sample is None:
+            out.labels.append(UNKNOWN)
+            out.reasons.append("skipped: joint_states has 13 names but 12 velocity values")
+            continue
+        pred = clf.update(t, sample)
+        out.labels.append(UNKNOWN if pred is None else pred.label)
+        out.reasons.append(clf.status if pred is None else pred.reason)
+        if pred is not None:
+            out.probabilities.append(dict(pred.probabilities))
+            out.costs.append(pred.cost)
+    return out
+
+
+def replay_recording(driver: Driver) -> Recording:
+    """The replayed data: concrete → grass → concrete, 40 samples each (7.2 s at the driver's 16.7 Hz)."""
+    return terrain_recording(("concrete", "grass", "concrete"), 40, seed=3, terrain_block=driver == "ros1")
+
+
+#: what the node must have logged once each (substrings of its warnings)
+LOGGED_ONCE = (
+    "joint_states lacks joints front_left_knee",
+    "joint_states carries NaN",
+    "feet message with 3 feet",
+    "no feet message with the joint_states",
+    "joint_states has 13 names but 12 velocity values",
+)

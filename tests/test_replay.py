@@ -1,0 +1,187 @@
+"""``proprioterrain replay``: a recording or a real bag streamed through the online classifier, end to end."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from proprioterrain.bags import write_spot_bag
+from proprioterrain.cli import main
+from proprioterrain.io import save_model, write_recording
+from proprioterrain.model import train
+from proprioterrain.replay import read_source, replay, summarize
+from proprioterrain.signals import Recording
+from proprioterrain.streaming import StreamingClassifier
+
+from conftest import TERRAIN_STYLE, synthetic_recording
+
+MIXED = ["rocks", "concrete", "grass", "rocks", "grass"]
+BAG_SIGNALS = ("joint.fl_kn.load", "joint.fl_kn.velocity", "foot.fl.penetration_mean", "foot.fl.penetration_std")
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A model trained on one run per terrain (only signals a driver bag carries), and a mixed run on disk."""
+    root = tmp_path_factory.mktemp("replay")
+    recs = [synthetic_recording([t], seed=s).select(BAG_SIGNALS) for s, t in enumerate(TERRAIN_STYLE)]
+    model = save_model(train(recs, window=9, n_features=4, variance=0.9), root / "model.npz")
+    mixed = synthetic_recording(MIXED, seconds_each=15.0, seed=40)
+    return {
+        "model": model,
+        "parquet": write_recording(mixed, root / "mixed.parquet"),
+        "csv": write_recording(mixed, root / "mixed.csv"),
+    }
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_replay_writes_timeline_png_and_scores(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, js = tmp_path / "out", tmp_path / "replay.json"
+    args = ["replay", "--model", str(files["model"]), str(files["parquet"]), "--out", str(out), "--json", str(js)]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    result = json.loads(js.read_text())
+    assert f"accuracy {result['accuracy']:.3f}" in printed and "transition lag" in printed
+
+    rec = read_source(files["parquet"])
+    rows = read_csv(out / "timeline.csv")
+    assert len(rows) == len(rec) == result["n_samples"]
+    assert [r["true"] for r in rows] == rec.labels.tolist()  # type: ignore[union-attr]
+    predicted = [r for r in rows if r["label"]]
+    assert len(predicted) == len(rec) - 8 == result["n_predictions"]  # all but the first N - 1 = 8
+    assert all(r["reason"].startswith("buffer filling") for r in rows[:8])
+    # the accuracy, recomputed from the timeline
+    assert result["accuracy"] == pytest.approx(np.mean([r["label"] == r["true"] for r in predicted]))
+    assert result["accuracy"] > 0.8
+    # the streamed labels are the classifier's, fed directly
+    clf = StreamingClassifier.load(files["model"])
+    direct = [
+        clf.update(t, dict(zip(rec.names, v.tolist(), strict=True))) for t, v in zip(rec.time, rec.values, strict=True)
+    ]
+    assert [r["label"] for r in rows] == [("" if p is None else p.label) for p in direct]
+    # one transition per terrain change, each recognised, lag = their mean
+    assert [(x["from"], x["to"]) for x in result["transitions"]] == list(itertools.pairwise(MIXED))
+    lags = [x["lag_s"] for x in result["transitions"]]
+    assert all(lag is not None and 0 <= lag < 3.0 for lag in lags)
+    assert result["lag_s"] == pytest.approx(np.mean(lags))
+    png = (out / "timeline.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_csv_recording_replays_like_parquet(files: dict[str, Path], tmp_path: Path) -> None:
+    results = []
+    for kind in ("parquet", "csv"):
+        js = tmp_path / f"{kind}.json"
+        assert main(["replay", "--model", str(files["model"]), str(files[kind]), "--json", str(js)]) == 0
+        results.append(json.loads(js.read_text()))
+    assert results[0]["accuracy"] == results[1]["accuracy"] and results[0]["transitions"] == results[1]["transitions"]
+
+
+def test_bag_with_labels_file(files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rec = read_source(files["parquet"])
+    bag = write_spot_bag(rec, tmp_path / "mixed.bag")
+    n_each = len(rec) // len(MIXED)
+    start = rec.time[0]
+    with (tmp_path / "labels.csv").open("w") as fh:
+        fh.write("start,end,terrain\n")
+        for i, terrain in enumerate(MIXED):
+            a, b = rec.time[i * n_each] - start, rec.time[(i + 1) * n_each - 1] - start + 0.03
+            fh.write(f"{a:.6f},{b:.6f},{terrain}\n")
+    out_bag, out_rec = tmp_path / "bag.json", tmp_path / "rec.json"
+    model = str(files["model"])
+    labels = str(tmp_path / "labels.csv")
+    assert main(["replay", "--model", model, str(bag), "--labels", labels, "--json", str(out_bag)]) == 0
+    assert main(["replay", "--model", model, str(files["parquet"]), "--json", str(out_rec)]) == 0
+    from_bag, from_rec = json.loads(out_bag.read_text()), json.loads(out_rec.read_text())
+    assert from_bag["n_samples"] == from_rec["n_samples"]
+    # the bag rounds the penetration fields to float32: nearly every label must survive that
+    assert from_bag["accuracy"] == pytest.approx(from_rec["accuracy"], abs=0.01)
+    assert [x["to"] for x in from_bag["transitions"]] == MIXED[1:]
+
+    capsys.readouterr()
+    assert main(["replay", "--model", model, str(bag)]) == 0  # no labels: no score, still a replay
+    assert "no labelled predictions" in capsys.readouterr().out
+
+
+def test_realtime_paces_samples_at_their_stamps(files: dict[str, Path]) -> None:
+    rec = read_source(files["parquet"]).slice(0, 50)
+    now = [0.0]
+    sleeps: list[float] = []
+    seen: list[float] = []
+
+    def sleep(dt: float) -> None:
+        sleeps.append(dt)
+        now[0] += dt
+
+    clf = StreamingClassifier.load(files["model"])
+    original = clf.update_array
+
+    def spy(t: float, values: np.ndarray) -> object:
+        seen.append(now[0])
+        return original(t, values)
+
+    clf.update_array = spy  # type: ignore[method-assign,assignment]
+    tl = replay(clf, rec, realtime=True, clock=lambda: now[0], sleep=sleep)
+    np.testing.assert_allclose(seen, rec.time - rec.time[0])
+    assert sum(sleeps) == pytest.approx(rec.duration) and tl.elapsed_s == pytest.approx(rec.duration)
+    fast = replay(StreamingClassifier.load(files["model"]), rec, clock=lambda: now[0], sleep=sleep)
+    assert len(sleeps) == 49 and fast.label.tolist() == tl.label.tolist()
+
+
+def test_realtime_cli(files: dict[str, Path], tmp_path: Path) -> None:
+    rec = read_source(files["parquet"]).slice(0, 12)
+    short = write_recording(rec, tmp_path / "short.parquet")
+    js = tmp_path / "rt.json"
+    assert main(["replay", "--model", str(files["model"]), str(short), "--realtime", "--json", str(js)]) == 0
+    result = json.loads(js.read_text())
+    assert result["realtime"] is True and result["elapsed_s"] >= rec.duration * 0.95
+
+
+def test_unknown_and_smoothing_options(files: dict[str, Path], tmp_path: Path) -> None:
+    odd = read_source(files["parquet"]).slice(0, 60)
+    odd = Recording.from_arrays(odd.time, values=odd.values * 40.0, names=odd.names, labels=odd.labels, meta=odd.meta)
+    path = write_recording(odd, tmp_path / "odd.parquet")
+    js = tmp_path / "odd.json"
+    assert main(["replay", "--model", str(files["model"]), str(path), "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["n_unknown"] == 60 - 8
+    args = ["replay", "--model", str(files["model"]), str(path), "--unknown-threshold", "inf", "--json", str(js)]
+    assert main([*args, "--smoothing", "majority:5"]) == 0
+    result = json.loads(js.read_text())
+    assert result["n_unknown"] == 0 and result["unknown_threshold"] is None and result["smoothing"] == "majority:5"
+
+
+@pytest.mark.parametrize(
+    ("make_args", "message"),
+    [
+        (lambda f, d: [str(f["parquet"]), "--model", str(d / "absent.npz")], "no such model file"),
+        (lambda f, d: [str(d / "absent.parquet"), "--model", str(f["model"])], "no such file"),
+        (lambda f, d: [str(d / "absent.bag"), "--model", str(f["model"])], "no such file"),
+        (lambda f, d: [str(f["parquet"]), "--model", str(f["model"]), "--smoothing", "median"], "bad smoothing"),
+        (lambda f, d: [str(d / "few.parquet"), "--model", str(f["model"])], "lacks signals the model uses"),
+    ],
+)
+def test_errors_are_one_line(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], make_args: object, message: str
+) -> None:
+    write_recording(synthetic_recording(["grass"]).select(["joint.fl_kn.load"]), tmp_path / "few.parquet")
+    assert main(["replay", *make_args(files, tmp_path)]) == 2  # type: ignore[operator]
+    err = capsys.readouterr().err.strip()
+    assert message in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_summary_of_an_unlabelled_replay(files: dict[str, Path]) -> None:
+    rec = read_source(files["parquet"]).slice(0, 40)
+    tl = replay(StreamingClassifier.load(files["model"]), rec.with_labels(None))
+    s = summarize(tl)
+    assert s["accuracy"] is None and s["lag_s"] is None and s["transitions"] == [] and s["n_predictions"] == 32
