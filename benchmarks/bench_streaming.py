@@ -15,7 +15,9 @@ ways in this one run:
   ``energy_and_mean`` on that one window is reported beside it.
 
 Both must give the same labels on the timed windows (exit status 1 otherwise). The goals (p99 ≥ 20× faster,
-p99 ≤ 100 µs) are printed as met or not; the machine is shared, so the load average is recorded too.
+p99 ≤ 100 µs, wall clock) are printed as met or not. The machine is shared, so the load average is recorded,
+and both sides are timed a second time in CPU time of the thread (``time.thread_time_ns``), which leaves out
+the time other processes hold the core.
 
     .venv/bin/python benchmarks/bench_streaming.py
     .venv/bin/python benchmarks/bench_streaming.py --samples 300 --sklearn-samples 50 --train-windows 300  # smoke
@@ -207,12 +209,16 @@ def main(argv: list[str] | None = None) -> int:
     array_ns, ours = time_streaming(clf, rec, mapping=False)
     mapping_ns, ours_mapping = time_streaming(clf, rec, mapping=True)
     predict_ns, feature_ns, theirs = time_sklearn(pipe, model, rec, args.sklearn_samples)
+    # the same again in CPU time of this thread: what the code costs, without the other processes' preemptions
+    cpu_ns, _ = time_streaming(clf, rec, mapping=False, clock=time.thread_time_ns)
+    cpu_predict_ns, _, _ = time_sklearn(pipe, model, rec, args.sklearn_samples, clock=time.thread_time_ns)
     agreement = float(np.mean(np.asarray(ours[: len(theirs)]) == np.asarray(theirs)))
     mapping_same = ours_mapping == ours
     load_after = os.getloadavg()
 
     stream_s, mapping_s = summary(array_ns), summary(mapping_ns)
     predict_s, feature_s = summary(predict_ns), summary(feature_ns)
+    cpu_s, cpu_predict_s = summary(cpu_ns), summary(cpu_predict_ns)
     ratio_p99 = predict_s["p99_us"] / stream_s["p99_us"]
     ratio_p50 = predict_s["p50_us"] / stream_s["p50_us"]
     goals = {
@@ -231,8 +237,11 @@ def main(argv: list[str] | None = None) -> int:
     line("streaming update(mapping) + classify", mapping_s)
     line("sklearn Pipeline.predict (one window)", predict_s)
     line("offline energy_and_mean (one window)", feature_s)
+    line("CPU time: streaming update_array + classify", cpu_s)
+    line("CPU time: sklearn Pipeline.predict", cpu_predict_s)
     console.print(
-        f"ratio sklearn predict / streaming: p50 {ratio_p50:.1f}×, p99 {ratio_p99:.1f}×; labels agree on "
+        f"ratio sklearn predict / streaming (wall): p50 {ratio_p50:.1f}×, p99 {ratio_p99:.1f}×; (CPU) p99 "
+        f"{cpu_predict_s['p99_us'] / cpu_s['p99_us']:.1f}×; labels agree on "
         f"{agreement:.1%} of {len(theirs)} windows; load average {load_before[0]:.2f} → {load_after[0]:.2f}",
         highlight=False,
     )
@@ -255,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         "streaming_mapping": mapping_s,
         "sklearn_predict": predict_s,
         "offline_features_one_window": feature_s,
+        "cpu_time": {"streaming": cpu_s, "sklearn_predict": cpu_predict_s},
         "ratio_p50": ratio_p50,
         "ratio_p99": ratio_p99,
         "agreement": agreement,

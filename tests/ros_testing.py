@@ -259,5 +259,6 @@ LOGGED_ONCE = (
     "joint_states carries NaN",
     "feet message with 3 feet",
     "no feet message with the joint_states",
+    "no odometry twist with the joint_states",
     "joint_states has 13 names but 12 velocity values",
 )

@@ -331,6 +331,31 @@ def test_foreign_definition_of_a_driver_type_is_a_one_line_error(tmp_path: Path)
     assert "\n" not in str(err.value)
 
 
+def test_driver_restart_two_connections_on_one_topic(tmp_path: Path) -> None:
+    store = typestore_for("terrain")
+    path = tmp_path / "restart.bag"
+    with Writer1(path) as writer:
+        conns = {
+            (topic, caller): writer.add_connection(topic, typ, typestore=store, callerid=caller)
+            for topic, typ in (
+                ("/joint_states", "sensor_msgs/msg/JointState"),
+                ("/spot/status/feet", "spot_msgs/msg/FootStateArray"),
+            )
+            for caller in ("/spot/spot_ros", "/spot/spot_ros_restarted")
+        }
+        for i in range(10):
+            ns = 10**18 + i * 60_000_000 + (2 * 10**9 if i >= 5 else 0)
+            caller = "/spot/spot_ros" if i < 5 else "/spot/spot_ros_restarted"
+            js = joint_msg(store, ns, DRIVER_NAMES, np.full(12, float(i)))
+            writer.write(conns["/joint_states", caller], ns, store.serialize_ros1(js, js.__msgtype__))
+            feet = feet_msg(store, [float(i)] * 4)
+            writer.write(conns["/spot/status/feet", caller], ns + 1000, store.serialize_ros1(feet, feet.__msgtype__))
+    rec = read_bag(path)
+    np.testing.assert_array_equal(rec.signal("joint.hl_hy.position"), np.arange(10.0))
+    np.testing.assert_array_equal(rec.signal("foot.hr.position_rt_body.x"), np.arange(10.0))
+    assert len(rec.meta.extra["gaps"]) == 1 and list(rec.segments()) == [(0, 5), (5, 10)]
+
+
 def test_joint_prefix_option(tmp_path: Path) -> None:
     path = write_spot_bag(small_recording(), tmp_path / "p.mcap", joint_prefix="spot/")
     assert read_bag(path, joint_prefix="spot/").n_signals == 71

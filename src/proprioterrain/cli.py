@@ -182,6 +182,54 @@ def _run_extend(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the paper's experiments on the MuJoCo Spot simulator (SIMULATED results)")
+    p.add_argument("--out", type=Path, default=Path("report"), help="report folder (default: report)")
+    p.add_argument("--workers", type=_positive_int, default=2, help="simulation processes (default: 2)")
+    p.add_argument("--json", type=Path, help="also write the results JSON here")
+    p.set_defaults(run=_run_demo)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.demo import DemoPlan, run_demo
+    from proprioterrain.io import write_json
+
+    def pct(v: float | None) -> str:
+        return "—" if v is None else f"{v:.0%}"
+
+    res = run_demo(args.out, plan=DemoPlan(workers=args.workers), log=lambda m: console.print(m, highlight=False))
+    paper = res["paper"]
+    table = Table(title="SIMULATED results (MuJoCo Spot, not a real robot) beside the paper's real-Spot figures")
+    table.add_column("experiment")
+    table.add_column("simulated", justify="right", style="bold")
+    table.add_column("paper (real Spot)", justify="right")
+    table.add_row("validation accuracy (held-out training seed)", pct(res["validation_accuracy"]),
+                  pct(paper["validation_accuracy"]))  # fmt: skip
+    table.add_row("offline test at 1.0 m/s (training speed)", pct(res["accuracy_1.0"]), pct(paper["accuracy_1.0"]))
+    table.add_row("offline test at 0.5 m/s", pct(res["accuracy_0.5"]), pct(paper["accuracy_0.5"]))
+    table.add_row("mixed terrain at 1 m/s (S = 1)", pct(res["mixed_accuracy"]), pct(paper["mixed_accuracy"]))
+    lag = res["mixed_lag_s"]
+    table.add_row("mean transition lag (mixed course)", "—" if lag is None else f"{lag:.2f} s", '"noticeable"')
+    table.add_row("operator run: speed changes and turns (S = 1)", pct(res["operator_accuracy"]), "87 % (online)")
+    if "multispeed_accuracy_0.5" in res:
+        table.add_row("beyond: trained at 0.5 + 1.0 m/s, test at 0.5 m/s", pct(res["multispeed_accuracy_0.5"]), "")
+        table.add_row("beyond: trained at 0.5 + 1.0 m/s, test at 1.0 m/s", pct(res["multispeed_accuracy_1.0"]), "")
+    out.print(table)
+    s = res["settings"]
+    out.print(
+        f"paper settings: N = {s['window']} samples at {s['rate_hz']:.1f} Hz, {s['n_features']} FCQ features, "
+        f"{s['variance']:.0%} variance → {s['n_components']} components, k = {s['n_neighbors']}; "
+        f"falls cut from the data: {res['falls_cut']}; {res['seconds']['total']:.0f} s in all",
+        highlight=False,
+    )
+    out.print(f"figures and results.json in {args.out}/", highlight=False)
+    if args.json:
+        write_json(res, args.json)
+    return 0
+
+
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score a model on labelled recordings")
     p.add_argument("recordings", nargs="+", help="recording files or folders")

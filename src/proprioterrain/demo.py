@@ -27,7 +27,7 @@ from proprioterrain.io import save_model, write_json
 from proprioterrain.model import PAPER, TerrainModel, train
 from proprioterrain.signals import Recording
 
-__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo"]
+__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo", "simulate_with_mujoco"]
 
 TERRAINS = ("concrete", "grass", "rocks")
 #: the paper's offline figures (real Spot), for side-by-side printing
@@ -44,11 +44,24 @@ class DemoPlan:
     test_seconds: float = 60.0
     test_speeds: tuple[float, ...] = (1.0, 0.5)
     mixed_seed: int = 201
+    mixed_seconds: float = 60.0
+    operator_seed: int = 301
+    operator_seconds: float = 60.0
     train_speed: float = 1.0
+    #: beyond the paper: the same training seeds also walked at these speeds, for a multi-speed model
+    extra_train_speeds: tuple[float, ...] = (0.5,)
     workers: int = 2
 
 
 Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
+
+
+def simulate_with_mujoco(jobs: Sequence[dict[str, Any]], workers: int) -> list[Recording]:
+    """The default data source: each job run by :func:`proprioterrain.sim.simulate_many`."""
+    from proprioterrain.sim import SimJob, simulate_many
+
+    sim_jobs = [SimJob(what=j["terrain"], speed=j["speed"], duration=j["duration"], seed=j["seed"]) for j in jobs]
+    return simulate_many(sim_jobs, workers=workers, progress=True, description="simulating Spot")
 
 
 def plot_clusters(model: TerrainModel, recordings: Sequence[Recording], path: Path) -> Path:
@@ -93,7 +106,7 @@ def _paper_kwargs() -> dict[str, Any]:
 
 def run_demo(
     out: Path,
-    simulate: Simulate,
+    simulate: Simulate = simulate_with_mujoco,
     plan: DemoPlan = DemoPlan(),
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
@@ -109,9 +122,20 @@ def run_demo(
             for seed in plan.test_seeds:
                 jobs.append({"role": f"test-{speed}", "terrain": terrain, "speed": speed,
                              "duration": plan.test_seconds, "seed": seed + int(speed * 10)})  # fmt: skip
-    jobs.append({"role": "mixed", "course": "mixed", "speed": 1.0, "seed": plan.mixed_seed})
-    log(f"simulating {len(jobs)} runs on {plan.workers} worker(s) (MuJoCo Spot)…")
+        for speed in plan.extra_train_speeds:
+            for seed in plan.train_seeds:
+                jobs.append({"role": "train-extra", "terrain": terrain, "speed": speed,
+                             "duration": plan.train_seconds, "seed": seed + 50})  # fmt: skip
+    jobs.append({"role": "mixed", "terrain": "mixed", "speed": 1.0, "duration": plan.mixed_seconds,
+                 "seed": plan.mixed_seed})  # fmt: skip
+    jobs.append({"role": "operator", "terrain": "operator", "speed": 1.0, "duration": plan.operator_seconds,
+                 "seed": plan.operator_seed})  # fmt: skip
+    log(
+        f"simulating {len(jobs)} runs, {sum(j['duration'] for j in jobs):.0f} s of walking, on {plan.workers} "
+        "process(es) (MuJoCo Spot)"
+    )
     recs = simulate(jobs, plan.workers)
+    falls = sum(len(r.meta.extra.get("falls", [])) for r in recs)
     by_role: dict[str, list[Recording]] = {}
     for job, rec in zip(jobs, recs, strict=True):
         by_role.setdefault(job["role"], []).append(rec)
@@ -129,8 +153,10 @@ def run_demo(
         "settings": {**_paper_kwargs(), "rate_hz": model.rate_hz, "n_components": model.n_components},
         "plan": plan.__dict__ | {"train_seeds": list(plan.train_seeds), "test_seeds": list(plan.test_seeds)},
         "validation_accuracy": val_acc,
+        "falls_cut": falls,
         "paper": PAPER_RESULTS,
     }
+    multi = train(train_recs + by_role.get("train-extra", []), **_paper_kwargs()) if plan.extra_train_speeds else None
     for speed in plan.test_speeds:
         win = model.windows(by_role[f"test-{speed}"]).labelled()
         pred, _ = model.predict_windows(win)
@@ -138,6 +164,17 @@ def run_demo(
         plot_confusion(metrics, out / f"confusion_{speed:.1f}ms.png", title=f"SIMULATED offline test at {speed} m/s")
         results[f"accuracy_{speed}"] = metrics["accuracy"]
         results[f"metrics_{speed}"] = metrics
+        if multi is not None:
+            mwin = multi.windows(by_role[f"test-{speed}"]).labelled()
+            mpred, _ = multi.predict_windows(mwin)
+            results[f"multispeed_accuracy_{speed}"] = float(np.mean(mpred == mwin.labels))
+
+    operator = by_role["operator"][0]
+    owin = model.windows(operator, stride=1).labelled()
+    opred, _ = model.predict_windows(owin)
+    results["operator_accuracy"] = float(np.mean(opred == owin.labels))
+    plot_timeline(owin.time, owin.labels, opred, out / "operator_timeline.png", labels=model.classes,
+                  title="SIMULATED operator run (speed changes and turns), S = 1")  # fmt: skip
 
     mixed = by_role["mixed"][0]
     win = model.windows(mixed, stride=1)

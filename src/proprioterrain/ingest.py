@@ -347,44 +347,64 @@ def _stamp_ns(groups: list[_Group], n: int) -> NDArray[np.int64]:
     return out
 
 
-def _choose_topics(path: Path, connections: Sequence[Any], overrides: Mapping[str, str]) -> tuple[dict[str, Any], str]:
-    """The connection of each stream, by type (or the name the user chose); also the driver kind."""
+def _choose_topics(
+    path: Path, connections: Sequence[Any], overrides: Mapping[str, str]
+) -> tuple[dict[str, list[Any]], str]:
+    """The connections of each stream's topic, by type (or the name the user chose); also the driver kind.
+
+    A topic may have several connections (a ROS 1 driver restarted during the recording): they are read as one.
+    """
     unknown = set(overrides) - set(STREAMS)
     if unknown:
         raise InputError(f"{path}: unknown stream {sorted(unknown)[0]!r} (use {', '.join(STREAMS)})")
-    by_topic = {c.topic: c for c in connections}
-    chosen: dict[str, Any] = {}
+    by_topic: dict[str, list[Any]] = {}
+    for c in connections:
+        by_topic.setdefault(c.topic, []).append(c)
+    chosen: dict[str, list[Any]] = {}
     for stream in STREAMS:
         want = MSGTYPES[stream]
         if stream in overrides:
             topic = overrides[stream]
-            conn = by_topic.get(topic)
-            if conn is None:
+            if topic not in by_topic:
                 raise InputError(f"{path}: no topic {topic} (topics: {', '.join(sorted(by_topic)) or 'none'})")
-            if conn.msgtype != want:
-                raise InputError(f"{path}: topic {topic} has message type {conn.msgtype}, expected {want}")
-            chosen[stream] = conn
+            other = sorted({c.msgtype for c in by_topic[topic] if c.msgtype != want})
+            if other:
+                raise InputError(f"{path}: topic {topic} has message type {other[0]}, expected {want}")
+            chosen[stream] = by_topic[topic]
             continue
-        cands = [c for c in connections if c.msgtype == want and c.msgcount != 0]
+        cands = [
+            t
+            for t, conns in by_topic.items()
+            if all(c.msgtype == want for c in conns) and sum(max(int(c.msgcount), 0) for c in conns) > 0
+        ]
         if len(cands) > 1:
             preferred = [
-                c
-                for c in cands
-                if c.topic == ROS1_TOPICS[stream]
-                or c.topic.endswith("/" + ROS2_TOPICS[stream])
-                or c.topic == ROS2_TOPICS[stream]
+                t
+                for t in cands
+                if t == ROS1_TOPICS[stream] or t.endswith("/" + ROS2_TOPICS[stream]) or t == ROS2_TOPICS[stream]
             ]
-            exact = [c for c in preferred if c.topic in (ROS1_TOPICS[stream], "/" + ROS2_TOPICS[stream])]
+            exact = [t for t in preferred if t in (ROS1_TOPICS[stream], "/" + ROS2_TOPICS[stream])]
             cands = exact if len(exact) == 1 else preferred
         if len(cands) > 1:
-            names = ", ".join(sorted(c.topic for c in cands))
-            raise InputError(f"{path}: several {want} topics ({names}); choose one with --topic-{stream}")
+            raise InputError(
+                f"{path}: several {want} topics ({', '.join(sorted(cands))}); choose one with --topic-{stream}"
+            )
         if cands:
-            chosen[stream] = cands[0]
+            chosen[stream] = by_topic[cands[0]]
     if "joints" not in chosen:
         topics = ", ".join(sorted(by_topic)) or "none"
         raise InputError(f"{path}: no {MSGTYPES['joints']} messages (topics: {topics})")
     return chosen, "ros1" if path.suffix == ".bag" else "ros2"
+
+
+def _merge(parts: Sequence[tuple[_Raw, NDArray[np.int64]]]) -> tuple[_Raw, NDArray[np.int64]]:
+    """Messages of several connections of one topic as one stream, in receive order."""
+    if len(parts) == 1:
+        return parts[0]
+    receive = np.concatenate([t for _, t in parts])
+    order = np.argsort(receive, kind="stable")
+    raws = [raw.get(i) for raw, _ in parts for i in range(len(raw))]
+    return _Raw.from_list([raws[i] for i in order]), receive[order]
 
 
 def _bag_definitions_missing(err: Exception) -> bool:
@@ -425,7 +445,8 @@ def _read_streams(
             raise InputError(f"{path}: bag holds no messages")
         chosen, driver = _choose_topics(path, reader.connections, overrides)
         store: Typestore = reader.typestore
-        wanted = {c.id: int(c.msgcount) for c in chosen.values()}
+        conns = [c for group in chosen.values() for c in group]
+        wanted = {c.id: int(c.msgcount) for c in conns}
         loaded = None
         if driver == "ros1":
             try:
@@ -433,22 +454,23 @@ def _read_streams(
             except _LayoutError:
                 loaded = None  # unusual bag: rosbags' reader below handles it
         if loaded is None:
-            loaded = _read_with_rosbags(path, reader, list(chosen.values()), progress)
+            loaded = _read_with_rosbags(path, reader, conns, progress)
     finally:
         reader.close()
     ros1 = driver == "ros1"
     streams: dict[str, _Stream] = {}
-    for stream, conn in chosen.items():
-        raws, receive = loaded[conn.id]
+    for stream, group in chosen.items():
+        raws, receive = _merge([loaded[c.id] for c in group])
+        topic, msgtype = group[0].topic, group[0].msgtype
         if not len(raws):
             continue
         try:
-            groups = _decode(store, conn.msgtype, raws, ros1=ros1)
+            groups = _decode(store, msgtype, raws, ros1=ros1)
         except _LayoutError as err:
-            raise InputError(f"{path}: topic {conn.topic}: unsupported message layout ({err})") from None
+            raise InputError(f"{path}: topic {topic}: unsupported message layout ({err})") from None
         except Exception as err:
-            raise InputError(f"{path}: topic {conn.topic}: undecodable message ({_first_line(err)})") from None
-        streams[stream] = _Stream(conn.topic, receive, groups)
+            raise InputError(f"{path}: topic {topic}: undecodable message ({_first_line(err)})") from None
+        streams[stream] = _Stream(topic, receive, groups)
     if "joints" not in streams:
         raise InputError(f"{path}: no {MSGTYPES['joints']} messages")
     info["driver"] = driver

@@ -21,6 +21,7 @@ No file or ROS access here: :meth:`StreamingClassifier.load` merely delegates to
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections import deque
 from collections.abc import Iterable, Mapping
@@ -312,10 +313,12 @@ class StreamingClassifier:
             raise InputError("unknown_threshold must be a number")
         self.smoothing = parse_smoothing(smoothing)
         self.max_gap_periods = float(max_gap_periods)
+        if not self.max_gap_periods > 0:
+            raise InputError(f"max_gap_periods must be positive, got {max_gap_periods}")
         self.max_gap = self.max_gap_periods / self.rate_hz
         costs = {**DEFAULT_COSTS, **(cost_map or {})}
         for name, value in costs.items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0):
                 raise InputError(f"cost of {name!r} must be a finite number ≥ 0, got {value!r}")
         self.costs: dict[str, float] = {k: float(v) for k, v in costs.items()}
         self._unknown_cost = self.costs[UNKNOWN]

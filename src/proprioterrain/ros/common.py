@@ -467,12 +467,20 @@ class NodeCore:
         sample = dict(p.joints)
         if p.feet is not None:
             sample.update(p.feet)
-        elif not p.feet_done:
+        elif not p.feet_done and self._needs_feet:
             self.problem(Problem("feet.missing", f"no feet message with the joint_states of t={p.stamp:.3f} s"))
-        if self._twist is not None:
-            sample.update(self._twist)
+        if self._twist is None:
+            if self._needs_twist:
+                self.problem(Problem("twist.missing", "no odometry twist received yet"))
         else:
-            self.problem(Problem("twist.missing", "no odometry twist received yet"))
+            sample.update(self._twist)
+            if not p.twist_done and self._needs_twist:
+                self.problem(
+                    Problem(
+                        "twist.late",
+                        f"no odometry twist with the joint_states of t={p.stamp:.3f} s: using the previous one",
+                    )
+                )
         return [self._classify(p.stamp, sample)]
 
     def _classify(self, t: float, sample: Mapping[str, float]) -> Output:

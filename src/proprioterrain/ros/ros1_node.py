@@ -200,5 +200,5 @@ def run(config: NodeConfig) -> int:
     rospy.init_node(NODE_NAME, argv=[sys.argv[0]])
     node = _Node(config, classifier)
     rospy.spin()
-    rospy.loginfo(node.summary())
+    print(f"[{NODE_NAME}] {node.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now
     return 0

@@ -1,21 +1,24 @@
 """A weight-free trot controller for the simulated Spot: gait clock, Raibert foot placement, analytic leg IK.
 
 Not Spot's own controller (which is not public): a classical one, enough to walk the terrains at the speeds of
-Spot's speed settings while following a commanded twist (forward, lateral, yaw rate). All four legs are computed
-at once with numpy; it runs at 100 Hz against 500 Hz physics (the servos hold the last set point in between).
+Spot's speed settings while following a commanded twist (forward, lateral, yaw rate). It runs at 100 Hz against
+500 Hz physics (the servos hold the last set point in between).
 
 - **Gait.** Trot: diagonal pairs (fl+hr, fr+hl) half a period apart, period 0.35 s, duty factor 0.55, swing
   height 12 cm, hip-to-foot height 0.42 m.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
-  ground (commanded twist + feedback below).
+  ground (commanded twist + feedback below). Targets stay in the trunk frame: stiff legs then hold the trunk
+  parallel to the feet, which is what keeps pitch and roll stable (levelling the targets in a gravity frame left
+  pitch neutrally stable in the prototype; roll-rate damping through the targets excited a 50 Hz roll mode).
 - **Swing.** A cosine blend from lift-off to the Raibert touchdown point
   ``neutral + ½·v_hip·T_stance + k·(v_measured − v_commanded)``, re-aimed every tick, with a sine lift.
 - **Feedback.** Integral action on the (low-passed) velocity error, forward and lateral (without it the robot
-  makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated);
-  roll- and pitch-rate damping by rotating all foot targets with the gyro rate. Levelling the targets in a
-  gravity frame was tried in the prototype and left pitch neutrally stable.
+  makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated).
 - **Servo feed-forward.** Set points carry the IK joint velocity (``ctrl = q + kv/kp·q̇``), so the PD servos track
   a moving target instead of dragging behind it.
+
+Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
+arithmetic itself, and this loop is most of the simulator's Python time.
 
 Every run perturbs the gait (period ±4 %, duty ±0.02, swing height ±10 %, height ±1.5 %, Raibert gain ±15 %)
 from its seed, so two runs never share a gait.
@@ -24,18 +27,19 @@ from its seed, so two runs never share a gait.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from proprioterrain.sim.model import LegGeometry
 
 __all__ = ["GaitParams", "TrotController", "leg_fk", "leg_ik"]
 
-JOINT_LOW = np.array([-0.785398, -0.898845, -2.7929])
-JOINT_HIGH = np.array([0.785398, 2.24363, -0.255648])
-PHASE_OFFSET = np.array([0.0, 0.5, 0.5, 0.0])  # fl fr hl hr
+JOINT_LOW = (-0.785398, -0.898845, -2.7929)
+JOINT_HIGH = (0.785398, 2.24363, -0.255648)
+PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
 
 
 @dataclass(frozen=True)
@@ -51,9 +55,6 @@ class GaitParams:
     velocity_tau: float = 0.2
     yaw_kp: float = 1.5
     yaw_ki: float = 0.5
-    rate_damping: float = 0.0
-    rate_tau: float = 0.05
-    posture_gain: float = 0.0
     integral_limit: float = 0.6
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
@@ -67,34 +68,52 @@ class GaitParams:
         )
 
 
-def leg_ik(geo: LegGeometry, p: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Joint angles (4, 3) putting each foot centre at ``p`` (4, 3), given relative to its hx joint (trunk frame).
+class _Leg:
+    """The analytic inverse kinematics of one leg (constants precomputed)."""
 
-    Closed form: abduction from the foot's distance to the hx axis, then a two-link planar solution with the
-    thigh's x offset folded into its effective length. Unreachable targets are clipped to the workspace.
-    """
-    px, py, pz = p[:, 0], p[:, 1], p[:, 2]
-    d = geo.abduction
-    tx, tz = geo.thigh
-    l1 = math.hypot(tx, tz)
-    l2 = geo.shank
-    beta = math.atan2(tx, -tz)
-    c = -np.sqrt(np.maximum(py * py + pz * pz - d * d, 1e-6))
-    q1 = np.arctan2(pz, py) - np.arctan2(c, d)
-    reach = np.clip(px * px + c * c, (l2 - l1 + 1e-3) ** 2, (l1 + l2 - 1e-3) ** 2)
-    cos_k = np.clip((reach - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
-    q3 = -np.arccos(cos_k) - beta
-    wx = tx - l2 * np.sin(q3)
-    wz = tz - l2 * np.cos(q3)
-    q2 = np.arctan2(px, c) - np.arctan2(wx, wz)
-    q1 = (q1 + np.pi) % (2 * np.pi) - np.pi
-    q2 = (q2 + np.pi) % (2 * np.pi) - np.pi
-    return np.clip(np.stack([q1, q2, q3], axis=1), JOINT_LOW, JOINT_HIGH)
+    def __init__(self, geo: LegGeometry, k: int) -> None:
+        self.d = float(geo.abduction[k])
+        self.tx, self.tz = (float(v) for v in geo.thigh)
+        self.l1 = math.hypot(self.tx, self.tz)
+        self.l2 = float(geo.shank)
+        self.beta = math.atan2(self.tx, -self.tz)
+        self.reach_lo = (self.l2 - self.l1 + 1e-3) ** 2
+        self.reach_hi = (self.l1 + self.l2 - 1e-3) ** 2
+
+    def ik(self, px: float, py: float, pz: float) -> tuple[float, float, float]:
+        """Joint angles putting the foot centre at (px, py, pz) relative to the hx joint (trunk frame).
+
+        Abduction from the foot's distance to the hx axis, then a two-link planar solution with the thigh's x
+        offset folded into its effective length; unreachable targets are clipped to the workspace.
+        """
+        d, l1, l2 = self.d, self.l1, self.l2
+        c = -math.sqrt(max(py * py + pz * pz - d * d, 1e-6))
+        q1 = math.atan2(pz, py) - math.atan2(c, d)
+        reach = min(max(px * px + c * c, self.reach_lo), self.reach_hi)
+        cos_k = min(max((reach - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0)
+        q3 = -math.acos(cos_k) - self.beta
+        wx = self.tx - l2 * math.sin(q3)
+        wz = self.tz - l2 * math.cos(q3)
+        q2 = math.atan2(px, c) - math.atan2(wx, wz)
+        q1 = (q1 + math.pi) % (2 * math.pi) - math.pi
+        q2 = (q2 + math.pi) % (2 * math.pi) - math.pi
+        return (
+            min(max(q1, JOINT_LOW[0]), JOINT_HIGH[0]),
+            min(max(q2, JOINT_LOW[1]), JOINT_HIGH[1]),
+            min(max(q3, JOINT_LOW[2]), JOINT_HIGH[2]),
+        )
 
 
-def leg_fk(geo: LegGeometry, q: NDArray[np.float64]) -> NDArray[np.float64]:
+def leg_ik(geo: LegGeometry, p: ArrayLike) -> NDArray[np.float64]:
+    """Joint angles (4, 3) putting each foot centre at ``p`` (4, 3), given relative to its hx joint."""
+    pts = np.asarray(p, dtype=float)
+    return np.array([_Leg(geo, k).ik(*pts[k].tolist()) for k in range(4)])
+
+
+def leg_fk(geo: LegGeometry, q: ArrayLike) -> NDArray[np.float64]:
     """Foot centres (4, 3) relative to each hx joint for joint angles ``q`` (4, 3): the inverse of :func:`leg_ik`."""
-    q1, q2, q3 = q[:, 0], q[:, 1], q[:, 2]
+    qq = np.asarray(q, dtype=float)
+    q1, q2, q3 = qq[:, 0], qq[:, 1], qq[:, 2]
     tx, tz = geo.thigh
     l2 = geo.shank
     wx = tx - l2 * np.sin(q3)
@@ -108,90 +127,85 @@ def leg_fk(geo: LegGeometry, q: NDArray[np.float64]) -> NDArray[np.float64]:
 class TrotController:
     """Commanded twist + estimated state → joint set points, at a fixed tick ``dt``."""
 
-    def __init__(self, geo: LegGeometry, params: GaitParams, dt: float, servo_lead: NDArray[np.float64]) -> None:
-        self.geo = geo
+    def __init__(self, geo: LegGeometry, params: GaitParams, dt: float, servo_lead: Sequence[float]) -> None:
         self.p = params
         self.dt = dt
-        self.lead = servo_lead  # kv/kp per joint (12,)
-        self.neutral = np.column_stack([np.zeros(4), geo.abduction, np.full(4, -params.height)])
-        self.hip_xy = geo.hip[:, :2]
+        self.lead = [float(v) / dt for v in servo_lead]  # kv/kp per joint, per tick
+        self.legs = [_Leg(geo, k) for k in range(4)]
+        self.hip_xy = [(float(h[0]), float(h[1])) for h in geo.hip]
+        self.neutral = [(0.0, float(geo.abduction[k]), -params.height) for k in range(4)]
+        self.q_neutral = [q for k in range(4) for q in self.legs[k].ik(*self.neutral[k])]
         self.reset(0.0, 0.0)
+
+    @property
+    def in_stance(self) -> list[bool]:
+        return list(self._stance)
 
     def reset(self, t: float, yaw: float, stand: float = 0.5) -> None:
         """Stand on the neutral feet for ``stand`` seconds from ``t``, then trot (the gait clock starts at
         ``t + stand``); restarts the integrators. At the start and after a fall."""
-        self.target = self.neutral.copy()
-        self.liftoff = self.neutral.copy()
-        self.in_stance = np.ones(4, dtype=bool)
-        self.v_filtered = np.zeros(2)
-        self.v_integral = np.zeros(2)
-        self.rate_filtered = np.zeros(2)
+        self.target = [list(n) for n in self.neutral]
+        self.liftoff = [list(n[:2]) for n in self.neutral]
+        self._stance = [True] * 4
+        self.vf = [0.0, 0.0]
+        self.vi = [0.0, 0.0]
         self.yaw_ref = yaw
         self.yaw_integral = 0.0
         self.t0 = t + stand
-        self.q_prev: NDArray[np.float64] | None = None
+        self.q_prev: list[float] | None = None
 
-    def step(
-        self,
-        t: float,
-        cmd: NDArray[np.float64],
-        v_heading: NDArray[np.float64],
-        yaw: float,
-        tilt: tuple[float, float],
-        gyro: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """One tick. ``cmd`` = (vx, vy, wz) in the heading frame, ``v_heading`` the measured (vx, vy), ``gyro`` the
-        trunk angular rate; returns the 12 servo set points (``ctrl``)."""
-        p, dt = self.p, self.dt
+    def step(self, t: float, cmd: Sequence[float], v_heading: Sequence[float], yaw: float) -> list[float]:
+        """One tick. ``cmd`` = (vx, vy, wz) in the heading frame, ``v_heading`` the measured (vx, vy) in that frame,
+        ``yaw`` the estimated heading; returns the 12 servo set points (``ctrl``)."""
         if t < self.t0:
-            return self._servo(leg_ik(self.geo, self.neutral).ravel())
-        self.v_filtered += (v_heading - self.v_filtered) * (dt / p.velocity_tau)
-        self.rate_filtered += (gyro[:2] - self.rate_filtered) * min(dt / p.rate_tau, 1.0)
-        self.v_integral = np.clip(
-            self.v_integral + p.velocity_ki * (cmd[:2] - self.v_filtered) * dt, -p.integral_limit, p.integral_limit
-        )
-        self.yaw_ref += cmd[2] * dt
+            return self._servo(self.q_neutral)
+        p, dt = self.p, self.dt
+        cx, cy, cw = cmd
+        vf, vi = self.vf, self.vi
+        a = dt / p.velocity_tau
+        lim = p.integral_limit
+        for i in (0, 1):
+            vf[i] += (v_heading[i] - vf[i]) * a
+            vi[i] = min(max(vi[i] + p.velocity_ki * (cmd[i] - vf[i]) * dt, -lim), lim)
+        self.yaw_ref += cw * dt
         yaw_err = (self.yaw_ref - yaw + math.pi) % (2 * math.pi) - math.pi
         self.yaw_integral = min(max(self.yaw_integral + yaw_err * dt, -0.5), 0.5)
-        wz = cmd[2] + p.yaw_kp * yaw_err + p.yaw_ki * self.yaw_integral
-        v = cmd[:2] + self.v_integral
-        # hip velocity over the ground, per leg (4, 2)
-        v_hip = np.column_stack([v[0] - wz * self.hip_xy[:, 1], v[1] + wz * self.hip_xy[:, 0]])
-
-        phase = ((t - self.t0) / p.period + PHASE_OFFSET) % 1.0
-        stance = phase < p.duty
-        lifted = self.in_stance & ~stance
-        self.liftoff[lifted] = self.target[lifted]
-        self.in_stance = stance
-
+        wz = cw + p.yaw_kp * yaw_err + p.yaw_ki * self.yaw_integral
+        vx, vy = cx + vi[0], cy + vi[1]
+        fb_x, fb_y = p.raibert_gain * (vf[0] - cx), p.raibert_gain * (vf[1] - cy)
         t_stance = p.duty * p.period
-        target = self.target
-        target[stance, :2] -= v_hip[stance] * dt
-        target[stance, 2] = -p.height
-        swing = ~stance
-        if swing.any():
-            s = (phase[swing] - p.duty) / (1.0 - p.duty)
-            aim = (
-                self.neutral[swing, :2]
-                + 0.5 * t_stance * v_hip[swing]
-                + p.raibert_gain * (self.v_filtered - cmd[:2])
-            )
-            blend = (0.5 - 0.5 * np.cos(np.pi * s))[:, None]
-            start = self.liftoff[swing, :2]
-            target[swing, :2] = start + (aim - start) * blend
-            target[swing, 2] = -p.height + p.swing_height * np.sin(np.pi * s)
+        base = (t - self.t0) / p.period
+        h, lift, duty = p.height, p.swing_height, p.duty
+        q: list[float] = []
+        for k in range(4):
+            hx, hy = self.hip_xy[k]
+            vhx, vhy = vx - wz * hy, vy + wz * hx  # the hip's velocity over the ground
+            phase = (base + PHASE_OFFSET[k]) % 1.0
+            tgt = self.target[k]
+            if phase < duty:
+                tgt[0] -= vhx * dt
+                tgt[1] -= vhy * dt
+                tgt[2] = -h
+                self._stance[k] = True
+            else:
+                lo = self.liftoff[k]
+                if self._stance[k]:
+                    lo[0], lo[1] = tgt[0], tgt[1]
+                    self._stance[k] = False
+                s = (phase - duty) / (1.0 - duty)
+                nx, ny, _ = self.neutral[k]
+                aim_x = nx + 0.5 * t_stance * vhx + fb_x
+                aim_y = ny + 0.5 * t_stance * vhy + fb_y
+                blend = 0.5 - 0.5 * math.cos(math.pi * s)
+                tgt[0] = lo[0] + (aim_x - lo[0]) * blend
+                tgt[1] = lo[1] + (aim_y - lo[1]) * blend
+                tgt[2] = -h + lift * math.sin(math.pi * s)
+            q.extend(self.legs[k].ik(tgt[0], tgt[1], tgt[2]))
+        return self._servo(q)
 
-        # rate damping: rotate the targets with the trunk's roll and pitch rates
-        ax = p.posture_gain * tilt[0] + p.rate_damping * self.rate_filtered[0]
-        ay = p.posture_gain * tilt[1] + p.rate_damping * self.rate_filtered[1]
-        y, z = target[:, 1], target[:, 2]
-        y1, z1 = y - ax * z, z + ax * y
-        x = target[:, 0]
-        x2, z2 = x + ay * z1, z1 - ay * x
-        feet = np.column_stack([x2, y1, z2])
-        return self._servo(leg_ik(self.geo, feet).ravel())
-
-    def _servo(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        qd = np.zeros(12) if self.q_prev is None else (q - self.q_prev) / self.dt
+    def _servo(self, q: list[float]) -> list[float]:
+        prev = self.q_prev
         self.q_prev = q
-        return q + self.lead * qd
+        if prev is None:
+            return list(q)
+        return [qi + lead * (qi - pi) for qi, pi, lead in zip(q, prev, self.lead, strict=True)]

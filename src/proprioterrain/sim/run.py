@@ -31,18 +31,18 @@ from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.sim.controller import GaitParams, TrotController, leg_ik
-from proprioterrain.sim.model import JOINTS, ServoGains, import_mujoco, leg_geometry, robot_spec
+from proprioterrain.sim.controller import GaitParams, TrotController
+from proprioterrain.sim.model import FOOT_RADIUS, JOINTS, ServoGains, import_mujoco, leg_geometry, robot_spec
 from proprioterrain.sim.sensors import (
     COMMAND_NAMES,
     SIGNAL_NAMES,
     FootEstimator,
     NoiseLevels,
     Odometry,
-    foot_fields,
     quat_to_mat,
 )
 from proprioterrain.sim.terrain import (
+    ROCKS,
     TERRAINS,
     Layout,
     Patchwork,
@@ -233,24 +233,24 @@ class _Run:
         name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)  # noqa: E731
         self.trunk = name2id(mujoco.mjtObj.mjOBJ_BODY, "trunk")
         self.foot_body = np.array([name2id(mujoco.mjtObj.mjOBJ_BODY, f"{leg}_foot") for leg in LEGS])
-        self.foot_of = np.full(m.ngeom, -1)
+        self.foot_of = [-1] * m.ngeom
         for k, leg in enumerate(LEGS):
             self.foot_of[name2id(mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot")] = k
-        gyro = name2id(mujoco.mjtObj.mjOBJ_SENSOR, "imu_gyro")
-        self.gyro_adr = int(m.sensor_adr[gyro])
 
         nz = self.noise
         self.estimator = FootEstimator(1.0 + float(self.rng["noise"].normal(0.0, nz.mu_gain)))
         self.odom = Odometry(self.rng["noise"], nz)
         self.load_gain = 1.0 + self.rng["noise"].normal(0.0, nz.load_gain, len(JOINTS))
+        self.mu_under = [0.0] * 4
+        self.rock_cell_contacts = self.rock_touch_contacts = 0
+        self.since_sample_rock = self.since_sample_stance = False
 
     # -------------------------------------------------------------- setup
     def _stand(self, x: float, y: float, yaw: float, t: float) -> None:
         """Put the robot standing at (x, y) facing ``yaw``, joints at the neutral stance (plus a small offset)."""
         m, d = self.m, self.d
         self.pool.update(x, y)
-        q = leg_ik(self.geo, self.controller.neutral).ravel()
-        q = q + self.rng["init"].normal(0.0, 0.02, q.size)
+        q = np.array(self.controller.q_neutral) + self.rng["init"].normal(0.0, 0.02, len(JOINTS))
         ground = max(
             self.world.surface_height(cell, x, y) if (cell := self.pool.cell_at(x, y)) is not None else 0.0, 0.0
         )
@@ -265,78 +265,118 @@ class _Run:
         self.odom.reset_reference()
 
     # -------------------------------------------------------------- per tick
-    def _contacts(self) -> tuple[Any, Any, Any, Any, Any, Any]:
-        """Per foot: normal force, unit normal (up), force-weighted contact point, friction, touches-a-rock."""
-        d = self.d
-        force = np.zeros(4)
-        normal = np.tile([0.0, 0.0, 1.0], (4, 1))
-        point = d.xpos[self.foot_body].copy()
-        point[:, 2] -= 0.036
-        mu = np.zeros(4)
-        rock = np.zeros(4, dtype=bool)
+    def _feet(self, t_record: bool) -> None:
+        """Update the foot estimator from this step's contacts (and the rock statistics when recording)."""
+        d, pool, world, est = self.d, self.pool, self.world, self.estimator
+        force = [0.0] * 4
+        nrm = [[0.0, 0.0, 0.0] for _ in range(4)]
+        cp = [[0.0, 0.0, 0.0] for _ in range(4)]
+        mu = self.mu_under
+        rock = [False] * 4
         ncon = d.ncon
-        if ncon == 0:
-            return force, normal, point, mu, rock, np.zeros(4, dtype=bool)
-        con = d.contact
-        g = con.geom
-        f1, f2 = self.foot_of[g[:, 0]], self.foot_of[g[:, 1]]
-        leg = np.where(f1 >= 0, f1, f2)
-        other = np.where(f1 >= 0, g[:, 1], g[:, 0])
-        ok = (leg >= 0) & self.pool.is_terrain[other]
-        if not ok.any():
-            return force, normal, point, mu, rock, np.zeros(4, dtype=bool)
-        leg, other = leg[ok], other[ok]
-        fn = np.maximum(d.efc_force[con.efc_address[ok]], 0.0)
-        sign = np.where(f1[ok] >= 0, -1.0, 1.0)[:, None]  # frame normal points geom1 → geom2
-        nrm = con.frame[ok, :3] * sign
-        force = np.bincount(leg, fn, minlength=4)
-        w = fn + 1e-9
-        wsum = np.bincount(leg, w, minlength=4)
-        has = wsum > 0
-        for k in range(3):
-            s = np.bincount(leg, w * nrm[:, k], minlength=4)
-            normal[has, k] = s[has]
-            p = np.bincount(leg, w * con.pos[ok, k], minlength=4)
-            point[has, k] = p[has] / wsum[has]
-        normal[has] /= np.linalg.norm(normal[has], axis=1, keepdims=True)
-        np.maximum.at(mu, leg, self.m.geom_friction[other, 0])
-        rock_hit = self.pool.is_rock[other]
-        rock[np.unique(leg[rock_hit])] = True
-        return force, normal, point, mu, rock, has
-
-    def _point_velocity(self, point: NDArray[np.float64]) -> Any:
-        """World velocity of each foot's material point at ``point`` (4, 3)."""
-        d = self.d
-        cvel = d.cvel[self.foot_body]
-        return cvel[:, 3:] + np.cross(cvel[:, :3], point - d.subtree_com[self.trunk])
+        if ncon:
+            con = d.contact
+            geoms = con.geom.tolist()
+            forces = d.efc_force[con.efc_address].tolist()
+            frames = con.frame.tolist()
+            points = con.pos.tolist()
+            foot_of, is_terrain, is_rock, friction = self.foot_of, pool.is_terrain, pool.is_rock, pool.friction_of
+            best = [0.0] * 4
+            for i in range(ncon):
+                g1, g2 = geoms[i]
+                k = foot_of[g1]
+                if k >= 0:
+                    other, sign = g2, -1.0  # the frame's normal points from geom1 to geom2
+                else:
+                    k = foot_of[g2]
+                    other, sign = g1, 1.0
+                if k < 0 or not is_terrain[other]:
+                    continue
+                fn = max(forces[i], 0.0)
+                force[k] += fn
+                w = fn * sign
+                f = frames[i]
+                n = nrm[k]
+                n[0] += w * f[0]
+                n[1] += w * f[1]
+                n[2] += w * f[2]
+                pt, c = points[i], cp[k]
+                c[0] += fn * pt[0]
+                c[1] += fn * pt[1]
+                c[2] += fn * pt[2]
+                if fn >= best[k]:
+                    best[k] = fn
+                    mu[k] = friction[other]
+                if is_rock[other]:
+                    rock[k] = True
+        feet = d.xpos[self.foot_body].tolist()
+        cvel = d.cvel[self.foot_body].tolist()
+        com = d.subtree_com[self.trunk].tolist()
+        dt = self.dt_ctrl
+        for k in range(4):
+            fk = force[k]
+            foot = feet[k]
+            if fk > 0.0:
+                c = cp[k]
+                px, py, pz = c[0] / fk, c[1] / fk, c[2] / fk
+                n = nrm[k]
+                norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) or 1.0
+                normal = (n[0] / norm, n[1] / norm, n[2] / norm)
+            else:
+                px, py, pz = foot[0], foot[1], foot[2] - FOOT_RADIUS
+                normal = (0.0, 0.0, 1.0)
+            wx, wy, wz, vx, vy, vz = cvel[k]
+            rx, ry, rz = px - com[0], py - com[1], pz - com[2]
+            v_point = (vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx)
+            pen = sd = 0.0
+            terrain = -1
+            if fk > 0.0:
+                cell = pool.cell_at(px, py)
+                if cell is not None:
+                    pen = world.visual_ground(cell, px, py) - (foot[2] - FOOT_RADIUS)
+                    sd = cell.visual_sd
+                    terrain = cell.terrain
+            on = est.update(dt, k, fk, normal, v_point, mu[k], pen, sd)
+            if t_record and on and terrain == ROCKS:
+                self.rock_cell_contacts += 1
+                self.since_sample_stance = True
+                if rock[k]:
+                    self.rock_touch_contacts += 1
+                    self.since_sample_rock = True
 
     # -------------------------------------------------------------- the loop
     def run(self, progress: Progress | None) -> Recording:
         mujoco, m, d, opt, nz = self.mujoco, self.m, self.d, self.opt, self.noise
         rng_noise, rng_time = self.rng["noise"], self.rng["timing"]
         total_time = opt.warmup + self.duration
-        n_ticks = math.ceil(total_time / self.dt_ctrl) + 1
+        n_ticks = math.ceil(total_time / self.dt_ctrl) + 2
         tick_t = np.arange(n_ticks) * self.dt_ctrl
         cmds = _commands(self.what, self.speed, tick_t, opt.warmup, self.rng["cmd"])
         wobble = _ou(n_ticks, self.dt_ctrl, np.array([0.02, 0.02, 0.02]), 2.0, self.rng["wobble"])
         wobble[tick_t < opt.warmup] = 0.0
+        seen = (cmds + wobble).tolist()
+        if nz.twist_lin:
+            v_noise = rng_noise.normal(0.0, nz.twist_lin, (n_ticks, 2)).tolist()
+        else:
+            v_noise = [[0.0, 0.0]] * n_ticks
 
         # sample times on the 60 ms cadence, in physics steps
-        n_samples = math.floor(self.duration / opt.sample_period) + 1
+        n_samples = math.floor(self.duration / opt.sample_period + 1e-9) + 1
         nominal = opt.warmup + np.arange(n_samples) * opt.sample_period
         if opt.jitter > 0:
             nominal = nominal + np.clip(rng_time.normal(0.0, opt.jitter, n_samples), -0.02, 0.02)
         keep = rng_time.random(n_samples) >= opt.drop
-        sample_steps = np.unique(np.rint(nominal[keep] / PHYSICS_DT).astype(np.int64))
-        total_steps = int(sample_steps[-1]) + 1
+        sample_steps = np.unique(np.rint(nominal[keep] / PHYSICS_DT).astype(np.int64)).tolist()
+        n_out = len(sample_steps)
+        total_steps = sample_steps[-1] + 1
 
         n_cols = len(SIGNAL_NAMES) + len(COMMAND_NAMES)
-        rows = np.empty((sample_steps.size, n_cols))
-        times = np.empty(sample_steps.size)
-        labels = np.empty(sample_steps.size, dtype=np.int64)
-        odometer = np.empty(sample_steps.size)
-        rock_any = np.zeros(sample_steps.size, dtype=bool)
-        rock_stance = np.zeros(sample_steps.size, dtype=bool)
+        rows = np.empty((n_out, n_cols))
+        times = np.empty(n_out)
+        labels = np.empty(n_out, dtype=np.int64)
+        odometer = np.empty(n_out)
+        rock_any = np.zeros(n_out, dtype=bool)
+        rock_stance = np.zeros(n_out, dtype=bool)
         n_rows = 0
 
         x0, y0 = self.rng["init"].uniform(0.0, 1.0, 2)
@@ -346,107 +386,69 @@ class _Run:
         falls: list[dict[str, Any]] = []
         blocked_until = 0.0
         distance = 0.0
-        rock_cell_contacts = rock_touch_contacts = 0
-        since_sample_rock = since_sample_stance = False
-        gyro_adr = self.gyro_adr
-        est, pool, world, ctrl = self.estimator, self.pool, self.world, self.controller
-        step = 0
-        tick = 0
-        si = 0
+        pool, ctrl = self.pool, self.controller
+        ctrl_steps, dt_ctrl, warmup = self.ctrl_steps, self.dt_ctrl, opt.warmup
+        step = tick = si = 0
         next_report = 1.0
         cos_tilt = math.cos(FALL_TILT)
-        mu_true = np.zeros(4)
-        cmd_now = np.zeros(3)
+        foot_body = self.foot_body
+        qpos, qvel = d.qpos, d.qvel
 
         while step < total_steps:
-            if step == tick * self.ctrl_steps:
+            if step == tick * ctrl_steps:
                 t = step * PHYSICS_DT
-                pos = d.qpos[:3]
-                quat = d.qpos[3:7]
-                R = quat_to_mat(quat)
-                yaw = math.atan2(R[1, 0], R[0, 0])
-                # ---- fall detection
-                if pos[2] - 0.0 < FALL_HEIGHT or R[2, 2] < cos_tilt:
-                    t_out = t - opt.warmup
-                    falls.append(
-                        {
-                            "time": round(t_out, 3),
-                            "reason": "low trunk" if pos[2] < FALL_HEIGHT else "tilt",
-                            "x": round(float(pos[0]), 3),
-                            "y": round(float(pos[1]), 3),
-                        }
-                    )
+                x, y, z, qw, qx, qy, qz = qpos[:7].tolist()
+                up = 1.0 - 2.0 * (qx * qx + qy * qy)
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                if z < FALL_HEIGHT or up < cos_tilt:
+                    t_out = t - warmup
+                    reason = "low trunk" if z < FALL_HEIGHT else "tilt"
+                    falls.append({"time": round(t_out, 3), "reason": reason, "x": round(x, 3), "y": round(y, 3)})
                     while n_rows and times[n_rows - 1] >= t_out - CUT_BEFORE_FALL:
                         n_rows -= 1
                     blocked_until = t + RECOVERY
-                    self._stand(float(pos[0]), float(pos[1]), yaw, t)
+                    self._stand(x, y, yaw, t)
                     continue
-                pool.update(float(pos[0]), float(pos[1]))
-                # ---- foot estimator
-                force, normal, point, mu, rock, has = self._contacts()
-                mu_true = np.where(has, mu, mu_true)
-                v_point = self._point_velocity(point)
-                foot_z = d.xpos[self.foot_body, 2]
-                pen = np.zeros(4)
-                map_sd = np.zeros(4)
-                stance_terrain = np.full(4, -1)
-                for k in np.flatnonzero(has):
-                    cell = pool.cell_at(float(point[k, 0]), float(point[k, 1]))
-                    if cell is None:
-                        continue
-                    pen[k] = world.visual_ground(cell, float(point[k, 0]), float(point[k, 1])) - (foot_z[k] - 0.036)
-                    map_sd[k] = cell.visual_sd
-                    stance_terrain[k] = cell.terrain
-                est.update(self.dt_ctrl, force, normal, v_point, mu_true, pen, map_sd)
-                on_rock_cells = est.contact & (stance_terrain == 2)
-                if t >= opt.warmup and t >= blocked_until:
-                    n_rc = int(on_rock_cells.sum())
-                    rock_cell_contacts += n_rc
-                    rock_touch_contacts += int((on_rock_cells & rock).sum())
-                    since_sample_stance |= n_rc > 0
-                    since_sample_rock |= bool((on_rock_cells & rock).any())
-                # ---- control
-                cmd_now = cmds[min(tick, n_ticks - 1)]
-                c, s = math.cos(yaw), math.sin(yaw)
-                v_world = d.qvel[:3]
-                v_head = np.array([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1]])
-                distance += v_head[0] * self.dt_ctrl if t >= opt.warmup else 0.0
-                if nz.twist_lin:
-                    v_meas = v_head + rng_noise.normal(0.0, nz.twist_lin, 2)
-                    gyro = d.sensordata[gyro_adr : gyro_adr + 3] + rng_noise.normal(0.0, nz.twist_ang, 3)
-                else:
-                    v_meas, gyro = v_head, d.sensordata[gyro_adr : gyro_adr + 3]
-                tilt = (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0]))))
-                d.ctrl[:] = ctrl.step(
-                    t, cmd_now + wobble[min(tick, n_ticks - 1)], v_meas, yaw + self.odom.yaw, tilt, gyro
-                )
+                pool.update(x, y)
+                recording = t >= warmup and t >= blocked_until
+                self._feet(recording)
+                c, s_ = math.cos(yaw), math.sin(yaw)
+                vwx, vwy = qvel[0], qvel[1]
+                v_head = (c * vwx + s_ * vwy, -s_ * vwx + c * vwy)
+                if t >= warmup:
+                    distance += v_head[0] * dt_ctrl
+                noise = v_noise[tick]
+                v_meas = (v_head[0] + noise[0], v_head[1] + noise[1])
+                d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, yaw + self.odom.yaw)
                 tick += 1
-                if progress is not None and t - opt.warmup >= next_report:
-                    progress(t - opt.warmup)
+                if progress is not None and t - warmup >= next_report:
+                    progress(t - warmup)
                     next_report += 1.0
-            target = min(tick * self.ctrl_steps, int(sample_steps[si]) if si < sample_steps.size else total_steps)
-            if target > step:
-                mujoco.mj_step(m, d, nstep=target - step)
-                step = target
-            if si < sample_steps.size and step == sample_steps[si]:
+            nxt = tick * ctrl_steps
+            if si < n_out and sample_steps[si] < nxt:
+                nxt = sample_steps[si]
+            if nxt > step:
+                mujoco.mj_step(m, d, nstep=nxt - step)
+                step = nxt
+            if si < n_out and step == sample_steps[si]:
                 si += 1
                 t = step * PHYSICS_DT
-                self.odom.advance(opt.sample_period, d.qpos[:3])
+                self.odom.advance(opt.sample_period, qpos[:3])
                 if t < blocked_until:
                     continue
-                rows[n_rows] = self._sample(cmd_now, rng_noise)
-                times[n_rows] = t - opt.warmup
+                rows[n_rows] = self._sample(cmds[min(tick, n_ticks - 1)], rng_noise)
+                times[n_rows] = t - warmup
                 labels[n_rows] = self._label()
                 odometer[n_rows] = distance
-                rock_any[n_rows] = since_sample_rock
-                rock_stance[n_rows] = since_sample_stance
-                since_sample_rock = since_sample_stance = False
+                rock_any[n_rows] = self.since_sample_rock
+                rock_stance[n_rows] = self.since_sample_stance
+                self.since_sample_rock = self.since_sample_stance = False
                 n_rows += 1
         if progress is not None:
             progress(self.duration)
         return self._recording(
             rows[:n_rows], times[:n_rows], labels[:n_rows], odometer[:n_rows], falls,
-            rock_cell_contacts, rock_touch_contacts, rock_any[:n_rows], rock_stance[:n_rows],
+            rock_any[:n_rows], rock_stance[:n_rows],
         )  # fmt: skip
 
     # -------------------------------------------------------------- sampling
@@ -454,7 +456,7 @@ class _Run:
         """Terrain under the stance feet (majority; a tie or no stance → the cell under the trunk)."""
         d = self.d
         feet = d.xpos[self.foot_body]
-        stance = self.estimator.contact
+        stance = np.array(self.estimator.contact)
         trunk = int(self.world.terrain_at(d.qpos[0], d.qpos[1]))
         if not stance.any():
             return trunk
@@ -478,11 +480,12 @@ class _Run:
         p_trunk = d.xpos[self.trunk]
         feet_rt_body = (d.xpos[self.foot_body] - p_trunk) @ R
         Rd = self.odom.rotation()
-        block = foot_fields(self.estimator, feet_rt_body, Rd)
+        block = self.estimator.block(feet_rt_body, Rd)
         if nz.foot_pos:
             block[:, 0:3] += rng.normal(0.0, nz.foot_pos, (4, 3))
             block[:, 4] += rng.normal(0.0, nz.mu, 4)
-            block[:, 8:11] += np.where(self.estimator.contact[:, None], rng.normal(0.0, nz.slip_vel, (4, 3)), 0.0)
+            in_contact = np.array(self.estimator.contact)[:, None]
+            block[:, 8:11] += np.where(in_contact, rng.normal(0.0, nz.slip_vel, (4, 3)), 0.0)
             nrm = block[:, 11:14] + rng.normal(0.0, nz.normal, (4, 3))
             block[:, 11:14] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
             block[:, 14] += rng.normal(0.0, nz.penetration, 4)
@@ -512,8 +515,6 @@ class _Run:
         labels: NDArray[np.int64],
         odometer: NDArray[np.float64],
         falls: list[dict[str, Any]],
-        rock_cell_contacts: int,
-        rock_touch_contacts: int,
         rock_any: NDArray[np.bool_],
         rock_stance: NDArray[np.bool_],
     ) -> Recording:
@@ -540,7 +541,9 @@ class _Run:
             "gait": asdict(self.gait),
             "falls": falls,
             "mean_forward_speed": round(float(dist / span), 4) if span > 0 else None,
-            "rock_contact_fraction": round(rock_touch_contacts / rock_cell_contacts, 4) if rock_cell_contacts else None,
+            "rock_contact_fraction": (
+                round(self.rock_touch_contacts / self.rock_cell_contacts, 4) if self.rock_cell_contacts else None
+            ),
             "rock_windows_without_rock": windows,
         }
         meta = RecordingMeta(

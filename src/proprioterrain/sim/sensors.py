@@ -14,7 +14,7 @@ each sample is a snapshot: joint and body signals are the physics state at the s
 
 - ``contact``: 1 (made) when the foot's normal force exceeds 20 N, 2 (lost) below 8 N (hysteresis);
 - ``slip_velocity``: tangential velocity of the foot *at the contact point* (not the rolling sphere's centre),
-  odom frame; ``slip_distance``: its integral since touchdown; both 0 in swing... and distance held;
+  odom frame; ``slip_distance``: its integral since touchdown;
 - ``contact_normal``: force-weighted contact normal, odom frame;
 - ``ground_mu_est``: starts at 0.8 and relaxes (τ 0.3 s, during contact) towards the friction of what the foot
   stands on, with a per-run gain error (σ 3 %);
@@ -33,15 +33,16 @@ twist σ 1 cm/s and 0.01 rad/s.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.sim.model import FOOT_RADIUS, JOINTS
+from proprioterrain.sim.model import JOINTS
 from proprioterrain.spot_msgs import LEGS
 
-__all__ = ["COMMAND_NAMES", "SIGNAL_NAMES", "FootEstimator", "Odometry", "quat_to_mat"]
+__all__ = ["COMMAND_NAMES", "SIGNAL_NAMES", "FootEstimator", "NoiseLevels", "Odometry", "quat_to_mat"]
 
 _FOOT_FIELDS = (
     *(f"position_rt_body.{a}" for a in "xyz"),
@@ -107,60 +108,80 @@ class NoiseLevels:
 
 
 class FootEstimator:
-    """Per-foot contact, slip, friction and penetration estimates, updated at the control tick."""
+    """Per-foot contact, slip, friction and penetration estimates, updated at the control tick (plain floats:
+    four feet at 100 Hz are cheaper without numpy)."""
 
     def __init__(self, mu_gain: float) -> None:
         self.mu_gain = mu_gain
         self.reset()
 
     def reset(self) -> None:
-        self.contact = np.zeros(4, dtype=bool)
-        self.slip_distance = np.zeros((4, 3))
-        self.slip_velocity = np.zeros((4, 3))
-        self.normal = np.tile([0.0, 0.0, 1.0], (4, 1))
-        self.mu = np.full(4, _MU_PRIOR)
-        self.pen_n = np.zeros(4)
-        self.pen_sum = np.zeros(4)
-        self.pen_sq = np.zeros(4)
-        self.pen_sd_map = np.zeros(4)
+        self.contact = [False] * 4
+        self.slip_distance = [[0.0, 0.0, 0.0] for _ in range(4)]
+        self.slip_velocity = [[0.0, 0.0, 0.0] for _ in range(4)]
+        self.normal = [[0.0, 0.0, 1.0] for _ in range(4)]
+        self.mu = [_MU_PRIOR] * 4
+        self.pen = [[0.0, 0.0, 0.0, 0.0] for _ in range(4)]  # n, sum, sum of squares, visual-map sd
 
     def update(
         self,
         dt: float,
-        force: NDArray[np.float64],
-        normal: NDArray[np.float64],
-        v_point: NDArray[np.float64],
-        mu_true: NDArray[np.float64],
-        penetration: NDArray[np.float64],
-        map_sd: NDArray[np.float64],
-    ) -> None:
-        """``force`` (4,) normal force; ``normal`` (4, 3) unit normals; ``v_point`` (4, 3) contact-point velocity;
-        ``mu_true`` friction under each foot; ``penetration`` depth below the visual ground (4,)."""
-        contact = np.where(self.contact, force > _F_OFF, force > _F_ON)
-        touchdown = contact & ~self.contact
-        self.contact = contact
-        self.slip_distance[touchdown] = 0.0
-        self.pen_n[touchdown] = self.pen_sum[touchdown] = self.pen_sq[touchdown] = 0.0
-        if contact.any():
-            n = normal[contact]
-            v = v_point[contact]
-            vt = v - np.sum(v * n, axis=1, keepdims=True) * n
-            self.slip_velocity[contact] = vt
-            self.slip_distance[contact] += vt * dt
-            self.normal[contact] = n
-            self.mu[contact] += (mu_true[contact] * self.mu_gain - self.mu[contact]) * (dt / _MU_TAU)
-            pen = penetration[contact]
-            self.pen_n[contact] += 1.0
-            self.pen_sum[contact] += pen
-            self.pen_sq[contact] += pen * pen
-            self.pen_sd_map[contact] = map_sd[contact]
-        self.slip_velocity[~contact] = 0.0
+        k: int,
+        force: float,
+        normal: Sequence[float],
+        v_point: Sequence[float],
+        mu_true: float,
+        penetration: float,
+        map_sd: float,
+    ) -> bool:
+        """Foot ``k``: normal force, unit normal, contact-point velocity (world), friction of what it stands on,
+        depth below the visual ground, that ground's uncertainty. Returns whether the foot is in contact."""
+        was = self.contact[k]
+        on = force > (_F_OFF if was else _F_ON)
+        self.contact[k] = on
+        if not on:
+            self.slip_velocity[k] = [0.0, 0.0, 0.0]
+            return False
+        pen = self.pen[k]
+        dist = self.slip_distance[k]
+        if not was:
+            dist[0] = dist[1] = dist[2] = 0.0
+            pen[0] = pen[1] = pen[2] = 0.0
+        nx, ny, nz = normal
+        vx, vy, vz = v_point
+        vn = vx * nx + vy * ny + vz * nz
+        vt = [vx - vn * nx, vy - vn * ny, vz - vn * nz]
+        self.slip_velocity[k] = vt
+        dist[0] += vt[0] * dt
+        dist[1] += vt[1] * dt
+        dist[2] += vt[2] * dt
+        self.normal[k] = [nx, ny, nz]
+        self.mu[k] += (mu_true * self.mu_gain - self.mu[k]) * (dt / _MU_TAU)
+        pen[0] += 1.0
+        pen[1] += penetration
+        pen[2] += penetration * penetration
+        pen[3] = map_sd
+        return True
 
-    def penetration(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        n = np.maximum(self.pen_n, 1.0)
-        mean = self.pen_sum / n
-        var = np.maximum(self.pen_sq / n - mean * mean, 0.0)
-        return mean, np.sqrt(var + self.pen_sd_map**2)
+    def block(self, foot_rt_body: NDArray[np.float64], rot_odom: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The (4, 16) foot-state block (no noise); world vectors are expressed in the odom frame."""
+        pen = np.array(self.pen)
+        n = np.maximum(pen[:, 0], 1.0)
+        mean = pen[:, 1] / n
+        sd = np.sqrt(np.maximum(pen[:, 2] / n - mean * mean, 0.0) + pen[:, 3] ** 2)
+        contact = np.where(self.contact, CONTACT_MADE, CONTACT_LOST)
+        return np.column_stack(
+            [
+                foot_rt_body,
+                contact,
+                self.mu,
+                np.array(self.slip_distance) @ rot_odom.T,
+                np.array(self.slip_velocity) @ rot_odom.T,
+                np.array(self.normal) @ rot_odom.T,
+                mean,
+                sd,
+            ]
+        )
 
 
 class Odometry:
@@ -189,25 +210,3 @@ class Odometry:
     def rotation(self) -> NDArray[np.float64]:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def foot_fields(est: FootEstimator, foot_rt_body: NDArray[np.float64], rot_odom: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The (4, 16) foot-state block (no noise); world vectors are expressed in the odom frame."""
-    mean, sd = est.penetration()
-    contact = np.where(est.contact, CONTACT_MADE, CONTACT_LOST)
-    return np.column_stack(
-        [
-            foot_rt_body,
-            contact,
-            est.mu,
-            est.slip_distance @ rot_odom.T,
-            est.slip_velocity @ rot_odom.T,
-            est.normal @ rot_odom.T,
-            mean,
-            sd,
-        ]
-    )
-
-
-def foot_bottom(foot_centre_z: NDArray[np.float64]) -> NDArray[np.float64]:
-    return foot_centre_z - FOOT_RADIUS

@@ -52,6 +52,7 @@ from proprioterrain.sim.model import TERRAIN_BIT, import_mujoco
 
 __all__ = [
     "CELL",
+    "ROCKS",
     "ROCKS_PER_CELL",
     "TERRAINS",
     "Layout",
@@ -349,10 +350,13 @@ class TerrainPool:
             [[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in FEET] for s in range(N_SLOTS)]
         )
         self.hf_id = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, f"hf{s}") for s in range(N_SLOTS)])
-        self.is_rock = np.zeros(model.ngeom, dtype=bool)
-        self.is_rock[self.rock_geom.ravel()] = True
-        self.is_terrain = np.zeros(model.ngeom, dtype=bool)
-        self.is_terrain[np.concatenate([self.hf_geom, self.base_geom, self.rock_geom.ravel()])] = True
+        terrain = np.zeros(model.ngeom, dtype=bool)
+        terrain[np.concatenate([self.hf_geom, self.base_geom, self.rock_geom.ravel()])] = True
+        rock = np.zeros(model.ngeom, dtype=bool)
+        rock[self.rock_geom.ravel()] = True
+        self.is_terrain: list[bool] = terrain.tolist()
+        self.is_rock: list[bool] = rock.tolist()
+        self.friction_of: list[float] = [0.0] * model.ngeom
         self.loaded.clear()
         self.cells.clear()
         self._centre = None
@@ -364,11 +368,11 @@ class TerrainPool:
             return
         self._centre = centre
         wanted = {(centre[0] + a, centre[1] + b) for a in range(-WINDOW, WINDOW + 1) for b in range(-WINDOW, WINDOW + 1)}
-        free = [slot for key, slot in self.loaded.items() if key not in wanted]
         for key in [k for k in self.loaded if k not in wanted]:
             del self.loaded[key]
             del self.cells[key]
-        free += [s for s in range(N_SLOTS) if s not in self.loaded.values() and s not in free]
+        used = set(self.loaded.values())
+        free = [s for s in range(N_SLOTS) if s not in used]
         for key in sorted(wanted - set(self.loaded)):
             slot = free.pop()
             cell = self.world.cell(*key)
@@ -380,16 +384,17 @@ class TerrainPool:
         return self.cells.get((math.floor(x / CELL), math.floor(y / CELL)))
 
     def _write(self, slot: int, cell: Cell) -> None:
+        """Move slot ``slot``'s geoms to ``cell`` and give them its parameters; park what the cell does not use."""
         m = self.model
-        hf, base, rocks = self.hf_geom[slot], self.base_geom[slot], self.rock_geom[slot]
+        hf, base, rocks = int(self.hf_geom[slot]), int(self.base_geom[slot]), self.rock_geom[slot]
         everything = np.concatenate([[hf, base], rocks])
         m.geom_contype[everything] = 0
         m.geom_conaffinity[everything] = 0
         m.geom_pos[everything, 2] = _PARK
         cx, cy = (cell.ix + 0.5) * CELL, (cell.iy + 0.5) * CELL
         if cell.heights is not None:
-            hid = self.hf_id[slot]
-            adr = m.hfield_adr[hid]
+            # height fields collide through explicit foot pairs (contype stays 0), see the module doc
+            adr = m.hfield_adr[self.hf_id[slot]]
             data = (cell.heights + HF_AMPLITUDE) / (2 * HF_AMPLITUDE)
             m.hfield_data[adr : adr + HF_N * HF_N] = np.clip(data, 0.0, 1.0).ravel()
             m.geom_pos[hf] = [cx, cy, -HF_AMPLITUDE]
@@ -398,19 +403,23 @@ class TerrainPool:
             m.pair_solref[pairs] = cell.solref
             m.pair_solimp[pairs, :3] = cell.solimp
             m.pair_solreffriction[pairs] = RIGID_FRICTION
+            self.friction_of[hf] = cell.friction
             return
-        else:
-            assert cell.rocks is not None and cell.rock_friction is not None
-            active = np.concatenate([[base], rocks])
-            m.geom_pos[base] = [cx, cy, -0.05]
-            m.geom_pos[rocks] = cell.rocks[:, :3]
-            r = cell.rocks[:, 3]
-            m.geom_size[rocks, 0] = r
-            m.geom_rbound[rocks] = r
-            m.geom_aabb[rocks, 3:] = r[:, None]
-            m.geom_friction[rocks, 0] = cell.rock_friction
+        assert cell.rocks is not None and cell.rock_friction is not None
+        m.geom_pos[base] = [cx, cy, -0.05]
         m.geom_friction[base, 0] = cell.friction
-        m.geom_solref[active] = cell.solref
-        m.geom_solimp[active, :3] = cell.solimp
-        m.geom_contype[active] = TERRAIN_BIT
-        m.geom_conaffinity[active] = 0
+        m.geom_solref[base] = cell.solref
+        m.geom_solimp[base, :3] = cell.solimp
+        m.geom_contype[base] = TERRAIN_BIT
+        self.friction_of[base] = cell.friction
+        r = cell.rocks[:, 3]
+        m.geom_pos[rocks] = cell.rocks[:, :3]
+        m.geom_size[rocks, 0] = r
+        m.geom_rbound[rocks] = r
+        m.geom_aabb[rocks, 3:] = r[:, None]
+        m.geom_friction[rocks, 0] = cell.rock_friction
+        m.geom_solref[rocks] = cell.solref
+        m.geom_solimp[rocks, :3] = cell.solimp
+        m.geom_contype[rocks] = TERRAIN_BIT
+        for g, mu in zip(rocks.tolist(), cell.rock_friction.tolist(), strict=True):
+            self.friction_of[g] = mu

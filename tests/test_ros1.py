@@ -1,0 +1,197 @@
+"""The ROS 1 node with real middleware: Debian's ``roscore`` on a free port, ``proprioterrain ros1`` (which
+re-executes itself under the ROS 1 venv, ``make ros1``), a listener, and Debian's ``rosbag play`` of a driver bag
+written with ``rosbags`` (with defects). Skips locally when Debian's ROS 1 or the ROS 1 venv is missing; fails
+instead in CI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import xmlrpc.client
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from proprioterrain.ros.ros1_node import find_ros1_python, ros1_environment
+from ros_testing import LOGGED_ONCE, defective_bag, expected_outputs, replay_recording, trained_model
+
+from conftest import IN_CI
+
+pytestmark = pytest.mark.ros1
+
+HERE = Path(__file__).resolve().parent
+PROPRIOTERRAIN = Path(sys.executable).with_name("proprioterrain")
+TOPICS = ("/joint_states", "/spot/status/feet", "/spot/odometry/twist")
+
+
+def _ros1_python() -> Path:
+    python = find_ros1_python()
+    missing = [tool for tool in ("roscore", "rosbag") if shutil.which(tool) is None]
+    if python is None or missing:
+        what = f"Debian ROS 1 tools {missing}" if missing else "the ROS 1 venv .venv-ros1"
+        how = "sudo tools/setup_ros1.sh system && make ros1"
+        if IN_CI:
+            pytest.fail(f"CI=true but {what} is missing ({how})")
+        pytest.skip(f"{what} is missing ({how})")
+    return python
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait(done: Callable[[], bool], timeout: float, what: str, *procs: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + timeout
+    while not done():
+        for proc in procs:
+            if proc.poll() is not None:
+                pytest.fail(f"{proc.args[0]} exited (status {proc.returncode}) while waiting for {what}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+@pytest.fixture
+def roscore(tmp_path: Path) -> Iterator[dict[str, str]]:
+    """A real master on a free loopback port; yields the environment that points at it."""
+    _ros1_python()
+    port = _free_port()
+    uri = f"http://127.0.0.1:{port}"
+    env = ros1_environment(os.environ)
+    env.update(ROS_MASTER_URI=uri, ROS_HOSTNAME="127.0.0.1", ROS_HOME=str(tmp_path / "ros"), PYTHONUNBUFFERED="1")
+    with (tmp_path / "roscore.log").open("wb") as fh:
+        core = subprocess.Popen(["roscore", "-p", str(port)], env=env, stdout=fh, stderr=subprocess.STDOUT)
+
+    def master_up() -> bool:
+        try:
+            xmlrpc.client.ServerProxy(uri).getSystemState("/test")
+        except OSError:
+            return False
+        return True
+
+    try:
+        _wait(master_up, 20, "roscore", core)
+        yield env
+    finally:
+        _stop(core)
+
+
+def _messages(path: Path) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {"label": [], "reason": [], "cost": [], "probabilities": []}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.endswith("}"):
+                rec = json.loads(line)
+                out[rec["topic"]].append(rec["value"])
+    return out
+
+
+def test_node_publishes_the_streaming_classifiers_labels(tmp_path: Path, roscore: dict[str, str]) -> None:
+    python = _ros1_python()
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec = replay_recording("ros1")
+    bag = defective_bag(rec, tmp_path / "spot.bag", "ros1")
+    expected = expected_outputs(rec, model)
+    assert {"concrete", "grass"} <= set(expected.labels)  # the check below is not trivially satisfied
+
+    log, heard = tmp_path / "node.log", tmp_path / "heard.jsonl"
+    argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03"]
+    with log.open("wb") as fh:
+        node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
+    listener = subprocess.Popen(
+        [str(python), str(HERE / "ros1_listener.py"), str(heard), "/spot"], env=roscore, stdout=subprocess.PIPE
+    )
+    try:
+        assert listener.stdout is not None
+        assert listener.stdout.readline().strip() == b"READY", "the listener never connected to the node"
+        # --wait-for-subscribers: play starts once the node is connected to every played topic
+        play = subprocess.run(
+            ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *TOPICS],
+            env=roscore,
+            capture_output=True,
+            timeout=40,
+        )
+        assert play.returncode == 0, play.stderr.decode()
+        n = len(expected.labels)
+
+        def all_heard() -> bool:
+            got = _messages(heard)
+            return min(len(got["label"]), len(got["reason"])) >= n and len(got["cost"]) >= len(expected.costs)
+
+        _wait(all_heard, 5, f"{n} labels", node, listener)
+        assert node.poll() is None, "the node died"
+    finally:
+        _stop(listener)
+        status = _stop(node)
+    text = log.read_text()
+    assert status == 0, text
+
+    got = _messages(heard)
+    assert got["label"] == expected.labels
+    assert got["reason"] == expected.reasons
+    assert got["cost"] == pytest.approx(expected.costs)
+    assert len(got["probabilities"]) == len(expected.probabilities)
+    for msg, want in zip(got["probabilities"], expected.probabilities, strict=True):
+        assert msg["labels"] == [",".join(want)]
+        assert msg["data"] == pytest.approx(list(want.values()), abs=1e-6)
+    for needle in LOGGED_ONCE:
+        assert text.count(needle) == 1, f"{needle!r} logged {text.count(needle)} times:\n{text}"
+
+
+def test_mismatching_model_is_refused_at_start_up(tmp_path: Path) -> None:
+    """A model reading joint accelerations (SDK only; no driver publishes them): one line, exit status 2.
+
+    Refused before the node contacts a master (none runs here)."""
+    _ros1_python()
+    from proprioterrain.features import FeatureSpec
+    from proprioterrain.io import save_model
+    from proprioterrain.model import train
+    from ros_testing import terrain_recording
+
+    recs = [terrain_recording((t,), 120, seed=i) for i, t in enumerate(("concrete", "grass"))]
+    sdk = [  # as if from the SDK: with joint accelerations (here the velocity's values, terrain-dependent too)
+        type(r).from_arrays(
+            r.time,
+            {
+                "joint.fl_kn.load": r.signal("joint.fl_kn.load"),
+                "joint.fl_kn.acceleration": r.signal("joint.fl_kn.velocity"),
+            },
+            labels=r.labels,
+            meta=r.meta,
+        )
+        for r in recs
+    ]
+    spec = FeatureSpec(energy=("joint.fl_kn.load", "joint.fl_kn.acceleration"))
+    model = save_model(train(sdk, window=5, n_features=2, spec=spec), tmp_path / "sdk-model.npz")
+    run = subprocess.run(
+        [str(PROPRIOTERRAIN), "ros1", "--model", str(model)],
+        env={**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{_free_port()}"},
+        capture_output=True,
+        timeout=60,
+    )
+    lines = run.stderr.decode().strip().splitlines()
+    assert run.returncode == 2, run.stderr.decode()
+    assert len(lines) == 1, lines
+    assert "sdk-model.npz" in lines[0] and "joint.fl_kn.acceleration" in lines[0]
