@@ -56,7 +56,7 @@ def _wait(done: Callable[[], bool], timeout: float, what: str, *procs: subproces
     while not done():
         for proc in procs:
             if proc.poll() is not None:
-                pytest.fail(f"{proc.args[0]} exited (status {proc.returncode}) while waiting for {what}")
+                pytest.fail(f"{proc.args!r} exited (status {proc.returncode}) while waiting for {what}")
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         time.sleep(0.05)
@@ -195,3 +195,67 @@ def test_mismatching_model_is_refused_at_start_up(tmp_path: Path) -> None:
     assert run.returncode == 2, run.stderr.decode()
     assert len(lines) == 1, lines
     assert "sdk-model.npz" in lines[0] and "joint.fl_kn.acceleration" in lines[0]
+
+
+_DECODE = """
+import json, sys
+from types import SimpleNamespace
+from proprioterrain.ros.common import BadMessageError, foot_signals
+from proprioterrain.ros.ros1_node import decode_feet, feet_classes
+classes = feet_classes()
+for line in sys.stdin:
+    md5, hexdata = line.split()
+    header = {"md5sum": md5, "type": "spot_msgs/FootStateArray"}
+    raw = SimpleNamespace(_buff=bytes.fromhex(hexdata), _connection_header=header)
+    try:
+        print(json.dumps(foot_signals(decode_feet(raw, classes))[0]))
+    except BadMessageError as err:
+        print(json.dumps(str(err)))
+"""
+
+
+def test_both_spot_ros_feet_layouts_decode_and_others_are_refused() -> None:
+    """genpy classes built at run time from the shipped definitions decode what rosbags serializes, by MD5."""
+    python = _ros1_python()
+    from proprioterrain.ros.interfaces import ros1_definition
+    from proprioterrain.spot_msgs import typestore_for
+
+    lines = []
+    for layout in ("terrain", "legacy"):
+        T = typestore_for(layout).types
+        point = T["geometry_msgs/msg/Point"]
+        states = []
+        for i in range(4):
+            fields: dict[str, Any] = {"foot_position_rt_body": point(x=float(i), y=0.5, z=-0.5), "contact": 1}
+            if layout == "terrain":
+                v = T["geometry_msgs/msg/Vector3"]
+                fields["terrain"] = T["spot_msgs/msg/TerrainState"](
+                    ground_mu_est=0.25 * i,
+                    frame_name="odom",
+                    foot_slip_distance_rt_frame=v(x=0.0, y=0.0, z=0.0),
+                    foot_slip_velocity_rt_frame=v(x=0.0, y=0.0, z=0.0),
+                    ground_contact_normal_rt_frame=v(x=0.0, y=0.0, z=1.0),
+                    visual_surface_ground_penetration_mean=0.5,
+                    visual_surface_ground_penetration_std=0.125,
+                )
+            states.append(T["spot_msgs/msg/FootState"](**fields))
+        msg = T["spot_msgs/msg/FootStateArray"](states=states)
+        data = bytes(typestore_for(layout).serialize_ros1(msg, "spot_msgs/msg/FootStateArray"))
+        lines.append(f"{ros1_definition('spot_msgs/FootStateArray', layout)[1]} {data.hex()}")
+    lines.append(f"{'0' * 32} {data.hex()}")
+    run = subprocess.run(
+        [str(python), "-c", _DECODE],
+        input="\n".join(lines) + "\n",
+        env=ros1_environment(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0, run.stderr
+    terrain, legacy, unknown = (json.loads(line) for line in run.stdout.splitlines())
+    assert (
+        len(terrain) == 64 and terrain["foot.hr.ground_mu_est"] == 0.75 and terrain["foot.hl.position_rt_body.x"] == 2.0
+    )
+    assert terrain["foot.fl.penetration_std"] == 0.125 and terrain["foot.fr.contact_normal.z"] == 1.0
+    assert len(legacy) == 16 and legacy["foot.hr.position_rt_body.x"] == 3.0 and "foot.fl.ground_mu_est" not in legacy
+    assert "not a known spot_msgs/FootStateArray layout" in unknown

@@ -201,3 +201,12 @@ def test_mismatching_model_is_refused_at_start_up(tmp_path: Path, ros_env: dict[
     assert len(lines) == 1, lines
     assert "ros1-model.npz" in lines[0] and "lacks signals the model uses" in lines[0]
     assert "foot." in lines[0]
+    # the model path is a ROS parameter too: --ros-args overrides the command line's
+    run = subprocess.run(
+        [str(PROPRIOTERRAIN), "ros2", "--model", str(tmp_path / "absent.npz"), "--ros-args", "-p", f"model:={model}"],
+        env=ros_env,
+        capture_output=True,
+        timeout=60,
+    )
+    assert run.returncode == 2
+    assert "ros1-model.npz" in run.stderr.decode() and "absent" not in run.stderr.decode()

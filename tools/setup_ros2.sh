@@ -8,6 +8,10 @@ VENV="$(cd "${1:-.venv}" && pwd)"
 PY="$VENV/bin/python"
 BUILD="build/spot_msgs_ros2"
 
+for tool in cmake c++ cc; do
+    command -v "$tool" >/dev/null || { echo "setup_ros2: needs $tool (Debian: apt-get install cmake g++)" >&2; exit 1; }
+done
+
 "$VENV/bin/pip" install --quiet -r tools/ros2-requirements.txt
 
 # The wheels' exported CMake files name the wheel build machine's Python and numpy include folders

@@ -48,6 +48,104 @@ def _window(text: str) -> str:
 # (sub-commands are added below this line, one _add_/_run_ pair each)
 
 
+def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "simulate",
+        help="simulate Spot walking in MuJoCo and record what its ROS 1 driver would publish (SIMULATED data)",
+        description="Terrain-labelled proprioceptive recordings of a simulated Spot (not a real robot). FILE "
+        "ending .parquet is a recording; .bag a ROS 1 bag and .mcap a ROS 2 MCAP of the driver's topics. "
+        "Deterministic for a seed.",
+    )
+    p.add_argument(
+        "--terrain", help="concrete, grass or rocks (default concrete; --course operator: a patchwork of all three)"
+    )
+    p.add_argument(
+        "--course",
+        choices=("straight", "mixed", "operator"),
+        default="straight",
+        help="straight ahead on --terrain (default); mixed: concrete → grass → rocks; operator: speed changes and turns",
+    )
+    p.add_argument("--speed", type=float, default=1.0, help="commanded forward speed, m/s (default 1.0)")
+    p.add_argument("--duration", type=float, default=60.0, help="recorded seconds (default 60)")
+    p.add_argument("--seed", type=int, default=0, help="seed of everything random (default 0)")
+    p.add_argument("--seeds", help="several runs, e.g. 0-9 or 1,4,7 (FILE must then contain {seed})")
+    p.add_argument("--out", required=True, help="output FILE (.parquet, .bag or .mcap); may contain {seed}")
+    p.add_argument("--workers", type=_positive_int, default=2, help="parallel processes for --seeds (default 2)")
+    p.add_argument("--no-noise", action="store_true", help="perfect sensors (noise and biases off)")
+    p.add_argument("--jitter", type=float, default=0.0, help="acquisition-time jitter σ in s (default 0)")
+    p.add_argument("--drop", type=float, default=0.0, help="probability of a dropped sample (default 0)")
+    p.add_argument("--json", type=Path, help="write a JSON summary of the runs (speed, falls, rock contact)")
+    p.set_defaults(run=_run_simulate)
+
+
+def _seed_list(text: str) -> list[int]:
+    from proprioterrain.errors import InputError
+
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            seeds.extend(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        raise InputError(f"--seeds {text!r}: use ranges and lists like 0-9 or 1,4,7") from None
+    if not seeds or min(seeds) < 0:
+        raise InputError(f"--seeds {text!r}: needs one or more non-negative seeds")
+    return sorted(set(seeds))
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.errors import InputError
+    from proprioterrain.io import write_json, write_recording
+    from proprioterrain.sim import SimJob, SimOptions, simulate_many
+
+    seeds = _seed_list(args.seeds) if args.seeds else [args.seed]
+    if len(seeds) > 1 and "{seed}" not in args.out:
+        raise InputError(f"{args.out}: several seeds need {{seed}} in --out (e.g. runs/rocks_{{seed}}.parquet)")
+    paths = [Path(args.out.replace("{seed}", str(s))) for s in seeds]
+    for path in paths:
+        if path.suffix not in (".parquet", ".bag", ".mcap"):
+            raise InputError(f"{path}: unknown output format {path.suffix!r} (use .parquet, .bag or .mcap)")
+    if args.course == "straight":
+        what, terrain = args.terrain or "concrete", None
+    elif args.course == "mixed":
+        if args.terrain:
+            raise InputError("--course mixed walks concrete → grass → rocks; drop --terrain")
+        what, terrain = "mixed", None
+    else:
+        what, terrain = "operator", args.terrain
+    opt = SimOptions(noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain)
+    jobs = [SimJob(what, args.speed, args.duration, s, opt) for s in seeds]
+    recs = simulate_many(jobs, workers=args.workers, progress=True, description=f"simulating {what}")
+
+    table = Table(title="simulated runs (MuJoCo Spot, not a real robot)")
+    for col in ("file", "samples", "mean speed m/s", "falls", "rock contact"):
+        table.add_column(col)
+    summary = []
+    for rec, path, seed in zip(recs, paths, seeds, strict=True):
+        if path.suffix == ".parquet":
+            write_recording(rec, path)
+        else:
+            from proprioterrain.bags import write_spot_bag
+
+            write_spot_bag(rec, path)
+        extra = rec.meta.extra
+        for fall in extra["falls"]:
+            cut = "the second before it and the recovery are cut"
+            console.print(f"[yellow]seed {seed}: fell at {fall['time']:.2f} s ({fall['reason']}); {cut}[/]")
+        frac = extra["rock_contact_fraction"]
+        rock = "—" if frac is None else f"{frac:.0%}"
+        speed = f"{extra['mean_forward_speed']:.3f}"
+        table.add_row(str(path), str(len(rec)), speed, str(len(extra["falls"])), rock)
+        keys = ("course", "mean_forward_speed", "falls", "rock_contact_fraction")
+        summary.append({"file": str(path), "seed": seed, "samples": len(rec), **{k: extra[k] for k in keys}})
+    out.print(table)
+    if args.json:
+        write_json({"what": what, "speed": args.speed, "duration": args.duration, "runs": summary}, args.json)
+    return 0
+
+
 def _add_ingest(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "ingest",
@@ -421,9 +519,9 @@ def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
     p.add_argument(
         "--burst-window",
         type=float,
-        default=0.015,
+        default=0.01,
         metavar="S",
-        help="seconds within which one robot state's joint states, feet and twist arrive (0.015)",
+        help="seconds within which one robot state's joint states, feet and twist arrive (0.01)",
     )
 
 

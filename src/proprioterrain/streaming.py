@@ -507,25 +507,33 @@ class StreamingClassifier:
     def _classify(self, t: float) -> Prediction:
         row = self._stats.stacked()[self._take]
         z = ((row - self._scale_mean) / self._scale_std - self._pca_mean) @ self._components_t
+        k = self._k
         try:
-            dist, idx = self._tree.query(z, k=self._k)
+            found_dist, found_idx = self._tree.query(z, k=k)
         except ValueError:  # z overflowed to inf/nan
-            dist = idx = None
-        if self._k == 1 and idx is not None:
-            dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        if idx is None or dist[-1] == math.inf:  # or the distances did: the tree reports no neighbour
-            self._reason = "window features out of range (distance to the training set overflows): not classified"
-            return self._problem(t, math.inf)
-        votes = self._train_labels[idx]
-        proba = np.bincount(votes, minlength=self._n_classes) / self._k
+            return self._out_of_range(t)
+        # k is small: plain Python over the k neighbours costs less than numpy's per-call overhead
+        if k == 1:
+            dist, votes = [float(found_dist)], [int(self._train_labels[found_idx])]
+        else:
+            dist, votes = found_dist.tolist(), self._train_labels[found_idx].tolist()
+        if dist[-1] == math.inf:  # the distances overflowed: the tree reports no neighbour
+            return self._out_of_range(t)
+        counts = [0] * self._n_classes
+        for v in votes:
+            counts[v] += 1
         # as scikit-learn's weights="distance": exact matches (the nearest comes first) take all the weight
-        weights = (dist == 0.0).astype(np.float64) if dist[0] == 0.0 else 1.0 / dist
-        weighted = np.bincount(votes, weights=weights, minlength=self._n_classes) / weights.sum()
-        best = int(proba.argmax())
+        weights = [1.0 if d == 0.0 else 0.0 for d in dist] if dist[0] == 0.0 else [1.0 / d for d in dist]
+        weighted = [0.0] * self._n_classes
+        for v, w in zip(votes, weights, strict=True):
+            weighted[v] += w
+        total = sum(weights)
+        proba = [c / k for c in counts]
+        best = counts.index(max(counts))  # ties → the class listed first, as argmax
         if self.smoothing is not None:
-            proba = self.smoothing(proba, best)
-            best = int(proba.argmax())
-        novelty = float(np.add.reduce(dist)) / self._k / self._novelty_threshold
+            smoothed = self.smoothing(np.array(proba), best)
+            proba, best = smoothed.tolist(), int(smoothed.argmax())
+        novelty = sum(dist) / k / self._novelty_threshold
         knn_label = self.classes[best]
         if novelty > self.unknown_threshold:
             label, cost = UNKNOWN, self._unknown_cost
@@ -534,10 +542,14 @@ class StreamingClassifier:
         return Prediction(
             t,
             label,
-            dict(zip(self.classes, proba.tolist(), strict=True)),
-            dict(zip(self.classes, weighted.tolist(), strict=True)),
+            dict(zip(self.classes, proba, strict=True)),
+            dict(zip(self.classes, [w / total for w in weighted], strict=True)),
             novelty,
             cost,
             "",
             knn_label,
         )
+
+    def _out_of_range(self, t: float) -> Prediction:
+        self._reason = "window features out of range (distance to the training set overflows): not classified"
+        return self._problem(t, math.inf)

@@ -24,8 +24,8 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from proprioterrain.errors import ModelError
 from proprioterrain.spot_msgs import DOFS, DRIVER_JOINTS, LEGS, ROS1_TOPICS, ROS2_TOPICS
+from proprioterrain.streaming import UNKNOWN, StreamingClassifier
 
 __all__ = [
     "DEFAULT_BURST_WINDOW",
@@ -54,10 +54,10 @@ __all__ = [
 
 Driver = Literal["ros1", "ros2"]
 
-UNKNOWN = "unknown"
 WARMING_UP = "buffer filling"
-DEFAULT_BURST_WINDOW = 0.015
-"""Seconds after a ``joint_states`` within which the feet and twist of the same driver callback arrive."""
+DEFAULT_BURST_WINDOW = 0.01
+"""Seconds after a ``joint_states`` within which the feet and twist of the same driver callback arrive; at most
+half the driver's period (60 ms for ``spot_ros``, 20 ms for ``spot_ros2`` at 50 Hz)."""
 
 DEFAULT_NAMESPACE: dict[Driver, str] = {"ros1": "/spot", "ros2": ""}
 """``spot_ros`` publishes under ``/spot`` (``joint_states`` at the root); ``spot_ros2`` under ``/<spot_name>``,
@@ -309,10 +309,6 @@ def check_model(classifier: Classifier, driver: Driver, model: Path) -> None:
 
 def load_classifier(model: Path, driver: Driver) -> Classifier:
     """Load the streaming classifier from ``model`` once, at start-up, and refuse a model the driver can't feed."""
-    from proprioterrain.streaming import StreamingClassifier
-
-    if not model.is_file():
-        raise ModelError(f"{model}: no such model file")
     classifier: Classifier = StreamingClassifier.load(model)
     check_model(classifier, driver, model)
     return classifier
@@ -374,6 +370,18 @@ class NodeCore:
         self.counts[problem.kind] += 1
         if self.counts[problem.kind] == 1:
             self.warn(f"{problem.detail} (reported once; further '{problem.kind}' problems are counted)")
+
+    def guard(self, kind: str, callback: Callable[..., None]) -> Callable[..., None]:
+        """``callback`` made unable to raise: a ROS callback that raises would stop the node (ROS 2) or print a
+        traceback per message (ROS 1); this counts and reports it once instead."""
+
+        def guarded(*args: Any) -> None:
+            try:
+                callback(*args)
+            except Exception as err:
+                self.problem(Problem(f"{kind}.error", f"{kind} callback failed: {err!r}"))
+
+        return guarded
 
     def _problems(self, problems: Iterable[Problem]) -> None:
         for p in problems:

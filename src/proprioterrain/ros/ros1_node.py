@@ -29,6 +29,7 @@ from typing import Any
 
 from proprioterrain.errors import InputError
 from proprioterrain.ros.common import (
+    BadMessageError,
     NodeConfig,
     NodeCore,
     Output,
@@ -38,7 +39,7 @@ from proprioterrain.ros.common import (
 )
 from proprioterrain.ros.interfaces import ros1_definition
 
-__all__ = ["find_ros1_python", "main", "ros1_environment", "run"]
+__all__ = ["decode_feet", "feet_classes", "find_ros1_python", "main", "ros1_environment", "run"]
 
 NODE_NAME = "proprioterrain_terrain"
 FEET_TYPE = "spot_msgs/FootStateArray"
@@ -57,7 +58,7 @@ def find_ros1_python() -> Path | None:
     ``.venv-ros1`` (for a source checkout), else None."""
     explicit = os.environ.get(PYTHON_ENV)
     if explicit:
-        return Path(explicit)
+        return Path(explicit) if Path(explicit).exists() else None
     repo = Path(__file__).resolve().parents[3]
     candidate = repo / ".venv-ros1" / "bin" / "python"
     return candidate if (repo / "pyproject.toml").is_file() and candidate.exists() else None
@@ -110,6 +111,20 @@ def feet_classes() -> dict[str, Any]:
     return classes
 
 
+def decode_feet(raw: Any, classes: Mapping[str, Any]) -> Any:
+    """Deserialize an untyped (``rospy.AnyMsg``) feet message with the class its publisher's MD5 sum names."""
+    header = getattr(raw, "_connection_header", None) or {}
+    md5 = header.get("md5sum", "")
+    cls = classes.get(md5)
+    if cls is None:
+        kind = header.get("type", "?")
+        raise BadMessageError("feet.type", f"feet topic carries {kind} (md5 {md5}), not a known {FEET_TYPE} layout")
+    try:
+        return cls().deserialize(raw._buff)
+    except Exception as err:
+        raise BadMessageError("feet.unreadable", f"undecodable feet message: {err}") from None
+
+
 class _Node:
     """Wires rospy subscriptions and publishers to a :class:`NodeCore`."""
 
@@ -130,9 +145,13 @@ class _Node:
         self._proba = rospy.Publisher(t.probabilities, Float32MultiArray, queue_size=10)
         self._cost = rospy.Publisher(t.cost, Float32, queue_size=10)
         # tcp_nodelay: without it Nagle's algorithm can hold a burst's small messages past the burst window
-        rospy.Subscriber(t.joint_states, JointState, self._on_joint_states, queue_size=20, tcp_nodelay=True)
-        rospy.Subscriber(t.feet, rospy.AnyMsg, self._on_feet, queue_size=20, tcp_nodelay=True)
-        rospy.Subscriber(t.twist, TwistWithCovarianceStamped, self._on_twist, queue_size=20, tcp_nodelay=True)
+        guard = self.core.guard
+        for topic, kind, callback in (
+            (t.joint_states, JointState, self._on_joint_states),
+            (t.feet, rospy.AnyMsg, self._on_feet),
+            (t.twist, TwistWithCovarianceStamped, self._on_twist),
+        ):
+            rospy.Subscriber(topic, kind, guard(topic, callback), queue_size=20, tcp_nodelay=True)
         self._poller = threading.Thread(target=self._poll, name="burst-window", daemon=True)
         self._poller.start()
         rospy.loginfo(
@@ -149,25 +168,18 @@ class _Node:
 
     def _on_feet(self, raw: Any) -> None:
         now = time.monotonic()
-        header = getattr(raw, "_connection_header", None) or {}
-        md5 = header.get("md5sum", "")
-        cls = self._feet_classes.get(md5)
-        if cls is None:
-            kind = header.get("type", "?")
-            problem = Problem("feet.type", f"feet topic carries {kind} (md5 {md5}), not a known {FEET_TYPE} layout")
-            self._publish(self.core.on_bad_feet(problem, now))
-            return
         try:
-            msg = cls().deserialize(raw._buff)
-        except Exception as err:
-            self._publish(self.core.on_bad_feet(Problem("feet.unreadable", f"undecodable feet message: {err}"), now))
+            msg = decode_feet(raw, self._feet_classes)
+        except BadMessageError as err:
+            self._publish(self.core.on_bad_feet(err.problem, now))
             return
         self._publish(self.core.on_feet(msg, now))
 
     def _poll(self) -> None:
         period = max(self.config.burst_window / 2, 0.002)
+        poll = self.core.guard("timer", lambda: self._publish(self.core.poll(time.monotonic())))
         while not self._rospy.is_shutdown():
-            self._publish(self.core.poll(time.monotonic()))
+            poll()
             time.sleep(period)
 
     def _publish(self, outputs: Sequence[Output]) -> None:

@@ -82,7 +82,8 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
 
             def subscribe(kind: Any, topic: str, callback: Any) -> None:
                 events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher"))
-                self.create_subscription(kind, topic, callback, qos_profile_sensor_data, event_callbacks=events)
+                guarded = self.core.guard(topic, callback)
+                self.create_subscription(kind, topic, guarded, qos_profile_sensor_data, event_callbacks=events)
 
             self._label = publisher(String, t.label)
             self._reason = publisher(String, t.reason)
@@ -91,7 +92,7 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             subscribe(JointState, t.joint_states, self._on_joint_states)
             subscribe(FootStateArray, t.feet, self._on_feet)
             subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
-            self.create_timer(max(self.config.burst_window / 2, 0.002), self._on_timer)
+            self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
             log.info(
                 f"model {self.config.model} ({len(self.classifier.signals)} signals); "
                 f"listening on {t.joint_states}, {t.feet}, {t.twist}; "

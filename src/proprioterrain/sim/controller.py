@@ -56,6 +56,7 @@ class GaitParams:
     yaw_kp: float = 1.5
     yaw_ki: float = 0.5
     integral_limit: float = 0.6
+    level_gain: float = 0.5
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
         return replace(
@@ -141,9 +142,11 @@ class TrotController:
     def in_stance(self) -> list[bool]:
         return list(self._stance)
 
-    def reset(self, t: float, yaw: float, stand: float = 0.5) -> None:
+    def reset(self, t: float, yaw: float, stand: float = 0.5, ramp: float = 1.0) -> None:
         """Stand on the neutral feet for ``stand`` seconds from ``t``, then trot (the gait clock starts at
-        ``t + stand``); restarts the integrators. At the start and after a fall."""
+        ``t + stand``) with the command ramped in over ``ramp`` seconds; restarts the integrators. At the start
+        and after a fall."""
+        self.ramp = ramp
         self.target = [list(n) for n in self.neutral]
         self.liftoff = [list(n[:2]) for n in self.neutral]
         self._stance = [True] * 4
@@ -154,29 +157,44 @@ class TrotController:
         self.t0 = t + stand
         self.q_prev: list[float] | None = None
 
-    def step(self, t: float, cmd: Sequence[float], v_heading: Sequence[float], yaw: float) -> list[float]:
+    def step(
+        self,
+        t: float,
+        cmd: Sequence[float],
+        v_heading: Sequence[float],
+        yaw: float,
+        roll: float,
+        pitch: float,
+        heading_offset: float = 0.0,
+    ) -> list[float]:
         """One tick. ``cmd`` = (vx, vy, wz) in the heading frame, ``v_heading`` the measured (vx, vy) in that frame,
-        ``yaw`` the estimated heading; returns the 12 servo set points (``ctrl``)."""
-        if t < self.t0:
-            return self._servo(self.q_neutral)
+        ``yaw``, ``roll``, ``pitch`` the estimated attitude, ``heading_offset`` a perturbation of the heading to
+        hold; returns the 12 servo set points (``ctrl``)."""
         p, dt = self.p, self.dt
+        if t < self.t0:  # standing: neutral feet, levelled
+            return self._servo(self._ik_levelled(self.neutral, roll, pitch))
         cx, cy, cw = cmd
+        if t - self.t0 < self.ramp:
+            f = (t - self.t0) / self.ramp
+            cx, cy, cw = cx * f, cy * f, cw * f
         vf, vi = self.vf, self.vi
         a = dt / p.velocity_tau
         lim = p.integral_limit
         for i in (0, 1):
             vf[i] += (v_heading[i] - vf[i]) * a
-            vi[i] = min(max(vi[i] + p.velocity_ki * (cmd[i] - vf[i]) * dt, -lim), lim)
+            vi[i] = min(max(vi[i] + p.velocity_ki * ((cx, cy)[i] - vf[i]) * dt, -lim), lim)
         self.yaw_ref += cw * dt
-        yaw_err = (self.yaw_ref - yaw + math.pi) % (2 * math.pi) - math.pi
+        yaw_err = (self.yaw_ref + heading_offset - yaw + math.pi) % (2 * math.pi) - math.pi
         self.yaw_integral = min(max(self.yaw_integral + yaw_err * dt, -0.5), 0.5)
         wz = cw + p.yaw_kp * yaw_err + p.yaw_ki * self.yaw_integral
         vx, vy = cx + vi[0], cy + vi[1]
         fb_x, fb_y = p.raibert_gain * (vf[0] - cx), p.raibert_gain * (vf[1] - cy)
+        # centripetal feed-forward: footholds outward by (h/g)·a, a = ω × v, so the feet push the trunk round
+        fb_x += p.height / 9.81 * wz * vf[1]
+        fb_y -= p.height / 9.81 * wz * vf[0]
         t_stance = p.duty * p.period
         base = (t - self.t0) / p.period
         h, lift, duty = p.height, p.swing_height, p.duty
-        q: list[float] = []
         for k in range(4):
             hx, hy = self.hip_xy[k]
             vhx, vhy = vx - wz * hy, vy + wz * hx  # the hip's velocity over the ground
@@ -200,8 +218,21 @@ class TrotController:
                 tgt[0] = lo[0] + (aim_x - lo[0]) * blend
                 tgt[1] = lo[1] + (aim_y - lo[1]) * blend
                 tgt[2] = -h + lift * math.sin(math.pi * s)
-            q.extend(self.legs[k].ik(tgt[0], tgt[1], tgt[2]))
-        return self._servo(q)
+        return self._servo(self._ik_levelled(self.target, roll, pitch))
+
+    def _ik_levelled(self, targets: Sequence[Sequence[float]], roll: float, pitch: float) -> list[float]:
+        """Joint angles for the foot targets rotated by −level_gain × (roll, pitch): partial levelling, so that
+        on uneven ground the legs on the high side still reach down (full levelling leaves pitch neutral)."""
+        g = self.p.level_gain
+        cr, sr = math.cos(-g * roll), math.sin(-g * roll)
+        cp, sp = math.cos(-g * pitch), math.sin(-g * pitch)
+        q: list[float] = []
+        for k in range(4):
+            x, y, z = targets[k]
+            y, z = y * cr - z * sr, y * sr + z * cr
+            x, z = x * cp + z * sp, z * cp - x * sp
+            q.extend(self.legs[k].ik(x, y, z))
+        return q
 
     def _servo(self, q: list[float]) -> list[float]:
         prev = self.q_prev

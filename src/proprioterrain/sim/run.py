@@ -2,8 +2,13 @@
 
 Timing: physics 500 Hz, control and foot estimator 100 Hz, samples on the driver's 60 ms cadence (16.7 Hz),
 optionally with acquisition jitter (quantised to the 2 ms physics step) and dropped samples. Each run starts
-with ``warmup`` seconds (the robot starts trotting and ramps to the command) that are not recorded; output time
-starts at 0 when recording starts.
+with ``warmup`` seconds that are not recorded (the robot stands, starts trotting and ramps up to the command);
+output time starts at 0 when recording starts.
+
+Courses: a terrain name walks straight ahead at ``speed``; ``mixed`` lays concrete → grass → rocks across the
+path, each strip about a third of the distance (±10 % per seed); ``operator`` varies the command every 4–8 s
+(forward 0.5/1.0/1.5 × ``speed``/1 m/s, yaw rate 0, ±0.25, ±0.5 rad/s but at most 0.5 m/s² centripetal,
+sometimes ±0.2 m/s sideways; stick rate-limited to 0.5 m/s² and 0.5 rad/s²) on one terrain or a patchwork of 5 m patches.
 
 Falls: a trunk below 0.25 m or tilted more than 45° is a fall. It is logged in ``meta.extra["falls"]``, the
 samples of the second before it are cut, the robot is stood up where it fell and the next 2 s are not recorded
@@ -11,15 +16,18 @@ either (the recording has a gap there, which :meth:`Recording.segments` sees).
 
 Seeds: one integer fixes everything, through independent streams for the terrain (layout, texture, contact
 parameters), the initial state, the gait perturbation, the command wobble (an Ornstein–Uhlenbeck perturbation
-of the command the controller sees, σ 2 cm/s and 0.02 rad/s, τ 2 s: an operator's thumb), the sensor noise, the
-servo gains and the sample timing. Same seed, same build, same CPU → bit-identical output.
+of the command the controller sees, σ 2 cm/s and 0.03 rad of heading, τ 2 s: an operator's thumb), the sensor
+noise, the servo gains and the sample timing. Same seed, same build, same CPU → bit-identical output.
+
+Speed: the Python per tick (contacts, estimator, controller) is plain float arithmetic, ~0.1 ms; physics is
+~30–60 µs per step. One core simulates 25–35 s per second (``benchmarks/bench_sim.py``).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import multiprocessing as mp
-import time as _time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
@@ -61,6 +69,7 @@ FALL_HEIGHT = 0.25
 FALL_TILT = math.radians(45.0)
 CUT_BEFORE_FALL = 1.0
 RECOVERY = 2.0
+SWING_GAIN = 0.3  # servo gains of swing legs, relative to stance
 STAND = 0.5  # s standing still before trotting, at the start and after a fall
 MIXED_ORDER = ("concrete", "grass", "rocks")
 
@@ -92,31 +101,27 @@ class SimJob:
 
 
 # ---------------------------------------------------------------------------------------------- commands
-def _commands(what: str, speed: float, t: NDArray[np.float64], warmup: float, rng: np.random.Generator) -> Any:
-    """Operator commands (n, 3) = (vx, vy, wz) at the control ticks ``t``; ramps to the first command in warm-up."""
+def _commands(what: str, speed: float, t: NDArray[np.float64], rng: np.random.Generator) -> Any:
+    """The operator's command (n, 3) = (vx, vy, wz) at the control ticks ``t`` (heading frame)."""
     n = t.size
     raw = np.zeros((n, 3))
     if what != "operator":
         raw[:, 0] = speed
-    else:
-        choices = np.clip(speed * np.array([0.5, 1.0, 1.5]), 0.3, 1.5)
-        start = 0.0
-        while start < t[-1] + 1.0:
-            length = float(rng.uniform(4.0, 8.0)) if start > 0 else warmup + float(rng.uniform(4.0, 8.0))
-            vx = float(rng.choice(choices))
-            wz = float(rng.choice([-0.5, -0.25, 0.0, 0.0, 0.25, 0.5]))
-            vy = float(rng.choice([-0.2, 0.2])) if vx <= 1.0 and rng.random() < 0.3 else 0.0
-            raw[(t >= start) & (t < start + length)] = (vx, vy, wz)
-            start += length
-    limits = np.array([0.5, 0.5, 0.5])  # m/s², m/s², rad/s²
-    out = np.zeros_like(raw)
-    dt = float(t[1] - t[0])
-    cur = np.zeros(3)
-    ramp = np.array([max(speed, 0.5) / max(warmup - STAND, 0.1), 0.5, 0.5])
+        return raw
+    choices = np.clip(speed * np.array([0.5, 1.0, 1.5]), 0.3, 1.5)
+    start = 0.0
+    while start < t[-1] + 1.0:
+        length = float(rng.uniform(4.0, 8.0)) + (STAND + 1.0 if start == 0.0 else 0.0)
+        vx = float(rng.choice(choices))
+        wz = float(rng.choice([-0.5, -0.25, 0.0, 0.0, 0.25, 0.5]))
+        wz = max(-0.5 / vx, min(wz, 0.5 / vx))  # turning at most 0.5 m/s² of centripetal acceleration
+        vy = float(rng.choice([-0.2, 0.2])) if vx <= 1.0 and rng.random() < 0.3 else 0.0
+        raw[(t >= start) & (t < start + length)] = (vx, vy, wz)
+        start += length
+    out = np.empty_like(raw)
+    step = np.array([0.5, 0.5, 0.5]) * float(t[1] - t[0])  # m/s², m/s², rad/s²
+    cur = raw[0].copy()
     for i in range(n):
-        if t[i] < STAND:
-            continue
-        step = (ramp if t[i] < warmup else limits) * dt
         cur = cur + np.clip(raw[i] - cur, -step, step)
         out[i] = cur
     return out
@@ -138,7 +143,8 @@ def _layout(what: str, speed: float, duration: float, options: SimOptions, seed:
     if what in TERRAINS:
         return straight_layout(what)
     if what == "mixed":
-        return strips_layout(MIXED_ORDER, [duration * speed / 3.0] * 3, start=0.0)
+        stretch = np.random.default_rng([seed, 303]).uniform(0.9, 1.1, 3)
+        return strips_layout(MIXED_ORDER, (duration * speed / 3.0 * stretch).tolist(), start=0.5)
     if what == "operator":
         return straight_layout(options.terrain) if options.terrain else Patchwork(seed)
     raise InputError(f"unknown terrain or course {what!r} (use {', '.join(TERRAINS + COURSES)})")
@@ -229,6 +235,9 @@ class _Run:
         self.dt_ctrl = self.ctrl_steps * PHYSICS_DT
         lead = m.actuator_biasprm[:, 2] / m.actuator_biasprm[:, 1]  # kv/kp
         self.controller = TrotController(self.geo, self.gait, self.dt_ctrl, lead)
+        self.kp = m.actuator_gainprm[:, 0].copy()
+        self.kv = -m.actuator_biasprm[:, 2].copy()
+        self.gain_state = [True] * 4
 
         name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)  # noqa: E731
         self.trunk = name2id(mujoco.mjtObj.mjOBJ_BODY, "trunk")
@@ -277,7 +286,8 @@ class _Run:
         if ncon:
             con = d.contact
             geoms = con.geom.tolist()
-            forces = d.efc_force[con.efc_address].tolist()
+            adr = con.efc_address
+            forces = np.where(adr >= 0, d.efc_force[np.maximum(adr, 0)], 0.0).tolist()  # -1: inactive contact
             frames = con.frame.tolist()
             points = con.pos.tolist()
             foot_of, is_terrain, is_rock, friction = self.foot_of, pool.is_terrain, pool.is_rock, pool.friction_of
@@ -344,21 +354,34 @@ class _Run:
                     self.rock_touch_contacts += 1
                     self.since_sample_rock = True
 
+    def _schedule_gains(self, stance: list[bool]) -> None:
+        """Stiff servos in stance, compliant ones (same kv/kp, so the same lead) in swing: a stiff swing leg
+        saturates its knee against the damping term."""
+        m = self.m
+        for k in range(4):
+            if stance[k] != self.gain_state[k]:
+                j = slice(3 * k, 3 * k + 3)
+                f = 1.0 if stance[k] else SWING_GAIN
+                m.actuator_gainprm[j, 0] = f * self.kp[j]
+                m.actuator_biasprm[j, 1] = -f * self.kp[j]
+                m.actuator_biasprm[j, 2] = -f * self.kv[j]
+        self.gain_state = stance
+
     # -------------------------------------------------------------- the loop
     def run(self, progress: Progress | None) -> Recording:
         mujoco, m, d, opt, nz = self.mujoco, self.m, self.d, self.opt, self.noise
         rng_noise, rng_time = self.rng["noise"], self.rng["timing"]
         total_time = opt.warmup + self.duration
         n_ticks = math.ceil(total_time / self.dt_ctrl) + 2
-        tick_t = np.arange(n_ticks) * self.dt_ctrl
-        cmds = _commands(self.what, self.speed, tick_t, opt.warmup, self.rng["cmd"])
-        wobble = _ou(n_ticks, self.dt_ctrl, np.array([0.02, 0.02, 0.02]), 2.0, self.rng["wobble"])
+        tick_t = np.arange(n_ticks, dtype=np.float64) * self.dt_ctrl
+        cmds = _commands(self.what, self.speed, tick_t, self.rng["cmd"])
+        # the operator's thumb: velocity wobble (m/s) and a wandering heading (rad), not a yaw-rate wobble
+        wobble = _ou(n_ticks, self.dt_ctrl, np.array([0.02, 0.02, 0.03]), 2.0, self.rng["wobble"])
         wobble[tick_t < opt.warmup] = 0.0
-        seen = (cmds + wobble).tolist()
-        if nz.twist_lin:
-            v_noise = rng_noise.normal(0.0, nz.twist_lin, (n_ticks, 2)).tolist()
-        else:
-            v_noise = [[0.0, 0.0]] * n_ticks
+        seen = (cmds + wobble * [1.0, 1.0, 0.0]).tolist()
+        heading_wobble = wobble[:, 2].tolist()
+        v_noise = rng_noise.normal(0.0, 1.0, (n_ticks, 2)) * nz.twist_lin  # the velocity estimate's noise
+        v_noise_l = v_noise.tolist()
 
         # sample times on the 60 ms cadence, in physics steps
         n_samples = math.floor(self.duration / opt.sample_period + 1e-9) + 1
@@ -391,7 +414,6 @@ class _Run:
         step = tick = si = 0
         next_report = 1.0
         cos_tilt = math.cos(FALL_TILT)
-        foot_body = self.foot_body
         qpos, qvel = d.qpos, d.qvel
 
         while step < total_steps:
@@ -417,9 +439,14 @@ class _Run:
                 v_head = (c * vwx + s_ * vwy, -s_ * vwx + c * vwy)
                 if t >= warmup:
                     distance += v_head[0] * dt_ctrl
-                noise = v_noise[tick]
+                noise = v_noise_l[tick]
                 v_meas = (v_head[0] + noise[0], v_head[1] + noise[1])
-                d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, yaw + self.odom.yaw)
+                roll = math.atan2(2.0 * (qw * qx + qy * qz), up)
+                pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
+                d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, yaw + self.odom.yaw, roll, pitch, heading_wobble[tick])
+                stance = ctrl.in_stance
+                if stance != self.gain_state:
+                    self._schedule_gains(stance)
                 tick += 1
                 if progress is not None and t - warmup >= next_report:
                     progress(t - warmup)
@@ -436,6 +463,7 @@ class _Run:
                 self.odom.advance(opt.sample_period, qpos[:3])
                 if t < blocked_until:
                     continue
+                mujoco.mj_kinematics(m, d)  # positions of this step (mj_step leaves those of the previous one)
                 rows[n_rows] = self._sample(cmds[min(tick, n_ticks - 1)], rng_noise)
                 times[n_rows] = t - warmup
                 labels[n_rows] = self._label()
@@ -503,9 +531,7 @@ class _Run:
             v_odom = v_odom + rng.normal(0.0, nz.twist_lin, 3)
             w_odom = w_odom + rng.normal(0.0, nz.twist_ang, 3)
         R_ob = quat_to_mat(q_odom)
-        body = np.concatenate(
-            [p_odom, q_odom[[1, 2, 3, 0]], v_odom, w_odom, R_ob.T @ v_odom, R_ob.T @ w_odom]
-        )
+        body = np.concatenate([p_odom, q_odom[[1, 2, 3, 0]], v_odom, w_odom, R_ob.T @ v_odom, R_ob.T @ w_odom])
         return np.concatenate([joints, block.ravel(), body, cmd])
 
     def _recording(
@@ -525,8 +551,8 @@ class _Run:
         # mean forward speed over the gap-free stretches
         gaps = np.flatnonzero(np.diff(times) > 2.5 * period) + 1
         bounds = [0, *gaps.tolist(), times.size]
-        dist = sum(odometer[b - 1] - odometer[a] for a, b in zip(bounds[:-1], bounds[1:], strict=True))
-        span = sum(times[b - 1] - times[a] for a, b in zip(bounds[:-1], bounds[1:], strict=True))
+        dist = sum(odometer[b - 1] - odometer[a] for a, b in itertools.pairwise(bounds))
+        span = sum(times[b - 1] - times[a] for a, b in itertools.pairwise(bounds))
         label_names = np.array(TERRAINS)[labels]
         rocks = label_names == "rocks"
         windows = _windows_without_rock(rock_any, rock_stance, rocks)
@@ -613,15 +639,19 @@ def simulate_many(
         task = bar.add_task(f"{description} ({len(jobs)} runs, {workers} processes, sim s)", total=round(total))
         futures = {pool.submit(_worker, i, job): i for i, job in enumerate(jobs)}
         pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                index, sim_s = queue.get_nowait()
-                done[index] = max(done[index], sim_s)
-            for fut in finished:
-                i = futures[fut]
-                results[i] = fut.result()
-                done[i] = jobs[i].duration
-            bar.update(task, completed=round(sum(done)))
-        _time.sleep(0)
+        try:
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    index, sim_s = queue.get_nowait()
+                    done[index] = max(done[index], sim_s)
+                for fut in finished:
+                    i = futures[fut]
+                    results[i] = fut.result()
+                    done[i] = jobs[i].duration
+                bar.update(task, completed=round(sum(done)))
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
     return [r for r in results if r is not None]

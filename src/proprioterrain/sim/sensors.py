@@ -203,7 +203,11 @@ class Odometry:
         nz = self.noise
         if self.last_pos is not None:
             step = pos - self.last_pos
-            self.offset += (self.scale - 1.0) * step + self.rng.normal(0.0, nz.odom_walk * math.sqrt(dt), 3) * [1, 1, 0.2]
+            self.offset += (self.scale - 1.0) * step + self.rng.normal(0.0, nz.odom_walk * math.sqrt(dt), 3) * [
+                1,
+                1,
+                0.2,
+            ]
             self.yaw += float(self.rng.normal(0.0, nz.yaw_walk * math.sqrt(dt)))
         self.last_pos = pos.copy()
 

@@ -69,7 +69,7 @@ CONCRETE, GRASS, ROCKS = range(3)
 CELL = 1.0
 HF_N = 5  # height-field vertices per cell side (0.25 m grid)
 HF_AMPLITUDE = 0.02  # height-field heights live in ±HF_AMPLITUDE
-ROCK_GRID = 6
+ROCK_GRID = 7
 ROCKS_PER_CELL = ROCK_GRID * ROCK_GRID
 WINDOW = 1  # cells each side of the robot's cell
 N_SLOTS = (2 * WINDOW + 1) ** 2
@@ -139,14 +139,18 @@ class Strips:
 
 @dataclass(frozen=True)
 class Patchwork:
-    """Square patches of ``size`` cells, each a terrain drawn from the seed (every terrain equally likely)."""
+    """Square patches of ``size`` cells in diagonal bands of the three terrains (a seed-chosen shift and order):
+    neighbouring patches always differ, so any path crosses all three terrains within three patches."""
 
     seed: int
     size: int = 5
 
     def cells(self, ix: NDArray[np.int64], iy: NDArray[np.int64]) -> NDArray[np.int64]:
+        rng = np.random.default_rng([self.seed, 404])
+        order = rng.permutation(len(TERRAINS))
+        shift = int(rng.integers(len(TERRAINS)))
         px, py = np.floor_divide(ix, self.size), np.floor_divide(iy, self.size)
-        return (hash_uniform(self.seed, 7, px, py) * len(TERRAINS)).astype(np.int64) % len(TERRAINS)
+        return np.asarray(order[(px - py + shift) % len(TERRAINS)], dtype=np.int64)
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "patchwork", "patch_m": self.size * CELL, "seed": self.seed}
@@ -245,8 +249,8 @@ class TerrainWorld:
             jitter = rng.uniform(-0.06, 0.06, (2, ROCKS_PER_CELL))
             x = ix * CELL + (gx.ravel() + 0.5) / ROCK_GRID * CELL + jitter[0]
             y = iy * CELL + (gy.ravel() + 0.5) / ROCK_GRID * CELL + jitter[1]
-            r = rng.uniform(0.05, 0.11, ROCKS_PER_CELL)
-            cap = rng.uniform(0.015, 0.055, ROCKS_PER_CELL)
+            r = rng.uniform(0.06, 0.12, ROCKS_PER_CELL)
+            cap = rng.uniform(0.02, 0.05, ROCKS_PER_CELL)
             cell.rocks = np.column_stack([x, y, cap - r, r])
             cell.rock_friction = np.clip(friction + rng.normal(0.0, 0.08, ROCKS_PER_CELL), 0.3, 1.2)
             envelope = self._rock_envelope(cell.rocks, ix, iy)
@@ -347,7 +351,10 @@ class TerrainPool:
         self.base_geom = np.array([gid(f"base{s}") for s in range(N_SLOTS)])
         self.rock_geom = np.array([[gid(f"rock{s}_{k}") for k in range(ROCKS_PER_CELL)] for s in range(N_SLOTS)])
         self.hf_pairs = np.array(
-            [[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in FEET] for s in range(N_SLOTS)]
+            [
+                [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in FEET]
+                for s in range(N_SLOTS)
+            ]
         )
         self.hf_id = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, f"hf{s}") for s in range(N_SLOTS)])
         terrain = np.zeros(model.ngeom, dtype=bool)
@@ -367,7 +374,9 @@ class TerrainPool:
         if centre == self._centre:
             return
         self._centre = centre
-        wanted = {(centre[0] + a, centre[1] + b) for a in range(-WINDOW, WINDOW + 1) for b in range(-WINDOW, WINDOW + 1)}
+        wanted = {
+            (centre[0] + a, centre[1] + b) for a in range(-WINDOW, WINDOW + 1) for b in range(-WINDOW, WINDOW + 1)
+        }
         for key in [k for k in self.loaded if k not in wanted]:
             del self.loaded[key]
             del self.cells[key]
