@@ -229,7 +229,7 @@ def test_full_ranking_without_k_does_not_warn_and_prefixes_are_selections() -> N
         np.testing.assert_array_equal(selector.scores_, full_scores[:k])
 
 
-def test_memory_layout_and_dtype_do_not_change_the_result() -> None:
+def test_memory_layout_and_container_do_not_change_the_result() -> None:
     X, y = _classification(1000, 30, 5, 8, 3, 8)
     reference = FCQSelector(n_features=10).fit(X, y)
     for variant in (np.asfortranarray(X), pd.DataFrame(X), X[:, ::-1].copy()[:, ::-1]):

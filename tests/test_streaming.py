@@ -121,6 +121,39 @@ def test_matches_offline_pipeline_on_every_window(model: TerrainModel, mixed: Re
     assert np.mean(knn == win.labels) > 0.8  # the synthetic terrains are separable
 
 
+def test_single_neighbour_model_matches_offline(mixed: Recording) -> None:
+    recs = [with_odometry(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    one = train(recs, window=9, n_features=5, variance=0.9, n_neighbors=1)
+    part = mixed.slice(0, 1500)
+    win = one.windows(part, stride=1)
+    labels, _ = one.predict_windows(win)
+    preds = [p for p in stream(StreamingClassifier(one), part) if p is not None]
+    np.testing.assert_array_equal([p.knn_label for p in preds], labels)
+    assert all(p.weighted_probabilities[p.knn_label] == 1.0 for p in preds)
+
+
+def test_hand_made_model_ties_and_weights() -> None:
+    """Four neighbours, two per class: the tie goes to the class listed first, as offline; weights are 1/d."""
+    points = np.array([[0.0, 1.1], [0.0, 0.9], [0.2, 1.0], [-0.2, 1.0], [5.0, 5.0]])
+    hand = TerrainModel(
+        features=("energy:x", "mean:y"), classes=("a", "b", "c"), scale_mean=np.zeros(2), scale_std=np.ones(2),
+        pca_mean=np.zeros(2), components=np.eye(2), explained_variance_ratio=np.array([0.5, 0.5]),
+        train_features=points, train_points=points, train_labels=np.array([1, 1, 0, 0, 2]), n_neighbors=4,
+        novelty_threshold=0.5,
+        params={}, window=3, rate_hz=10.0,
+    )  # fmt: skip
+    clf = StreamingClassifier(hand)
+    out = [clf.update(0.1 * i, {"x": 7.0, "y": 1.0}) for i in range(3)]  # energy 0, mean 1 → z = (0, 1)
+    p = out[-1]
+    assert out[:2] == [None, None] and p is not None
+    assert p.label == p.knn_label == "a" == hand.predict([[0.0, 1.0]])[0]
+    assert p.probabilities == {"a": 0.5, "b": 0.5, "c": 0.0}
+    assert p.weighted_probabilities == pytest.approx({"a": 1 / 3, "b": 2 / 3, "c": 0.0})
+    assert p.novelty == pytest.approx(0.15 / 0.5) and p.cost == DEFAULT_COSTS[UNKNOWN]  # "a" is not in the map
+    exact = [clf.update(0.1 * i, {"x": 7.0, "y": 0.9}) for i in range(3, 6)][-1]  # on a training point
+    assert exact is not None and exact.weighted_probabilities == {"a": 0.0, "b": 1.0, "c": 0.0}
+
+
 def test_mapping_path_equals_array_path(model: TerrainModel) -> None:
     rec = regular(40)
     a, b = StreamingClassifier(model), StreamingClassifier(model)

@@ -483,7 +483,9 @@ def _run_replay(args: argparse.Namespace) -> int:
         f"predictions, {summary['n_unknown']} unknown, {summary['n_problems']} skipped or reset",
         highlight=False,
     )
-    if summary["accuracy"] is None:
+    if summary["n_predictions"] == 0:
+        out.print(f"no predictions: the stream never filled the {clf.window}-sample window", highlight=False)
+    elif summary["accuracy"] is None:
         out.print("no labelled predictions: accuracy and transition lag not computed (see --labels)", highlight=False)
     else:
         lags = summary["transitions"]

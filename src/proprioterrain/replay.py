@@ -185,14 +185,16 @@ def write_timeline_csv(tl: Timeline, path: str | os.PathLike[str]) -> Path:
 
 
 def write_outputs(tl: Timeline, out: str | os.PathLike[str], *, title: str = "") -> dict[str, str]:
-    """``timeline.csv`` and ``timeline.png`` (predicted against true terrain) in the folder ``out``."""
+    """``timeline.csv`` (every sample) and ``timeline.png`` (predicted against true terrain, over the samples that
+    got a prediction) in the folder ``out``."""
     folder = Path(out)
     csv_path = write_timeline_csv(tl, folder / "timeline.csv")
     png = folder / "timeline.png"
     with atomic_path(png) as tmp:
         staged = tmp.with_suffix(".png")  # matplotlib picks the format from the suffix
         try:
-            plot_timeline(tl.time, tl.truth, tl.label, staged, labels=tl.classes, title=title)
+            got = tl.predicted  # as the printed accuracy: over the samples that got a prediction
+            plot_timeline(tl.time[got], tl.truth[got], tl.label[got], staged, labels=tl.classes, title=title)
             staged.replace(tmp)
         finally:
             staged.unlink(missing_ok=True)

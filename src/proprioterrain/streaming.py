@@ -513,12 +513,10 @@ class StreamingClassifier:
         except ValueError:  # z overflowed to inf/nan
             return self._out_of_range(t)
         # k is small: plain Python over the k neighbours costs less than numpy's per-call overhead
-        if k == 1:
-            dist, votes = [float(found_dist)], [int(self._train_labels[found_idx])]
-        else:
-            dist, votes = found_dist.tolist(), self._train_labels[found_idx].tolist()
+        dist = [float(found_dist)] if k == 1 else found_dist.tolist()
         if dist[-1] == math.inf:  # the distances overflowed: the tree reports no neighbour
             return self._out_of_range(t)
+        votes = [int(self._train_labels[found_idx])] if k == 1 else self._train_labels[found_idx].tolist()
         counts = [0] * self._n_classes
         for v in votes:
             counts[v] += 1

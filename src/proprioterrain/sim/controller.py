@@ -47,7 +47,7 @@ class GaitParams:
     """Trot parameters; :meth:`perturbed` draws a run's own set."""
 
     period: float = 0.35
-    duty: float = 0.55
+    duty: float = 0.6
     swing_height: float = 0.12
     height: float = 0.42
     raibert_gain: float = 0.15
@@ -56,7 +56,7 @@ class GaitParams:
     yaw_kp: float = 1.5
     yaw_ki: float = 0.5
     integral_limit: float = 0.6
-    level_gain: float = 0.5
+    level_gain: float = 0.3
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
         return replace(

@@ -17,11 +17,14 @@ trunk inertia (principal)         0.14, 1.03, 1.06 kg·m²       Menagerie's tru
                                                                70 % of a uniform box of the trunk collision mesh
                                                                (0.89 × 0.26 × 0.21 m) at the scaled mass, the 70 %
                                                                for the mass concentrated at the centre (battery).
-actuators                         position servos, kp 1500     Menagerie's torque motors need a torque controller;
-                                  N·m/rad, kv 60 N·m·s/rad     a position servo is what a joint-level PD does. The
-                                                               Menagerie servo gains (500/40, marked "not tuned")
-                                                               stepped in place; 1500/60 walked in the prototype.
-                                                               Each run perturbs them by ±5 %.
+actuators                         PD servos, kp 1500 N·m/rad,  Menagerie's torque motors need a torque controller;
+                                  kv 60 N·m·s/rad on loaded    a joint-level PD is what a position servo does. The
+                                  legs; 0.3 × both on legs in  Menagerie gains (500/40, marked "not tuned") stepped
+                                  the air (controller)         in place; 1500/60 walked in the prototype. Unloaded
+                                                               legs get a third: when the torque limit clips the PD,
+                                                               MuJoCo's implicit step still assumes the full kv, and
+                                                               kv·dt/J ≈ 6 for a shank makes it chatter at 250 Hz.
+                                                               Each run perturbs the gains ±5 %.
 torque limits                     hx 45, hy 60, kn 115 N·m     hx from a Spot URDF; hy and kn are estimates (no
                                                                public figure): hy saturated at 45 N·m in the
                                                                prototype, so it gets headroom; kn carries the most.
@@ -43,7 +46,7 @@ collision filter                  feet ↔ terrain, legs ↔ legs  the thigh/sha
 visual geometry                   removed                      compile time 1.9 s → 0.03 s, no renderer here.
 timestep / integrator             2 ms, implicitfast,          stiff contacts (solref 4 ms) need ≤ 2 ms; implicit
                                   elliptic cones, impratio 10  damping keeps kv = 60 stable; impratio 10 (file: 100)
-                                                               makes friction hard enough, with fewer iterations.
+                                                               is hard enough friction for the feet.
 midphase                          disabled                     terrain geoms near the robot are moved at run time
                                                                (:mod:`proprioterrain.sim.terrain`); the world body's
                                                                compiled bounding-volume tree would go stale.

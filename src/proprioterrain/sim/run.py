@@ -40,7 +40,14 @@ from numpy.typing import NDArray
 from proprioterrain.errors import InputError
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.sim.controller import GaitParams, TrotController
-from proprioterrain.sim.model import FOOT_RADIUS, JOINTS, ServoGains, import_mujoco, leg_geometry, robot_spec
+from proprioterrain.sim.model import (
+    FOOT_RADIUS,
+    JOINTS,
+    ServoGains,
+    import_mujoco,
+    leg_geometry,
+    robot_spec,
+)
 from proprioterrain.sim.sensors import (
     COMMAND_NAMES,
     SIGNAL_NAMES,
@@ -233,10 +240,9 @@ class _Run:
         self.gait = GaitParams().perturbed(self.rng["gait"])
         self.ctrl_steps = round(1.0 / (opt.control_hz * PHYSICS_DT))
         self.dt_ctrl = self.ctrl_steps * PHYSICS_DT
-        lead = m.actuator_biasprm[:, 2] / m.actuator_biasprm[:, 1]  # kv/kp
-        self.controller = TrotController(self.geo, self.gait, self.dt_ctrl, lead)
         self.kp = m.actuator_gainprm[:, 0].copy()
         self.kv = -m.actuator_biasprm[:, 2].copy()
+        self.controller = TrotController(self.geo, self.gait, self.dt_ctrl, self.kv / self.kp)
         self.gain_state = [True] * 4
 
         name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)  # noqa: E731
@@ -260,10 +266,15 @@ class _Run:
         m, d = self.m, self.d
         self.pool.update(x, y)
         q = np.array(self.controller.q_neutral) + self.rng["init"].normal(0.0, 0.02, len(JOINTS))
-        ground = max(
-            self.world.surface_height(cell, x, y) if (cell := self.pool.cell_at(x, y)) is not None else 0.0, 0.0
-        )
-        d.qpos[:3] = (x, y, ground + self.gait.height + 0.036 + float(self.rng["init"].uniform(0.0, 0.01)))
+        c, s = math.cos(yaw), math.sin(yaw)
+        ground = -1.0
+        for hx, hy in self.controller.hip_xy:  # the highest ground under the four feet
+            fx, fy = x + c * hx - s * hy, y + s * hx + c * hy
+            cell = self.pool.cell_at(fx, fy)
+            if cell is not None:
+                ground = max(ground, self.world.ground_height(cell, fx, fy, FOOT_RADIUS))
+        ground = max(ground, 0.0)
+        d.qpos[:3] = (x, y, ground + self.gait.height + FOOT_RADIUS + float(self.rng["init"].uniform(0.005, 0.015)))
         d.qpos[3:7] = _yaw_quat(yaw)
         d.qpos[7:] = q
         d.qvel[:] = 0.0
@@ -354,18 +365,18 @@ class _Run:
                     self.rock_touch_contacts += 1
                     self.since_sample_rock = True
 
-    def _schedule_gains(self, stance: list[bool]) -> None:
-        """Stiff servos in stance, compliant ones (same kv/kp, so the same lead) in swing: a stiff swing leg
-        saturates its knee against the damping term."""
+    def _schedule_gains(self, loaded: list[bool]) -> None:
+        """Stiff servos on legs in stance and in contact, compliant ones (same kv/kp, so the same lead) on legs in
+        the air (see the model's doc: a stiff unloaded leg chatters when its torque saturates)."""
         m = self.m
         for k in range(4):
-            if stance[k] != self.gain_state[k]:
+            if loaded[k] != self.gain_state[k]:
                 j = slice(3 * k, 3 * k + 3)
-                f = 1.0 if stance[k] else SWING_GAIN
+                f = 1.0 if loaded[k] else SWING_GAIN
                 m.actuator_gainprm[j, 0] = f * self.kp[j]
                 m.actuator_biasprm[j, 1] = -f * self.kp[j]
                 m.actuator_biasprm[j, 2] = -f * self.kv[j]
-        self.gain_state = stance
+        self.gain_state = loaded
 
     # -------------------------------------------------------------- the loop
     def run(self, progress: Progress | None) -> Recording:
@@ -444,9 +455,9 @@ class _Run:
                 roll = math.atan2(2.0 * (qw * qx + qy * qz), up)
                 pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
                 d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, yaw + self.odom.yaw, roll, pitch, heading_wobble[tick])
-                stance = ctrl.in_stance
-                if stance != self.gain_state:
-                    self._schedule_gains(stance)
+                loaded = [a and b for a, b in zip(ctrl.in_stance, self.estimator.contact, strict=True)]
+                if loaded != self.gain_state:
+                    self._schedule_gains(loaded)
                 tick += 1
                 if progress is not None and t - warmup >= next_report:
                     progress(t - warmup)

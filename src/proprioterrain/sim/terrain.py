@@ -283,6 +283,18 @@ class TerrainWorld:
         bottom = h[i + 1, j] * (1 - fx) + h[i + 1, j + 1] * fx
         return float(top * (1 - fy) + bottom * fy)
 
+    def ground_height(self, cell: Cell, x: float, y: float, radius: float = 0.0) -> float:
+        """The highest solid surface within ``radius`` of (x, y): where a foot of that radius would stand."""
+        if cell.rocks is None:
+            return self.surface_height(cell, x, y)
+        rocks = cell.rocks
+        d = np.maximum(np.hypot(rocks[:, 0] - x, rocks[:, 1] - y) - radius, 0.0)
+        inside = d < rocks[:, 3]
+        if not inside.any():
+            return 0.0
+        tops = rocks[inside, 2] + np.sqrt(rocks[inside, 3] ** 2 - d[inside] ** 2)
+        return max(0.0, float(tops.max()))
+
     def visual_ground(self, cell: Cell, x: float, y: float) -> float:
         """The visually estimated ground height at (x, y): the reference of the penetration signals."""
         base = cell.visual_level if cell.terrain == ROCKS else self.surface_height(cell, x, y)
