@@ -48,7 +48,7 @@ def _window(text: str) -> str:
 # (sub-commands are added below this line, one _add_/_run_ pair each)
 
 
-def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
         help="simulate Spot walking in MuJoCo and record what its ROS 1 driver would publish (SIMULATED data)",
@@ -63,7 +63,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "--course",
         choices=("straight", "mixed", "operator"),
         default="straight",
-        help="straight ahead on --terrain (default); mixed: concrete → grass → rocks; operator: speed changes and turns",
+        help="straight: ahead on --terrain (default); mixed: concrete → grass → rocks; operator: speed and turns",
     )
     p.add_argument("--speed", type=float, default=1.0, help="commanded forward speed, m/s (default 1.0)")
     p.add_argument("--duration", type=float, default=60.0, help="recorded seconds (default 60)")

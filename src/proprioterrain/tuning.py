@@ -73,6 +73,7 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
+_M_FACTOR, _SPAN0, _GROW, _SHRINK = 2, 8, 1, 3
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
 
 
@@ -96,7 +97,7 @@ def prefix_neighbours(
     if any(b <= a for a, b in zip(cs, cs[1:], strict=False)) or (cs and not 1 <= cs[0] <= cs[-1] <= A.shape[1]):
         raise ValueError(f"dims must ascend within 1..{A.shape[1]}, got {cs}")
     out = np.empty((len(cs), nq, k), dtype=np.intp)
-    m = min(nt, 2 * k)  # k nearest plus spares: their distances give a tight bound at the next c
+    m = min(nt, int(_M_FACTOR * k))  # k nearest plus spares: their distances give a tight bound at the next c
     top: NDArray[np.intp] | None = None
     j = 0
     while j < len(cs) and cs[j] <= _TREE_DIMS and nq:
@@ -176,23 +177,32 @@ def _block_nearest(
     values = np.full((rows.size, width), np.inf)
     index[r, pos] = xi
     values[r, pos] = base
+    S = len(steps)
+    all_values = np.empty((S, rows.size, width))
     span = steps[-1] - level
     if span:
-        gap = A[index, level : steps[-1]]
-        gap -= B[rows, None, level : steps[-1]]
+        # (component, query, candidate) layout: every gather and the running sum run over contiguous memory
+        gap = np.ascontiguousarray(A[:, level : steps[-1]].T)[:, index]
+        gap -= np.ascontiguousarray(B[rows, level : steps[-1]].T)[:, :, None]
         gap *= gap
-        np.cumsum(gap, axis=2, out=gap)
-        at = np.concatenate([np.zeros((rows.size, width, 1)), gap], axis=2)[:, :, [c - level for c in steps]]
-        all_values = np.moveaxis(values[:, :, None] + at, 2, 0)  # (steps, rows, width)
-    else:
-        all_values = values[None]
-    all_index = np.broadcast_to(index, all_values.shape)
+        for t in range(1, span):
+            gap[t] += gap[t - 1]
+    for s_, c in enumerate(steps):
+        if c == level:
+            all_values[s_] = values
+        else:
+            np.add(values, gap[c - level - 1], out=all_values[s_])
+    flat_values = all_values.reshape(S * rows.size, width)
+    lane = np.arange(S * rows.size)[:, None]
     if width > m:
-        part = np.argpartition(all_values, m - 1, axis=2)[..., :m]
-        all_values = np.take_along_axis(all_values, part, 2)
-        all_index = np.take_along_axis(all_index, part, 2)
-    order = np.argsort(all_values, axis=2, kind="stable")
-    return np.take_along_axis(all_index, order, 2), np.take_along_axis(all_values, order, 2)
+        part = np.argpartition(flat_values, m - 1, axis=1)[:, :m]
+        flat_index = index.ravel()[part + (lane % rows.size) * width]
+        flat_values = flat_values.ravel()[part + lane * width]
+    else:
+        flat_index = np.broadcast_to(index, (S, rows.size, width)).reshape(S * rows.size, width)
+    order = np.argsort(flat_values, axis=1, kind="stable") + lane * m
+    shape = (S, rows.size, m)
+    return flat_index.ravel()[order].reshape(shape), flat_values.ravel()[order].reshape(shape)
 
 
 def _brute_prefix(
@@ -217,7 +227,7 @@ def _brute_prefix(
     top = np.array(top, dtype=np.intp)
     top_values = np.take_along_axis(D, top, 1)
     top_level = level
-    span = 8  # components per block, adapted to keep the candidate lists short
+    span = _SPAN0  # components per block, adapted to keep the candidate lists short
     i = 0
     while i < len(cs):
         e = i
@@ -232,12 +242,15 @@ def _brute_prefix(
         qi, xi = np.divmod(flat, nt)
         base = D.ravel()[flat]
         counts = np.bincount(qi, minlength=nq)
-        heavy = counts > max(2 * m, 4 * int(np.median(counts)))
-        for rows in (np.flatnonzero(~heavy), np.flatnonzero(heavy)):
-            per_chunk = max(1, _CHUNK_PAIRS // (max(2 * m, int(counts[rows].max(initial=0))) * max(1, ce - level)))
+        # queries padded together when their candidate counts are within a factor of two (outliers have many)
+        bucket = np.ceil(np.log2(np.maximum(counts, m) / m)).astype(np.intp)
+        for b_ in np.unique(bucket).tolist():
+            rows = np.flatnonzero(bucket == b_)
+            per_chunk = max(1, _CHUNK_PAIRS // (m * 2**b_ * max(1, ce - level)))
+            in_bucket = bucket[qi] == b_
             for a in range(0, rows.size, per_chunk):
                 part = rows[a : a + per_chunk]
-                sel = np.isin(qi, part) if part.size < rows.size else (heavy[qi] == heavy[part[0]])
+                sel = in_bucket if part.size == rows.size else in_bucket & np.isin(qi, part)
                 idx, vals = _block_nearest(A, B, qi[sel], xi[sel], base[sel], part, level, steps, m)
                 out[i : e + 1, part] = idx[:, :, :k]
                 top[part], top_values[part] = idx[-1], vals[-1]
@@ -246,7 +259,7 @@ def _brute_prefix(
             _accumulate(D, A, B, level, ce, 1.0)
             level = ce
         mean = flat.size / max(nq, 1)
-        span = min(64, span * 2) if mean < 2 * m else max(1, span // 2) if mean > 6 * m else span
+        span = min(64, span * 2) if mean < _GROW * m else max(1, span // 2) if mean > _SHRINK * m else span
         i = e + 1
     return out
 
@@ -259,10 +272,18 @@ def _vote_accuracy(
     ``neigh_labels`` is ``(..., n_val, kmax)``, nearest first; a tie goes to the lowest class index (as the
     argmax of :meth:`TerrainModel.vote_fractions` and scikit-learn's KNN).
     """
-    onehot = neigh_labels[..., None] == np.arange(n_classes)
-    counts = np.cumsum(onehot, axis=-2, dtype=np.int32)[..., [k - 1 for k in ks], :]  # (..., n_val, nks, C)
-    pred = np.argmax(counts, axis=-1)
-    return np.asarray(np.mean(pred == y_val[:, None], axis=-2), dtype=np.float64)
+    *lead, nq, kmax = neigh_labels.shape
+    lab = np.moveaxis(neigh_labels, -1, 0).reshape(kmax, -1)  # (kmax, everything else): votes run down axis 0
+    rows = [k - 1 for k in ks]
+    best = np.zeros((len(ks), lab.shape[1]), dtype=np.int16)
+    pred = np.zeros(best.shape, dtype=np.intp)
+    for c in range(n_classes):
+        count = np.cumsum(lab == c, axis=0, dtype=np.int16)[rows]
+        better = count > best  # strictly: on a tie the lower class keeps the vote
+        pred[better] = c
+        np.maximum(best, count, out=best)
+    correct = pred.reshape(len(ks), *lead, nq) == y_val
+    return np.asarray(np.moveaxis(correct.mean(axis=-1), 0, -1), dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------------------------------- one window
@@ -690,13 +711,27 @@ def _init_worker(progress_queue: Any) -> None:
     threadpool_limits(1)  # one BLAS thread per process: the processes already fill the cores
 
 
-def _score_task(
-    task: Task, features: Sequence[int], variances: Sequence[float], neighbors: Sequence[int], scale: bool
-) -> tuple[int, GridScores]:
+def _score_job(
+    task: Task, subset: Sequence[int], grid: Grid, scale: bool
+) -> tuple[int, tuple[int, ...], GridScores]:
+    """One window's grid over some of the feature counts (worker side; ticks the progress queue per K)."""
     n, Xa, ya, Xb, yb = task
     tick = (lambda: _QUEUE.put(1)) if _QUEUE is not None else None
-    return n, score_grid(Xa, ya, Xb, yb, features=features, variances=variances, neighbors=neighbors,
-                         scale=scale, progress=tick)  # fmt: skip
+    features = [grid.features[i] for i in subset]
+    scores = score_grid(Xa, ya, Xb, yb, features=features, variances=grid.variances, neighbors=grid.neighbors,
+                        scale=scale, progress=tick)  # fmt: skip
+    return n, tuple(subset), scores
+
+
+def _jobs(tasks: Sequence[Task], n_features: int, workers: int) -> list[tuple[int, list[int]]]:
+    """(task, feature-count indices) jobs, heaviest first; big windows are split over K so the cores stay busy."""
+    cost = [t[1].shape[0] * t[3].shape[0] for t in tasks]
+    target = sum(cost) / (4 * workers)
+    jobs: list[tuple[float, int, list[int]]] = []
+    for i, c in enumerate(cost):
+        parts = max(1, min(n_features, math.ceil(c / target)))
+        jobs += [(c / parts, i, list(range(p, n_features, parts))) for p in range(parts)]
+    return [(i, subset) for _, i, subset in sorted(jobs, key=lambda j: -j[0])]
 
 
 def _run_tasks(
@@ -706,8 +741,8 @@ def _run_tasks(
     workers: int,
     progress: Callable[[int], None] | None,
 ) -> dict[int, GridScores]:
-    """Score every window's task, in ``workers`` processes (heaviest first) or inline when 1."""
-    if workers <= 1 or len(tasks) <= 1:
+    """Score every window's grid, in ``workers`` processes or inline when 1; keyed by window index."""
+    if workers <= 1 or len(tasks) * len(grid.features) <= 1:
         tick = (lambda: progress(1)) if progress else None
         out: dict[int, GridScores] = {}
         for n, Xa, ya, Xb, yb in tasks:
@@ -718,25 +753,29 @@ def _run_tasks(
 
     ctx = mp.get_context("fork" if sys.platform.startswith("linux") else None)
     ticks = ctx.Queue()
-    order = sorted(tasks, key=lambda t: -t[1].shape[0] * t[3].shape[0])  # biggest distance matrices first
-    results: dict[int, GridScores] = {}
+    shape = (len(grid.features), len(grid.variances), len(grid.neighbors))
+    acc = {t[0]: np.zeros(shape) for t in tasks}
+    comps = {t[0]: np.zeros(shape[:2], dtype=np.intp) for t in tasks}
+    usable = dict.fromkeys(acc, 0)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(ticks,)) as pool:
-        pending: set[Future[tuple[int, GridScores]]] = {
-            pool.submit(_score_task, t, grid.features, grid.variances, grid.neighbors, scale) for t in order
+        pending: set[Future[tuple[int, tuple[int, ...], GridScores]]] = {
+            pool.submit(_score_job, tasks[i], subset, grid, scale) for i, subset in _jobs(tasks, shape[0], workers)
         }
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 _drain(ticks, progress)
                 for fut in done:
-                    n, scores = fut.result()
-                    results[n] = scores
+                    n, subset, scores = fut.result()
+                    acc[n][list(subset)] = scores.accuracy
+                    comps[n][list(subset)] = scores.components
+                    usable[n] = max(usable[n], scores.usable)
             _drain(ticks, progress)
         except BaseException:
             for fut in pending:
                 fut.cancel()
             raise
-    return results
+    return {n: GridScores(grid.features, grid.variances, grid.neighbors, acc[n], comps[n], usable[n]) for n in acc}
 
 
 def _drain(ticks: Any, progress: Callable[[int], None] | None) -> None:

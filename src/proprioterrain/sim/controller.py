@@ -4,24 +4,30 @@ Not Spot's own controller (which is not public): a classical one, enough to walk
 Spot's speed settings while following a commanded twist (forward, lateral, yaw rate). It runs at 100 Hz against
 500 Hz physics (the servos hold the last set point in between).
 
-- **Gait.** Trot: diagonal pairs (fl+hr, fr+hl) half a period apart, period 0.35 s, duty factor 0.55, swing
-  height 12 cm, hip-to-foot height 0.42 m.
+- **Gait.** Trot: diagonal pairs (fl+hr, fr+hl) half a period apart, period 0.35 s, duty factor 0.6, swing
+  height 12 cm, hip-to-foot height 0.42 m. (Duty 0.55, the prototype's, fell more often on rocks and grass.)
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
-  ground (commanded twist + feedback below). Targets stay in the trunk frame: stiff legs then hold the trunk
-  parallel to the feet, which is what keeps pitch and roll stable (levelling the targets in a gravity frame left
-  pitch neutrally stable in the prototype; roll-rate damping through the targets excited a 50 Hz roll mode).
+  ground (commanded twist + feedback below).
+- **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk
+  nearly parallel to the feet (what keeps pitch and roll stable: full levelling in a gravity frame left pitch
+  neutrally stable in the prototype), while on rocks the legs on the high side still reach down (without it a
+  tilted trunk stood on one foot and rolled over). Roll-rate damping through the targets excited a fast roll mode
+  and was dropped.
 - **Swing.** A cosine blend from lift-off to the Raibert touchdown point
-  ``neutral + ½·v_hip·T_stance + k·(v_measured − v_commanded)``, re-aimed every tick, with a sine lift.
+  ``neutral + ½·v_hip·T_stance + k·(v_measured − v_commanded)``, re-aimed every tick, with a sine lift; in turns
+  the footholds also move outward by (h/g)·(ω × v), the centripetal feed-forward of a linear inverted pendulum.
 - **Feedback.** Integral action on the (low-passed) velocity error, forward and lateral (without it the robot
   makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated).
 - **Servo feed-forward.** Set points carry the IK joint velocity (``ctrl = q + kv/kp·q̇``), so the PD servos track
   a moving target instead of dragging behind it.
+- **Start.** Standing still for 0.5 s, then the command ramps in over 1 s (at the start and after a fall).
 
 Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
 arithmetic itself, and this loop is most of the simulator's Python time.
 
 Every run perturbs the gait (period ±4 %, duty ±0.02, swing height ±10 %, height ±1.5 %, Raibert gain ±15 %)
-from its seed, so two runs never share a gait.
+from its seed, so two runs never share a gait. Which legs get stiff or compliant servo gains is the run loop's
+business (:mod:`proprioterrain.sim.run`).
 """
 
 from __future__ import annotations

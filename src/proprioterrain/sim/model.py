@@ -21,24 +21,25 @@ actuators                         PD servos, kp 1500 N·m/rad,  Menagerie's torq
                                   kv 60 N·m·s/rad on loaded    a joint-level PD is what a position servo does. The
                                   legs; 0.3 × both on legs in  Menagerie gains (500/40, marked "not tuned") stepped
                                   the air (controller)         in place; 1500/60 walked in the prototype. Unloaded
-                                                               legs get a third: when the torque limit clips the PD,
-                                                               MuJoCo's implicit step still assumes the full kv, and
-                                                               kv·dt/J ≈ 6 for a shank makes it chatter at 250 Hz.
-                                                               Each run perturbs the gains ±5 %.
+                                                               legs get a third: when the torque limit clips the
+                                                               PD, its damping is no longer integrated implicitly
+                                                               and, with kv·dt/J ≈ 6 for a shank, a stiff unloaded
+                                                               leg chattered at 250 Hz. Each run perturbs the gains
+                                                               by ±5 %.
 torque limits                     hx 45, hy 60, kn 115 N·m     hx from a Spot URDF; hy and kn are estimates (no
                                                                public figure): hy saturated at 45 N·m in the
                                                                prototype, so it gets headroom; kn carries the most.
 joint damping / armature /        0.6 N·m·s/rad, 0.01 kg·m²,   kept from the file: gearbox losses and reflected
 friction loss                     0.2 N·m                      rotor inertia of geared motors, plausible values.
 IMU                               site ``imu`` at the trunk    accelerometer, gyro, velocimeter, orientation; the
-                                  origin                       controller reads the gyro and orientation (as a
-                                                               real controller reads its IMU). The ROS 1 driver
-                                                               publishes no IMU, so these are never emitted.
-feet                              spheres r = 0.036 m,         kept; contact parameters come from the terrain,
-                                  priority 1, condim 3         whose geoms have priority 2 (so terrain friction,
-                                                               solref and solimp win). condim 3 (no rolling or
-                                                               torsional friction): rolling is what a ball foot
-                                                               does; saves solver time.
+                                  origin                       controller reads its attitude from the IMU's
+                                                               orientation, as a real one would. The ROS 1 driver
+                                                               publishes no IMU, so none of it is emitted.
+feet                              spheres r = 0.036 m,         kept; contact parameters come from the terrain
+                                  priority 1, condim 3         (explicit pairs, or terrain geoms of priority 2;
+                                                               see :mod:`proprioterrain.sim.terrain`). condim 3 (no
+                                                               rolling or torsional friction): rolling is what a
+                                                               ball foot does; saves solver time.
 collision filter                  feet ↔ terrain, legs ↔ legs  the thigh/shank meshes and the trunk do not touch
                                                                terrain: costly mesh narrow-phase for contacts a
                                                                walking robot does not make; a fall is detected

@@ -8,7 +8,8 @@ output time starts at 0 when recording starts.
 Courses: a terrain name walks straight ahead at ``speed``; ``mixed`` lays concrete → grass → rocks across the
 path, each strip about a third of the distance (±10 % per seed); ``operator`` varies the command every 4–8 s
 (forward 0.5/1.0/1.5 × ``speed``/1 m/s, yaw rate 0, ±0.25, ±0.5 rad/s but at most 0.5 m/s² centripetal,
-sometimes ±0.2 m/s sideways; stick rate-limited to 0.5 m/s² and 0.5 rad/s²) on one terrain or a patchwork of 5 m patches.
+sometimes ±0.2 m/s sideways; stick rate-limited to 0.5 m/s² and 0.5 rad/s²) on one terrain or a patchwork of
+5 m patches.
 
 Falls: a trunk below 0.25 m or tilted more than 45° is a fall. It is logged in ``meta.extra["falls"]``, the
 samples of the second before it are cut, the robot is stood up where it fell and the next 2 s are not recorded
@@ -247,6 +248,7 @@ class _Run:
 
         name2id = lambda kind, name: mujoco.mj_name2id(m, kind, name)  # noqa: E731
         self.trunk = name2id(mujoco.mjtObj.mjOBJ_BODY, "trunk")
+        self.imu_quat = int(m.sensor_adr[name2id(mujoco.mjtObj.mjOBJ_SENSOR, "imu_quat")])
         self.foot_body = np.array([name2id(mujoco.mjtObj.mjOBJ_BODY, f"{leg}_foot") for leg in LEGS])
         self.foot_of = [-1] * m.ngeom
         for k, leg in enumerate(LEGS):
@@ -426,6 +428,7 @@ class _Run:
         next_report = 1.0
         cos_tilt = math.cos(FALL_TILT)
         qpos, qvel = d.qpos, d.qvel
+        imu = self.imu_quat
 
         while step < total_steps:
             if step == tick * ctrl_steps:
@@ -452,9 +455,12 @@ class _Run:
                     distance += v_head[0] * dt_ctrl
                 noise = v_noise_l[tick]
                 v_meas = (v_head[0] + noise[0], v_head[1] + noise[1])
-                roll = math.atan2(2.0 * (qw * qx + qy * qz), up)
+                # the controller's attitude: the IMU's orientation (of the previous physics step)
+                qw, qx, qy, qz = d.sensordata[imu : imu + 4].tolist()
+                roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
                 pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
-                d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, yaw + self.odom.yaw, roll, pitch, heading_wobble[tick])
+                heading = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)) + self.odom.yaw
+                d.ctrl[:] = ctrl.step(t, seen[tick], v_meas, heading, roll, pitch, heading_wobble[tick])
                 loaded = [a and b for a, b in zip(ctrl.in_stance, self.estimator.contact, strict=True)]
                 if loaded != self.gain_state:
                     self._schedule_gains(loaded)

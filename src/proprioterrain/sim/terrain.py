@@ -9,8 +9,7 @@ height field, one base box and :data:`ROCKS_PER_CELL` spheres) is re-assigned as
 pool at least 1 m behind the trunk centre, where no foot reaches. Cost per physics step is therefore independent of
 course length (static geoms cost ~0.07 µs each per step; a 90 m rock corridor would be 4000 of them).
 
-Terrain parameters (friction = MuJoCo sliding coefficient; solref/solimp = MuJoCo contact softness; the terrain
-geoms have contact priority 2 over the feet's 1, so these values are the ones used):
+Terrain parameters (friction = MuJoCo sliding coefficient; solref/solimp = MuJoCo contact softness):
 
 ========  ===========================  ========  =====================================  ===========================
 terrain   geometry                     friction  contact                                per-run / per-cell variation
@@ -18,18 +17,30 @@ terrain   geometry                     friction  contact                        
 concrete  height field, 0.25 m grid,   0.90      rigid: solref 0.004 1,                 friction ±0.03 per run,
           roughness ±1.5 mm                      solimp 0.9 0.99 0.002 (~1 mm sinkage)  ±0.04 per cell; roughness
                                                                                         ×0.5–1.5 per run
-grass     height field, 0.25 m grid,   0.60      soft: solref 0.02 1,                   friction ±0.03 / ±0.05;
-          smooth noise ±1.5 cm                   solimp 0.7 0.95 0.02 (sinks 15–19 mm)  stiffness ×0.8–1.25 per cell
+grass     height field, 0.25 m grid,   0.60      soft: solref 0.01 2, solimp 0.7 0.95   friction ±0.03 / ±0.05;
+          smooth noise ±1.5 cm                   0.02 (sinks ~15 mm); friction          stiffness ×0.8–1.25 per cell
+                                                 directions rigid (solref 0.004 1)
 rocks     rigid base + a rock field:   0.75      rigid (as concrete)                    friction ±0.03 per run,
-          36 spheres per m² on a                                                        ±0.08 per rock; every rock
-          jittered 1/6 m grid, radius                                                   drawn anew
-          5–11 cm, caps 1.5–5.5 cm
-          above the base
+          49 spheres per m² on a                                                        ±0.08 per rock; every rock
+          jittered 1/7 m grid, radius                                                   drawn anew
+          6–12 cm, caps 2–5 cm above
+          the base
 ========  ===========================  ========  =====================================  ===========================
 
-The rock field is dense on purpose: a sparse one (6 rocks/m², the prototype's) left ~90 % of stance contacts on
-the flat base, so "rocks" was mostly concrete. Here most stance contacts touch a rock; the run reports the measured
-fraction (``meta.extra["rock_contact_fraction"]``).
+Why these choices, beyond the prototype's values:
+
+- **Grass is overdamped** (solref 0.01 2: the stiffness of the prototype's 0.02 1 with twice the damping): grass
+  absorbs energy, and with critical damping the stiff-legged trot bounced off it (all four feet airborne at
+  0.5 m/s) and fell about once a minute.
+- **Friction on height fields is rigid.** MuJoCo applies a contact's softness to its friction directions too, so
+  a soft grass contact let stance feet creep 2.7 cm per step and the robot fell within seconds. Height fields
+  therefore touch the feet through explicit contact pairs, whose ``solreffriction`` keeps the tangential
+  directions rigid while the normal direction stays soft. Rock-field geoms collide normally, with priority 2
+  over the feet's 1 so that the terrain's parameters win.
+- **The rock field is dense.** A sparse one (6 rocks/m², the prototype's) left ~90 % of stance contacts on the
+  flat base, so "rocks" was mostly concrete. Here about 80 % of stance contacts on a rock cell touch a rock; each
+  run measures and reports it (``meta.extra["rock_contact_fraction"]``, and the fraction of 9-sample windows
+  that touched no rock, ``rock_windows_without_rock``).
 
 The *visual* ground (what Spot's cameras would estimate, the reference of the penetration signals) is modelled per
 cell: on height fields it is the surface plus, on grass, a canopy of 0–1 cm (the camera sees the blade tips); on a
@@ -49,6 +60,7 @@ from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
 from proprioterrain.sim.model import TERRAIN_BIT, import_mujoco
+from proprioterrain.spot_msgs import LEGS
 
 __all__ = [
     "CELL",
@@ -76,7 +88,6 @@ N_SLOTS = (2 * WINDOW + 1) ** 2
 _PARK = -50.0  # z of unused pool geoms (they are also collision-disabled)
 _OFFSET = 1 << 31  # cell indices → non-negative seed words
 RIGID_FRICTION = (0.004, 1.0)  # solref of the friction directions on height fields (see the module doc)
-FEET = ("fl", "fr", "hl", "hr")
 
 
 @dataclass(frozen=True)
@@ -92,7 +103,7 @@ class TerrainParams:
 
 PARAMS: dict[str, TerrainParams] = {
     "concrete": TerrainParams(0.90, (0.004, 1.0), (0.9, 0.99, 0.002), 0.0015, 0.002),
-    "grass": TerrainParams(0.60, (0.02, 1.0), (0.7, 0.95, 0.02), 0.015, 0.008),
+    "grass": TerrainParams(0.60, (0.01, 2.0), (0.7, 0.95, 0.02), 0.015, 0.008),
     "rocks": TerrainParams(0.75, (0.004, 1.0), (0.9, 0.99, 0.002), 0.0, 0.0),
 }
 
@@ -341,7 +352,7 @@ class TerrainPool:
             )
             common = {"priority": 2, "condim": 3, "contype": 0, "conaffinity": 0, "pos": [0, 0, _PARK]}
             spec.worldbody.add_geom(name=f"hf{s}", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=f"hf{s}", **common)
-            for leg in FEET:
+            for leg in LEGS:
                 spec.add_pair(name=f"hf{s}_{leg}", geomname1=f"hf{s}", geomname2=f"{leg}_foot", condim=3)
             spec.worldbody.add_geom(
                 name=f"base{s}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CELL / 2, CELL / 2, 0.05], **common
@@ -364,7 +375,7 @@ class TerrainPool:
         self.rock_geom = np.array([[gid(f"rock{s}_{k}") for k in range(ROCKS_PER_CELL)] for s in range(N_SLOTS)])
         self.hf_pairs = np.array(
             [
-                [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in FEET]
+                [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_PAIR, f"hf{s}_{leg}") for leg in LEGS]
                 for s in range(N_SLOTS)
             ]
         )
