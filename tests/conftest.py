@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import os
+
+# scikit-learn's estimator checks include a NumPy array-API input check that runs only in SciPy's array-API
+# mode; set before anything imports SciPy so that check runs instead of skipping.
+os.environ.setdefault("SCIPY_ARRAY_API", "1")
+
 from collections.abc import Sequence
 from pathlib import Path
 

@@ -12,20 +12,13 @@ from sklearn.decomposition import PCA
 from sklearn.neighbors import KNeighborsClassifier
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
-from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from proprioterrain.errors import ModelError
 from proprioterrain.io import load_model, save_model
 from proprioterrain.model import TerrainClassifier, n_components_for, train
-from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
 
 from conftest import synthetic_recording
-
-
-@parametrize_with_checks([TerrainClassifier(n_features=3, n_neighbors=3), FCQSelector(n_features=2)])
-def test_sklearn_compatible(estimator: object, check: object) -> None:
-    check(estimator)  # type: ignore[operator]
 
 
 def test_n_components_rule_matches_sklearn() -> None:

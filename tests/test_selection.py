@@ -20,17 +20,11 @@ from sklearn.datasets import make_classification
 from sklearn.feature_selection import f_classif
 from sklearn.neighbors import KNeighborsClassifier
 from sklearn.pipeline import make_pipeline
-from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from proprioterrain.errors import InputError
 from proprioterrain.selection import FCQSelector, fcq_ranking
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@parametrize_with_checks([FCQSelector(n_features=2)])
-def test_sklearn_estimator_checks(estimator: Any, check: Any) -> None:
-    check(estimator)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -10,7 +10,9 @@ driver publishes none.
 **Instantaneous, not averaged.** The driver copies the robot state at its acquisition time every 60 ms, so
 each sample is a snapshot: joint and body signals are the physics state at the sample's 2 ms physics step (the
 16.7 Hz samples of the ~2.9 Hz gait alias its impacts, as on the robot). The foot-state block is the state of a
-100 Hz foot estimator at its last tick before acquisition, which itself integrates or filters:
+100 Hz foot estimator at its last tick before acquisition, which itself integrates or filters. ``load`` is the
+servo's torque (the PD actuator's force, within the torque limits), as the SDK's ``load`` is the motor's.
+
 
 - ``contact``: 1 (made) when the foot's normal force exceeds 20 N, 2 (lost) below 8 N (hysteresis);
 - ``slip_velocity``: tangential velocity of the foot *at the contact point* (not the rolling sphere's centre),

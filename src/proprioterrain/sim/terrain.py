@@ -144,7 +144,10 @@ class Strips:
     def describe(self) -> dict[str, Any]:
         return {
             "kind": "strips",
-            "strips": [{"from_x": s, "terrain": TERRAINS[t]} for s, t in zip(self.starts, self.terrains, strict=True)],
+            "strips": [
+                {"from_x": None if k == 0 else s, "terrain": TERRAINS[t]}
+                for k, (s, t) in enumerate(zip(self.starts, self.terrains, strict=True))
+            ],
         }
 
 
