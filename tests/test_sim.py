@@ -113,6 +113,26 @@ def test_leg_ik_inverts_mujoco_forward_kinematics() -> None:
         np.testing.assert_allclose(leg_ik(geo, rel), q, atol=1e-9)
 
 
+def test_terrain_surface_is_where_the_physics_has_it() -> None:
+    """The penetration signals' reference is computed in Python: it must agree with MuJoCo's own geometry."""
+    mujoco = sim_model.import_mujoco()
+    opt = SimOptions()
+    run = sim_run._Run("grass", 1.0, 1.0, 0, opt, sim_run._layout("grass", 1.0, 1.0, opt, 0))
+    run.pool.update(0.5, 0.5)
+    run.d.qpos[:3] = (100.0, 100.0, 5.0)  # the robot out of the way of the rays
+    mujoco.mj_forward(run.m, run.d)
+    rng = np.random.default_rng(1)
+    err = []
+    for x, y in rng.uniform(-0.9, 1.9, (200, 2)):
+        cell = run.pool.cell_at(x, y)
+        assert cell is not None
+        hit = mujoco.mj_ray(
+            run.m, run.d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, np.zeros(1, np.int32)
+        )
+        err.append(1.0 - hit - run.world.surface_height(cell, x, y))
+    assert np.max(np.abs(err)) < 0.006 and np.std(err) < 0.002  # triangles vs our bilinear patch
+
+
 # ------------------------------------------------------------------------------------------ walking
 @pytest.mark.parametrize("name", ["concrete", "grass", "rocks"])
 def test_walks_upright_at_the_commanded_speed(name: str, request: pytest.FixtureRequest) -> None:

@@ -73,7 +73,7 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
-_M_FACTOR, _SPAN0, _GROW, _SHRINK = 2, 8, 1, 3
+_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET = 2, 8, 1, 3, 2
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
 
 
@@ -200,7 +200,7 @@ def _block_nearest(
         flat_values = flat_values.ravel()[part + lane * width]
     else:
         flat_index = np.broadcast_to(index, (S, rows.size, width)).reshape(S * rows.size, width)
-    order = np.argsort(flat_values, axis=1, kind="stable") + lane * m
+    order = np.argsort(flat_values, axis=1) + lane * m
     shape = (S, rows.size, m)
     return flat_index.ravel()[order].reshape(shape), flat_values.ravel()[order].reshape(shape)
 
@@ -243,10 +243,10 @@ def _brute_prefix(
         base = D.ravel()[flat]
         counts = np.bincount(qi, minlength=nq)
         # queries padded together when their candidate counts are within a factor of two (outliers have many)
-        bucket = np.ceil(np.log2(np.maximum(counts, m) / m)).astype(np.intp)
+        bucket = np.ceil(np.log(np.maximum(counts, m) / m) / np.log(_BUCKET)).astype(np.intp)
         for b_ in np.unique(bucket).tolist():
             rows = np.flatnonzero(bucket == b_)
-            per_chunk = max(1, _CHUNK_PAIRS // (m * 2**b_ * max(1, ce - level)))
+            per_chunk = max(1, _CHUNK_PAIRS // (m * _BUCKET**b_ * max(1, ce - level)))
             in_bucket = bucket[qi] == b_
             for a in range(0, rows.size, per_chunk):
                 part = rows[a : a + per_chunk]
