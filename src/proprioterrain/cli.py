@@ -311,9 +311,13 @@ def _run_demo(args: argparse.Namespace) -> int:
     lag = res["mixed_lag_s"]
     table.add_row("mean transition lag (mixed course)", "—" if lag is None else f"{lag:.2f} s", '"noticeable"')
     table.add_row("operator run: speed changes and turns (S = 1)", pct(res["operator_accuracy"]), "87 % (online)")
-    if "multispeed_accuracy_0.5" in res:
-        table.add_row("beyond: trained at 0.5 + 1.0 m/s, test at 0.5 m/s", pct(res["multispeed_accuracy_0.5"]), "")
-        table.add_row("beyond: trained at 0.5 + 1.0 m/s, test at 1.0 m/s", pct(res["multispeed_accuracy_1.0"]), "")
+    if "accuracy_1.5" in res:
+        table.add_row("offline test at 1.5 m/s (fast)", pct(res["accuracy_1.5"]), '"performed poorly" (online)')
+    for speed in (0.5, 1.0, 1.5):
+        if f"multispeed_accuracy_{speed}" in res:
+            table.add_row(
+                f"beyond: trained at 0.5 + 1.0 m/s, test at {speed} m/s", pct(res[f"multispeed_accuracy_{speed}"]), ""
+            )
     out.print(table)
     s = res["settings"]
     out.print(
@@ -395,6 +399,114 @@ def _run_predict(args: argparse.Namespace) -> int:
             fh.write(f"{t:.6f},{lab}," + ",".join(f"{v:.4f}" for v in row) + "\n")
     counts = {c: int(np.sum(labels == c)) for c in model.classes}
     out.print(f"{len(win)} windows → {args.out}: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
+    return 0
+
+
+def _add_tune(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="search window, features, variance and k on a validation split; train the best")
+    p.add_argument("recordings", nargs="+", help="labelled recording files or folders")
+    p.add_argument("--model", required=True, type=Path, help="model file to write at the best configuration")
+    p.add_argument("--json", type=Path, help="write best configuration, counts and timing as JSON")
+    p.add_argument("--report", type=Path, help="folder for the table of every configuration (CSV) and PNG plots")
+    p.add_argument("--windows", help="window N: samples 3:30 (default), list 5,9,15, or seconds 0.2s:1.8s")
+    p.add_argument("--features", help="feature counts K: 1:all (default), 5:40:5, 22")
+    p.add_argument("--variances", help="variance thresholds: 0.50:0.99:0.01 (default)")
+    p.add_argument("--neighbors", help="k of the KNN vote: 1:15:2 (default)")
+    p.add_argument("--split", choices=["grouped", "random"], default="grouped",
+                   help="validation split: whole time blocks (grouped, default) or random windows (the paper's, leaky)")  # fmt: skip
+    p.add_argument("--block", type=float, default=5.0, help="seconds per time block of the grouped split (5)")
+    p.add_argument("--validation", type=_fraction, default=0.2, help="validation share of the data (0.2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split (0)")
+    p.add_argument("--workers", type=_positive_int, help="processes (default: one per core)")
+    p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
+    p.set_defaults(run=_run_tune)
+
+
+def _run_tune(args: argparse.Namespace) -> int:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    from proprioterrain import tuning
+    from proprioterrain.errors import InputError
+    from proprioterrain.io import atomic_path, save_model, write_json
+    from proprioterrain.model import train
+    from proprioterrain.progress import progress_bar
+
+    recs = _read_all(args.recordings)
+    spec = tuning.candidate_spec(recs)
+    rate = tuning.common_rate(recs)
+    grid = tuning.Grid.parse(rate_hz=rate, n_candidates=len(spec.names), windows=args.windows,
+                             features=args.features, variances=args.variances, neighbors=args.neighbors)  # fmt: skip
+    split = {"block_seconds": args.block, "validation": args.validation, "seed": args.seed, "scale": not args.no_scale}
+    out.print(f"tuning {grid.size:,} configurations ({grid.describe()}) at {rate:.2f} Hz", highlight=False)
+    bar = progress_bar()
+    task: list[Any] = []
+
+    def step(done: int, total: int) -> None:
+        if not task:  # started on the first report, after the worker processes are forked
+            bar.start()
+            task.append(bar.add_task("windows × feature counts", total=total))
+        bar.update(task[0], completed=done)
+
+    try:
+        result = tuning.tune(recs, grid, spec=spec, split=args.split, workers=args.workers, progress=step, **split)
+    finally:
+        bar.stop()
+    best = result.best()
+    out.print(
+        f"scored {grid.size:,} configurations in {result.seconds:.1f} s with {result.workers} process(es); best on "
+        f"the {args.split} split: window {best['window']} samples ({best['window_seconds']:.2f} s), "
+        f"{best['features']} features, variance {best['variance']:.2f} ({best['components']} components), "
+        f"k = {best['neighbors']}: validation accuracy {best['accuracy']:.4f}",
+        highlight=False,
+    )
+    at_best: dict[str, float | None] = {}
+    notes: dict[str, str] = {}
+    for kind in tuning.SPLITS:
+        try:
+            at_best[kind] = tuning.split_accuracy(recs, best, split=kind, spec=spec, **split)
+        except InputError as err:
+            at_best[kind], notes[kind] = None, str(err)
+    shown = {k: f"{v:.4f}" if v is not None else f"n/a ({notes[k]})" for k, v in at_best.items()}
+    out.print(
+        f"same configuration, same data: grouped time blocks of {args.block:g} s {shown['grouped']} vs "
+        f"random windows (the paper's, leaky) {shown['random']}",
+        highlight=False,
+    )
+    model = train(recs, window=best["window"], n_features=best["features"], variance=best["variance"],
+                  n_neighbors=best["neighbors"], scale=not args.no_scale, spec=spec)  # fmt: skip
+    save_model(model, args.model)
+    out.print(f"model trained on {model.info.get('n_train_windows')} windows written to {args.model}", highlight=False)
+    if args.report:
+        with atomic_path(args.report / "configurations.csv") as tmp:
+            pacsv.write_csv(pa.table(result.table()), tmp)
+        for name, fig in tuning.knob_figures(result).items():
+            with atomic_path(args.report / name) as tmp:
+                fig.savefig(tmp, format="png")
+        out.print(f"report written to {args.report} (configurations.csv and PNG plots)", highlight=False)
+    if args.json:
+        g = result.grid
+        write_json(
+            {
+                "best": best,
+                "configurations": grid.size,
+                "seconds": result.seconds,
+                "workers": result.workers,
+                "split": {"kind": args.split, **split},
+                "accuracy_at_best": at_best,
+                "grid": {"windows": list(g.windows), "features": list(g.features), "variances": list(g.variances),
+                         "neighbors": list(g.neighbors)},  # fmt: skip
+                "rate_hz": rate,
+                "candidates": len(spec.names),
+                "usable_features": list(result.usable),
+                "windows": [{"window": n, "fit": f, "validation": v}
+                            for n, f, v in zip(g.windows, result.n_fit, result.n_val, strict=True)],  # fmt: skip
+                "model": str(args.model),
+                "report": str(args.report) if args.report else None,
+                "notes": notes,
+            },
+            args.json,
+        )
     return 0
 
 

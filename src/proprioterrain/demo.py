@@ -42,7 +42,7 @@ class DemoPlan:
     train_seconds: float = 12.0
     test_seeds: tuple[int, ...] = (101,)
     test_seconds: float = 60.0
-    test_speeds: tuple[float, ...] = (1.0, 0.5)
+    test_speeds: tuple[float, ...] = (1.0, 0.5, 1.5)
     mixed_seed: int = 201
     mixed_seconds: float = 60.0
     operator_seed: int = 301

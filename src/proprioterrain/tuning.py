@@ -51,6 +51,8 @@ __all__ = [
     "SPLITS",
     "Grid",
     "GridScores",
+    "candidate_spec",
+    "common_rate",
     "TimeBlocks",
     "TuneResult",
     "knob_figures",
@@ -59,6 +61,7 @@ __all__ = [
     "random_sides",
     "score_grid",
     "split_accuracy",
+    "split_windows",
     "time_blocks",
     "tune",
 ]
@@ -573,17 +576,25 @@ class Grid:
         *,
         rate_hz: float,
         n_candidates: int,
-        windows: str = DEFAULT_WINDOWS,
-        features: str = DEFAULT_FEATURES,
-        variances: str = DEFAULT_VARIANCES,
-        neighbors: str = DEFAULT_NEIGHBORS,
+        windows: str | None = None,
+        features: str | None = None,
+        variances: str | None = None,
+        neighbors: str | None = None,
     ) -> Grid:
+        """The grid the option texts name (``None`` = the default: N 3–30, every K, 0.50–0.99, k 1–15 odd)."""
         return cls(
-            parse_knob(windows, "windows", rate_hz=rate_hz),
-            parse_knob(features, "features", n_candidates=n_candidates),
-            parse_knob(variances, "variances"),
-            parse_knob(neighbors, "neighbors"),
+            parse_knob(windows or DEFAULT_WINDOWS, "windows", rate_hz=rate_hz),
+            parse_knob(features or DEFAULT_FEATURES, "features", n_candidates=n_candidates),
+            parse_knob(variances or DEFAULT_VARIANCES, "variances"),
+            parse_knob(neighbors or DEFAULT_NEIGHBORS, "neighbors"),
         )
+
+    def describe(self) -> str:
+        def span(values: Sequence[Any]) -> str:
+            return f"{values[0]}" if len(values) == 1 else f"{values[0]}–{values[-1]} ({len(values)})"
+
+        return (f"windows {span(self.windows)}, features {span(self.features)}, variances {span(self.variances)}, "
+                f"k {span(self.neighbors)}")  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------- search
@@ -639,7 +650,8 @@ class TuneResult:
         }
 
 
-def _common_rate(recordings: Sequence[Recording]) -> float:
+def common_rate(recordings: Sequence[Recording]) -> float:
+    """The sampling rate the recordings share (median; each within 5 %), as :func:`~proprioterrain.model.train`."""
     rates = np.array([r.measured_rate for r in recordings])
     rate = float(np.median(rates))
     off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
@@ -809,7 +821,7 @@ def tune(
     one per window) share the windows.
     """
     spec = spec or candidate_spec(recordings)
-    rate = _common_rate(recordings)
+    rate = common_rate(recordings)
     started = time.perf_counter()
     blocks = None
     if split == "grouped":
@@ -911,11 +923,12 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
     fig = Figure(figsize=(7.5, 5.0), dpi=110)
     ax = fig.subplots()
     heat = acc[n, :, :, l_]
-    im = ax.imshow(heat, aspect="auto", origin="lower", cmap="viridis",
-                   extent=(g.variances[0] - 0.005, g.variances[-1] + 0.005, 0.5, len(g.features) + 0.5))  # fmt: skip
-    ticks = np.unique(np.linspace(0, len(g.features) - 1, min(10, len(g.features))).round().astype(int))
-    ax.set_yticks(ticks + 1, [str(g.features[t]) for t in ticks])
-    ax.plot([g.variances[j]], [i + 1], "r*", ms=12, label="best")
+    im = ax.imshow(heat, aspect="auto", origin="lower", cmap="viridis", interpolation="nearest")
+    xt = np.unique(np.linspace(0, len(g.variances) - 1, min(10, len(g.variances))).round().astype(int))
+    yt = np.unique(np.linspace(0, len(g.features) - 1, min(10, len(g.features))).round().astype(int))
+    ax.set_xticks(xt, [f"{g.variances[t]:.2f}" for t in xt])
+    ax.set_yticks(yt, [str(g.features[t]) for t in yt])
+    ax.plot([j], [i], "r*", ms=12, label="best")
     ax.set_xlabel("explained-variance threshold")
     ax.set_ylabel("features K")
     ax.set_title(f"validation accuracy at N = {g.windows[n]} ({g.windows[n] / result.rate_hz:.2f} s), k = {g.neighbors[l_]}")
