@@ -33,7 +33,7 @@ from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec, Windows, window_features
 from proprioterrain.model import PAPER, TerrainClassifier
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.tuning import score_grid
+from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid
 
 __all__ = [
     "BorealRun",
@@ -188,23 +188,28 @@ def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..
     return run
 
 
+def _partition_split(train: Windows, seed: int) -> NDArray[np.bool_]:
+    """Training-side mask of a validation split of the training fold by whole partitions (stratified, 20 %)."""
+    groups = np.unique(train.groups)
+    labels = np.array([train.labels[train.groups == g][0] for g in groups])
+    split = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
+    fit_g, _ = next(split.split(groups, labels))
+    return np.isin(train.groups, groups[fit_g])
+
+
 def _validated(n_features: int, seed: int) -> Callable[..., Any]:
     """Variance threshold and k chosen on a validation split of the training partitions only."""
 
     def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        groups = np.unique(train.groups)
-        labels = np.array([train.labels[train.groups == g][0] for g in groups])
-        split = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
-        fit_g, _ = next(split.split(groups, labels))
-        fit_m = np.isin(train.groups, groups[fit_g])
+        fit_m = _partition_split(train, seed)
         grid = score_grid(
             train.X[fit_m],
             train.labels[fit_m],
             train.X[~fit_m],
             train.labels[~fit_m],
             features=[n_features],
-            variances=[round(v, 2) for v in np.arange(0.50, 0.995, 0.01)],
-            neighbors=list(range(1, 16, 2)),
+            variances=parse_knob(DEFAULT_VARIANCES, "variances"),
+            neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
         )
         _, variance, k, val_acc = grid.best()
         est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k).fit(train.X, train.labels)
@@ -218,12 +223,44 @@ def _validated(n_features: int, seed: int) -> Callable[..., Any]:
     return run
 
 
+def _tuned(n_candidates: int, seed: int) -> Callable[..., Any]:
+    """Nested tuning: K, variance and k searched (every K, the default variance and k grids) on a validation split
+    by whole partitions of the training fold only, then refitted on the whole training fold; the test fold is
+    never seen. The window is fixed by the protocol."""
+
+    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+        fit_m = _partition_split(train, seed)
+        grid = score_grid(
+            train.X[fit_m],
+            train.labels[fit_m],
+            train.X[~fit_m],
+            train.labels[~fit_m],
+            features=list(range(1, n_candidates + 1)),
+            variances=parse_knob(DEFAULT_VARIANCES, "variances"),
+            neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
+            workers=2,
+        )
+        K, variance, k, val_acc = grid.best()
+        est = TerrainClassifier(n_features=K, variance=variance, n_neighbors=k).fit(train.X, train.labels)
+        return est.predict(test.X), {
+            "features": K,
+            "variance": variance,
+            "neighbors": k,
+            "validation_accuracy": val_acc,
+            "n_components": est.n_components_,
+            "configurations": int(grid.accuracy.size),
+        }
+
+    return run
+
+
 def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
     K = min(int(PAPER["n_features"]), n_candidates)
     return [
         Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
         Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
         Pipeline("validated", _validated(K, seed)),
+        Pipeline("tuned", _tuned(n_candidates, seed)),
     ]
 
 
