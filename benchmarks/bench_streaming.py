@@ -12,7 +12,7 @@ ways in this one run:
   (scaler and PCA attributes set, the KNN fit on the stored projected training windows), ``predict`` on one
   window's feature row per sample, timed over ``--sklearn-samples`` samples (default 2,000; it is far slower).
   Its time excludes computing the window's features, so the ratio is conservative; the time of the offline
-  ``energy_and_mean`` on that one window is reported beside it.
+  ``energy_and_mean`` on that one window, and the sum of both, are reported beside it.
 
 Both must give the same labels on the timed windows (exit status 1 otherwise). The goals (p99 ≥ 20× faster,
 p99 ≤ 100 µs, wall clock) are printed as met or not. The machine is shared, so the load average is recorded,
@@ -217,10 +217,11 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()
 
     stream_s, mapping_s = summary(array_ns), summary(mapping_ns)
-    predict_s, feature_s = summary(predict_ns), summary(feature_ns)
+    predict_s, feature_s, both_s = summary(predict_ns), summary(feature_ns), summary(predict_ns + feature_ns)
     cpu_s, cpu_predict_s = summary(cpu_ns), summary(cpu_predict_ns)
     ratio_p99 = predict_s["p99_us"] / stream_s["p99_us"]
     ratio_p50 = predict_s["p50_us"] / stream_s["p50_us"]
+    ratio_both_p99 = both_s["p99_us"] / stream_s["p99_us"]
     goals = {
         f"p99 ≥ {GOAL_RATIO:g}× faster than sklearn predict": ratio_p99 >= GOAL_RATIO,
         f"p99 ≤ {GOAL_P99_US:g} µs": stream_s["p99_us"] <= GOAL_P99_US,
@@ -237,11 +238,13 @@ def main(argv: list[str] | None = None) -> int:
     line("streaming update(mapping) + classify", mapping_s)
     line("sklearn Pipeline.predict (one window)", predict_s)
     line("offline energy_and_mean (one window)", feature_s)
+    line("offline energy_and_mean + sklearn predict", both_s)
     line("CPU time: streaming update_array + classify", cpu_s)
     line("CPU time: sklearn Pipeline.predict", cpu_predict_s)
     console.print(
         f"ratio sklearn predict / streaming (wall): p50 {ratio_p50:.1f}×, p99 {ratio_p99:.1f}×; (CPU) p99 "
-        f"{cpu_predict_s['p99_us'] / cpu_s['p99_us']:.1f}×; labels agree on "
+        f"{cpu_predict_s['p99_us'] / cpu_s['p99_us']:.1f}×; with the window's features: p99 {ratio_both_p99:.1f}×; "
+        f"labels agree on "
         f"{agreement:.1%} of {len(theirs)} windows; load average {load_before[0]:.2f} → {load_after[0]:.2f}",
         highlight=False,
     )
@@ -264,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         "streaming_mapping": mapping_s,
         "sklearn_predict": predict_s,
         "offline_features_one_window": feature_s,
+        "offline_features_plus_sklearn_predict": both_s,
+        "ratio_features_plus_predict_p99": ratio_both_p99,
         "cpu_time": {"streaming": cpu_s, "sklearn_predict": cpu_predict_s},
         "ratio_p50": ratio_p50,
         "ratio_p99": ratio_p99,

@@ -412,8 +412,12 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--features", help="feature counts K: 1:all (default), 5:40:5, 22")
     p.add_argument("--variances", help="variance thresholds: 0.50:0.99:0.01 (default)")
     p.add_argument("--neighbors", help="k of the KNN vote: 1:15:2 (default)")
-    p.add_argument("--split", choices=["grouped", "random"], default="grouped",
-                   help="validation split: whole time blocks (grouped, default) or random windows (the paper's, leaky)")  # fmt: skip
+    p.add_argument(
+        "--split",
+        choices=["grouped", "random"],
+        default="grouped",
+        help="validation split: whole time blocks (grouped, default) or random windows (the paper's, leaky)",
+    )
     p.add_argument("--block", type=float, default=5.0, help="seconds per time block of the grouped split (5)")
     p.add_argument("--validation", type=_fraction, default=0.2, help="validation share of the data (0.2)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split (0)")
@@ -435,10 +439,18 @@ def _run_tune(args: argparse.Namespace) -> int:
     recs = _read_all(args.recordings)
     spec = tuning.candidate_spec(recs)
     rate = tuning.common_rate(recs)
-    grid = tuning.Grid.parse(rate_hz=rate, n_candidates=len(spec.names), windows=args.windows,
-                             features=args.features, variances=args.variances, neighbors=args.neighbors)  # fmt: skip
+    grid = tuning.Grid.parse(
+        rate_hz=rate,
+        n_candidates=len(spec.names),
+        windows=args.windows,
+        features=args.features,
+        variances=args.variances,
+        neighbors=args.neighbors,
+    )
     split = {"block_seconds": args.block, "validation": args.validation, "seed": args.seed, "scale": not args.no_scale}
-    out.print(f"tuning {grid.size:,} configurations ({grid.describe()}) at {rate:.2f} Hz", highlight=False)
+    out.print(
+        f"tuning {grid.size:,} configurations ({grid.describe()}) at {rate:.2f} Hz", highlight=False, soft_wrap=True
+    )
     bar = progress_bar()
     task: list[Any] = []
 
@@ -459,6 +471,7 @@ def _run_tune(args: argparse.Namespace) -> int:
         f"{best['features']} features, variance {best['variance']:.2f} ({best['components']} components), "
         f"k = {best['neighbors']}: validation accuracy {best['accuracy']:.4f}",
         highlight=False,
+        soft_wrap=True,
     )
     at_best: dict[str, float | None] = {}
     notes: dict[str, str] = {}
@@ -472,18 +485,32 @@ def _run_tune(args: argparse.Namespace) -> int:
         f"same configuration, same data: grouped time blocks of {args.block:g} s {shown['grouped']} vs "
         f"random windows (the paper's, leaky) {shown['random']}",
         highlight=False,
+        soft_wrap=True,
     )
-    model = train(recs, window=best["window"], n_features=best["features"], variance=best["variance"],
-                  n_neighbors=best["neighbors"], scale=not args.no_scale, spec=spec)  # fmt: skip
+    model = train(
+        recs,
+        window=best["window"],
+        n_features=best["features"],
+        variance=best["variance"],
+        n_neighbors=best["neighbors"],
+        scale=not args.no_scale,
+        spec=spec,
+    )
     save_model(model, args.model)
-    out.print(f"model trained on {model.info.get('n_train_windows')} windows written to {args.model}", highlight=False)
+    out.print(
+        f"model trained on {model.info.get('n_train_windows')} windows written to {args.model}",
+        highlight=False,
+        soft_wrap=True,
+    )
     if args.report:
         with atomic_path(args.report / "configurations.csv") as tmp:
             pacsv.write_csv(pa.table(result.table()), tmp)
         for name, fig in tuning.knob_figures(result).items():
             with atomic_path(args.report / name) as tmp:
                 fig.savefig(tmp, format="png")
-        out.print(f"report written to {args.report} (configurations.csv and PNG plots)", highlight=False)
+        out.print(
+            f"report written to {args.report} (configurations.csv and PNG plots)", highlight=False, soft_wrap=True
+        )
     if args.json:
         g = result.grid
         write_json(
@@ -494,13 +521,19 @@ def _run_tune(args: argparse.Namespace) -> int:
                 "workers": result.workers,
                 "split": {"kind": args.split, **split},
                 "accuracy_at_best": at_best,
-                "grid": {"windows": list(g.windows), "features": list(g.features), "variances": list(g.variances),
-                         "neighbors": list(g.neighbors)},  # fmt: skip
+                "grid": {
+                    "windows": list(g.windows),
+                    "features": list(g.features),
+                    "variances": list(g.variances),
+                    "neighbors": list(g.neighbors),
+                },
                 "rate_hz": rate,
                 "candidates": len(spec.names),
                 "usable_features": list(result.usable),
-                "windows": [{"window": n, "fit": f, "validation": v}
-                            for n, f, v in zip(g.windows, result.n_fit, result.n_val, strict=True)],  # fmt: skip
+                "windows": [
+                    {"window": n, "fit": f, "validation": v}
+                    for n, f, v in zip(g.windows, result.n_fit, result.n_val, strict=True)
+                ],
                 "model": str(args.model),
                 "report": str(args.report) if args.report else None,
                 "notes": notes,

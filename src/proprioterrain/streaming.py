@@ -88,6 +88,16 @@ class EnergyMean:
         d *= d
         self.s2 -= d
 
+    def replace(self, old: NDArray[np.float64], x: NDArray[np.float64]) -> None:
+        """``revert(old)`` then ``update(x)`` in fewer operations: (x−c)² − (old−c)² = (x − old)(x + old − 2c)."""
+        d = x - old
+        self.s1 += d
+        t = x + old
+        t -= self.shift
+        t -= self.shift
+        t *= d
+        self.s2 += t
+
     def recompute(self, rows: NDArray[np.float64]) -> None:
         self.n = rows.shape[0]
         self.shift = rows.mean(axis=0)
@@ -118,13 +128,15 @@ class EnergyMean:
 class _Statistic(Protocol):
     def update(self, x: NDArray[np.float64]) -> None: ...
     def revert(self, x: NDArray[np.float64]) -> None: ...
+    def replace(self, old: NDArray[np.float64], x: NDArray[np.float64]) -> None: ...
     def recompute(self, rows: NDArray[np.float64]) -> None: ...
     def reset(self) -> None: ...
 
 
 class Rolling:
     """The last ``size`` inputs of ``obj`` (river's ``utils.Rolling`` shape): the oldest is reverted as a new one
-    arrives. Every ``recompute_every`` updates on a full window, ``obj`` is rebuilt exactly from the window.
+    arrives (``obj.replace(old, new)``, a fused ``revert`` + ``update``). Every ``recompute_every`` updates on a
+    full window, ``obj`` is rebuilt exactly from the window.
 
     Memory is the ``deque`` of ``size`` rows of the tracked signals.
     """
@@ -147,9 +159,10 @@ class Rolling:
 
     def update(self, x: NDArray[np.float64]) -> None:
         if len(self.window) == self.size:
-            self.obj.revert(self.window[0])
+            self.obj.replace(self.window[0], x)
+        else:
+            self.obj.update(x)
         self.window.append(x)
-        self.obj.update(x)
         self._since_exact += 1
         if self._since_exact >= self.recompute_every and len(self.window) == self.size:
             self.obj.recompute(np.array(self.window))
@@ -332,9 +345,9 @@ class StreamingClassifier:
             kind, signal = parse_feature_name(name)
             take.append(pos[signal] + (n if kind == "mean" else 0))
         self._take = np.asarray(take, dtype=np.intp)
-        self._scale_mean = model.scale_mean
+        # (x − μ)/σ − m = (x − (μ + m·σ))/σ: one operation less per sample (m, the PCA mean, is ~0 anyway)
+        self._centre = model.scale_mean + model.pca_mean * model.scale_std
         self._scale_std = model.scale_std
-        self._pca_mean = model.pca_mean
         self._components_t = np.ascontiguousarray(model.components.T)
         # the same tree as TerrainModel.kneighbors (cKDTree builds deterministically), queried with one point
         self._tree = cKDTree(model.train_points)
@@ -414,7 +427,7 @@ class StreamingClassifier:
         if x.shape != (len(self.signals),):
             self._reason = f"sample has {x.size} values, the model reads {len(self.signals)}: sample skipped"
             return _SKIPPED
-        if not np.isfinite(x).all():
+        if np.count_nonzero(np.isfinite(x)) != x.size:
             i = int(np.flatnonzero(~np.isfinite(x))[0])
             self._reason = f"signal {self.signals[i]} is {x[i]} (nan/inf; None counts as nan): sample skipped"
             return _SKIPPED
@@ -485,20 +498,23 @@ class StreamingClassifier:
 
     def update_array(self, t: float, values: ArrayLike) -> Prediction | None:
         """:meth:`update` for values already in :attr:`signals` order (the fast path)."""
-        stamp = self._stamp(t)
+        try:
+            stamp = float(t)
+        except (TypeError, ValueError):
+            stamp = math.nan
         try:
             x = np.array(values, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
             self._reason = "sample values are not numbers: sample skipped"
             return self._problem(stamp)
-        return self._after_push(stamp, self._push(stamp, x))
+        if self._push(stamp, x) != _ACCEPTED:
+            return self._problem(stamp)
+        return self._classify(stamp) if self._rolling.full else None
 
     def _after_push(self, t: float, code: int) -> Prediction | None:
         if code != _ACCEPTED:
             return self._problem(t)
-        if not self._rolling.full:
-            return None
-        return self._classify(t)
+        return self._classify(t) if self._rolling.full else None
 
     # ------------------------------------------------------------------ output
     def _problem(self, t: float, novelty: float = math.nan) -> Prediction:
@@ -506,7 +522,7 @@ class StreamingClassifier:
 
     def _classify(self, t: float) -> Prediction:
         row = self._stats.stacked()[self._take]
-        z = ((row - self._scale_mean) / self._scale_std - self._pca_mean) @ self._components_t
+        z = ((row - self._centre) / self._scale_std) @ self._components_t
         k = self._k
         try:
             found_dist, found_idx = self._tree.query(z, k=k)

@@ -18,6 +18,7 @@ windows that straddle a fit/validation boundary; ``split="random"`` is the paper
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import queue as queue_mod
@@ -51,10 +52,10 @@ __all__ = [
     "SPLITS",
     "Grid",
     "GridScores",
-    "candidate_spec",
-    "common_rate",
     "TimeBlocks",
     "TuneResult",
+    "candidate_spec",
+    "common_rate",
     "knob_figures",
     "parse_knob",
     "prefix_neighbours",
@@ -76,7 +77,7 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
-_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET = 2, 8, 1, 3, 2
+_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET, _MIN_ROWS = 2, 8, 1, 3, 2, 200
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
 
 
@@ -97,7 +98,7 @@ def prefix_neighbours(
     nt, nq = A.shape[0], B.shape[0]
     if k < 1 or k > nt:
         raise InputError(f"k = {k} needs between 1 and the {nt} training windows")
-    if any(b <= a for a, b in zip(cs, cs[1:], strict=False)) or (cs and not 1 <= cs[0] <= cs[-1] <= A.shape[1]):
+    if any(b <= a for a, b in itertools.pairwise(cs)) or (cs and not 1 <= cs[0] <= cs[-1] <= A.shape[1]):
         raise ValueError(f"dims must ascend within 1..{A.shape[1]}, got {cs}")
     out = np.empty((len(cs), nq, k), dtype=np.intp)
     m = min(nt, int(_M_FACTOR * k))  # k nearest plus spares: their distances give a tight bound at the next c
@@ -133,12 +134,20 @@ def _augmented(X: NDArray[np.float64], a: int, b: int, *, query: bool) -> NDArra
     return out
 
 
-def _accumulate(D: NDArray[np.float64], A: NDArray[np.float64], B: NDArray[np.float64], a: int, b: int,
-                beta: float) -> None:  # fmt: skip
+def _accumulate(
+    D: NDArray[np.float64], A: NDArray[np.float64], B: NDArray[np.float64], a: int, b: int, beta: float
+) -> None:
     """``D = beta·D + squared distances between query rows B and training rows A over columns a:b``, in place."""
     # D is C-ordered (query × train), so D.T is the Fortran-ordered (train × query) array BLAS updates in place
-    dgemm(1.0, _augmented(A, a, b, query=False), _augmented(B, a, b, query=True), beta=beta, c=D.T,
-          trans_b=True, overwrite_c=True)  # fmt: skip
+    dgemm(
+        1.0,
+        _augmented(A, a, b, query=False),
+        _augmented(B, a, b, query=True),
+        beta=beta,
+        c=D.T,
+        trans_b=True,
+        overwrite_c=True,
+    )
 
 
 def _sq_gap(
@@ -241,12 +250,16 @@ def _brute_prefix(
         at_end = top_values + _sq_gap(B, A, top, top_level, ce)
         bound = np.partition(at_end, k - 1, axis=1)[:, k - 1]
         bound += _SLACK * np.abs(bound) + 1e-300
-        flat = np.flatnonzero(D <= bound[:, None])  # query-major order
+        flat = np.flatnonzero(bound[:, None] >= D)  # query-major order
         qi, xi = np.divmod(flat, nt)
         base = D.ravel()[flat]
         counts = np.bincount(qi, minlength=nq)
         # queries padded together when their candidate counts are within a factor of two (outliers have many)
         bucket = np.ceil(np.log(np.maximum(counts, m) / m) / np.log(_BUCKET)).astype(np.intp)
+        ids, sizes = np.unique(bucket, return_counts=True)
+        for b_, next_b, size in zip(ids[:-1].tolist(), ids[1:].tolist(), sizes[:-1].tolist(), strict=True):
+            if size < _MIN_ROWS:  # too few queries to be worth a pass of their own: pad them with the next
+                bucket[bucket == b_] = next_b
         for b_ in np.unique(bucket).tolist():
             rows = np.flatnonzero(bucket == b_)
             per_chunk = max(1, _CHUNK_PAIRS // (m * _BUCKET**b_ * max(1, ce - level)))
@@ -369,8 +382,14 @@ def score_grid(
         acc[i], comps[i] = done[eff]
         if progress is not None:
             progress()
-    return GridScores(tuple(int(K) for K in features), tuple(float(v) for v in variances),
-                      tuple(int(k) for k in neighbors), acc, comps, int(ranking.size))  # fmt: skip
+    return GridScores(
+        tuple(int(K) for K in features),
+        tuple(float(v) for v in variances),
+        tuple(int(k) for k in neighbors),
+        acc,
+        comps,
+        int(ranking.size),
+    )
 
 
 def _score_features(
@@ -593,8 +612,10 @@ class Grid:
         def span(values: Sequence[Any]) -> str:
             return f"{values[0]}" if len(values) == 1 else f"{values[0]}–{values[-1]} ({len(values)})"
 
-        return (f"windows {span(self.windows)}, features {span(self.features)}, variances {span(self.variances)}, "
-                f"k {span(self.neighbors)}")  # fmt: skip
+        return (
+            f"windows {span(self.windows)}, features {span(self.features)}, variances {span(self.variances)}, "
+            f"k {span(self.neighbors)}"
+        )
 
 
 # ---------------------------------------------------------------------------------------------------- search
@@ -657,7 +678,9 @@ def common_rate(recordings: Sequence[Recording]) -> float:
     off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
     if off.size:
         bad = recordings[int(off[0])]
-        raise InputError(f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz")
+        raise InputError(
+            f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz"
+        )
     return rate
 
 
@@ -705,10 +728,8 @@ def split_windows(
         present = set(np.unique(win.labels[sides == side]).tolist())
         missing = [t for t in terrains.tolist() if t not in present]
         if missing:
-            raise InputError(
-                f"window {window} samples: no {name} windows of terrain {missing[0]!r} "
-                f"({'its blocks are shorter than the window; use longer blocks or recordings' if split == 'grouped' else 'too few windows'})"
-            )
+            why = "its blocks are shorter than the window; use longer blocks" if split == "grouped" else "too few"
+            raise InputError(f"window {window} samples: no {name} windows of terrain {missing[0]!r} ({why})")
     return win, sides
 
 
@@ -723,15 +744,22 @@ def _init_worker(progress_queue: Any) -> None:
     threadpool_limits(1)  # one BLAS thread per process: the processes already fill the cores
 
 
-def _score_job(
-    task: Task, subset: Sequence[int], grid: Grid, scale: bool
-) -> tuple[int, tuple[int, ...], GridScores]:
+def _score_job(task: Task, subset: Sequence[int], grid: Grid, scale: bool) -> tuple[int, tuple[int, ...], GridScores]:
     """One window's grid over some of the feature counts (worker side; ticks the progress queue per K)."""
     n, Xa, ya, Xb, yb = task
     tick = (lambda: _QUEUE.put(1)) if _QUEUE is not None else None
     features = [grid.features[i] for i in subset]
-    scores = score_grid(Xa, ya, Xb, yb, features=features, variances=grid.variances, neighbors=grid.neighbors,
-                        scale=scale, progress=tick)  # fmt: skip
+    scores = score_grid(
+        Xa,
+        ya,
+        Xb,
+        yb,
+        features=features,
+        variances=grid.variances,
+        neighbors=grid.neighbors,
+        scale=scale,
+        progress=tick,
+    )
     return n, tuple(subset), scores
 
 
@@ -758,8 +786,18 @@ def _run_tasks(
         tick = (lambda: progress(1)) if progress else None
         out: dict[int, GridScores] = {}
         for n, Xa, ya, Xb, yb in tasks:
-            out[n] = score_grid(Xa, ya, Xb, yb, features=grid.features, variances=grid.variances,
-                                neighbors=grid.neighbors, scale=scale, progress=tick, workers=2)  # fmt: skip
+            out[n] = score_grid(
+                Xa,
+                ya,
+                Xb,
+                yb,
+                features=grid.features,
+                variances=grid.variances,
+                neighbors=grid.neighbors,
+                scale=scale,
+                progress=tick,
+                workers=2,
+            )
         return out
     import multiprocessing as mp
 
@@ -840,7 +878,9 @@ def tune(
         win, sides = split_windows(recordings, spec, N, split=split, blocks=blocks, validation=validation, seed=seed)
         fit, val = sides == FIT, sides == VALIDATION
         if max(grid.neighbors) > int(fit.sum()):
-            raise InputError(f"neighbors: k = {max(grid.neighbors)} exceeds the {int(fit.sum())} training windows at N = {N}")
+            raise InputError(
+                f"neighbors: k = {max(grid.neighbors)} exceeds the {int(fit.sum())} training windows at N = {N}"
+            )
         tasks.append((n, win.X[fit], win.labels[fit], win.X[val], win.labels[val]))
         n_fit.append(int(fit.sum()))
         n_val.append(int(val.sum()))
@@ -857,12 +897,24 @@ def tune(
     acc = np.stack([scores[n].accuracy for n in range(len(tasks))])
     comps = np.stack([scores[n].components for n in range(len(tasks))])
     return TuneResult(
-        grid=grid, rate_hz=rate, accuracy=acc, components=comps, n_fit=tuple(n_fit), n_val=tuple(n_val),
-        split=split, seconds=time.perf_counter() - started, candidates=tuple(spec.names),
-        usable=tuple(scores[n].usable for n in range(len(tasks))), workers=n_workers,
-        info={"block_seconds": block_seconds if split == "grouped" else None, "validation": validation, "seed": seed,
-              "scale": scale},
-    )  # fmt: skip
+        grid=grid,
+        rate_hz=rate,
+        accuracy=acc,
+        components=comps,
+        n_fit=tuple(n_fit),
+        n_val=tuple(n_val),
+        split=split,
+        seconds=time.perf_counter() - started,
+        candidates=tuple(spec.names),
+        usable=tuple(scores[n].usable for n in range(len(tasks))),
+        workers=n_workers,
+        info={
+            "block_seconds": block_seconds if split == "grouped" else None,
+            "validation": validation,
+            "seed": seed,
+            "scale": scale,
+        },
+    )
 
 
 def split_accuracy(
@@ -876,14 +928,22 @@ def split_accuracy(
     seed: int = 0,
     scale: bool = True,
 ) -> float:
-    """Validation accuracy of one configuration (``window``, ``features``, ``variance``, ``neighbors``) under ``split``."""
+    """Validation accuracy of one configuration (``window``, ``features``, ``variance``, ``neighbors``)."""
     spec = spec or candidate_spec(recordings)
     N = int(config["window"])
     blocks = time_blocks(recordings, block_seconds, validation=validation, seed=seed) if split == "grouped" else None
     win, sides = split_windows(recordings, spec, N, split=split, blocks=blocks, validation=validation, seed=seed)
     fit, val = sides == FIT, sides == VALIDATION
-    scores = score_grid(win.X[fit], win.labels[fit], win.X[val], win.labels[val], features=[int(config["features"])],
-                        variances=[float(config["variance"])], neighbors=[int(config["neighbors"])], scale=scale)  # fmt: skip
+    scores = score_grid(
+        win.X[fit],
+        win.labels[fit],
+        win.X[val],
+        win.labels[val],
+        features=[int(config["features"])],
+        variances=[float(config["variance"])],
+        neighbors=[int(config["neighbors"])],
+        scale=scale,
+    )
     return float(scores.accuracy[0, 0, 0])
 
 
@@ -905,6 +965,14 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
         ("neighbors", "neighbours k", g.neighbors, 3, acc[n, i, j, :]),
     ]
     figures: dict[str, Figure] = {}
+    rate = result.rate_hz
+
+    def to_seconds(x: Any) -> Any:
+        return np.asarray(x) / rate
+
+    def to_samples(x: Any) -> Any:
+        return np.asarray(x) * rate
+
     for name, label, values, axis, through_best in knobs:
         fig = Figure(figsize=(6.4, 4.0), dpi=110)
         ax = fig.subplots()
@@ -916,7 +984,7 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
         if name == "window":
-            sec = ax.secondary_xaxis("top", functions=(lambda x: x / result.rate_hz, lambda s: s * result.rate_hz))
+            sec = ax.secondary_xaxis("top", functions=(to_seconds, to_samples))
             sec.set_xlabel("window (s)")
         fig.tight_layout()
         figures[f"accuracy_vs_{name}.png"] = fig
@@ -931,7 +999,9 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
     ax.plot([j], [i], "r*", ms=12, label="best")
     ax.set_xlabel("explained-variance threshold")
     ax.set_ylabel("features K")
-    ax.set_title(f"validation accuracy at N = {g.windows[n]} ({g.windows[n] / result.rate_hz:.2f} s), k = {g.neighbors[l_]}")
+    ax.set_title(
+        f"validation accuracy at N = {g.windows[n]} ({g.windows[n] / result.rate_hz:.2f} s), k = {g.neighbors[l_]}"
+    )
     ax.legend(loc="upper right", fontsize=8)
     fig.colorbar(im, ax=ax, label="validation accuracy")
     fig.tight_layout()

@@ -1,0 +1,223 @@
+"""The tuner: its shared-work scores equal refitting the classifier, honest splits, errors, and the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from proprioterrain import tuning
+from proprioterrain.cli import main
+from proprioterrain.errors import InputError
+from proprioterrain.features import window_features
+from proprioterrain.io import load_model, write_recording
+from proprioterrain.model import TerrainClassifier
+from proprioterrain.tuning import FIT, VALIDATION, Grid, parse_knob, prefix_neighbours, score_grid, time_blocks
+
+from conftest import TERRAIN_STYLE, synthetic_recording
+
+
+def _windows_like(n: int, n_features: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Three classes; a few informative, partly correlated columns among noise of very different scales."""
+    rng = np.random.default_rng(seed)
+    y = rng.integers(0, 3, n)
+    latent = rng.normal(size=(n, 3)) + np.eye(3)[y] * 1.5
+    mix = rng.normal(size=(3, n_features)) * (rng.random((3, n_features)) < 0.5)
+    X = latent @ mix + rng.normal(size=(n, n_features)) * rng.uniform(0.2, 3, n_features)
+    X *= rng.lognormal(0, 2, n_features)  # units differ wildly, as raw energies do
+    return X, np.array(["asphalt", "grass", "snow"])[y]
+
+
+@pytest.mark.parametrize("scale", [True, False])
+def test_score_grid_cells_equal_refitting_the_classifier(scale: bool) -> None:
+    X, y = _windows_like(700, 20, seed=3)
+    Xa, ya, Xb, yb = X[:520], y[:520], X[520:], y[520:]
+    features, variances, neighbors = list(range(1, 21)), [0.5, 0.65, 0.8, 0.9, 0.95, 0.99], [1, 3, 5, 9, 15]
+    grid = score_grid(Xa, ya, Xb, yb, features=features, variances=variances, neighbors=neighbors, scale=scale)
+    assert grid.accuracy.shape == (20, 6, 5)
+    rng = np.random.default_rng(0)
+    cells = [(19, 5, 4), (0, 0, 0)] + [tuple(int(rng.integers(s)) for s in grid.accuracy.shape) for _ in range(6)]
+    for i, j, l_ in cells:
+        est = TerrainClassifier(n_features=features[i], variance=variances[j], n_neighbors=neighbors[l_], scale=scale)
+        est.fit(Xa, ya)
+        assert grid.accuracy[i, j, l_] == np.mean(est.predict(Xb) == yb), (i, j, l_)
+        assert grid.components[i, j] == est.n_components_
+    if scale:  # cell (19, 5) reaches past the k-d tree's 8 dimensions: both neighbour searches are checked
+        assert grid.components[19, 5] > 8
+
+
+def test_prefix_neighbours_match_a_kd_tree_per_dimension(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(7)
+    scale = np.geomspace(5, 0.05, 30)  # decaying like principal-component scores
+    train, query = rng.normal(size=(600, 30)) * scale, rng.normal(size=(170, 30)) * scale
+    query[:5] *= 6  # outliers far from everything: many candidates each
+    dims = [1, 2, 5, 9, 10, 11, 14, 22, 23, 30]
+    for chunk in (1 << 21, 4000):  # one chunk of queries, and many
+        monkeypatch.setattr(tuning, "_CHUNK_PAIRS", chunk)
+        got = prefix_neighbours(train, query, dims, 7)
+        for s, c in enumerate(dims):
+            _, ref = cKDTree(train[:, :c]).query(query[:, :c], k=7)
+            np.testing.assert_array_equal(got[s], ref)
+
+
+def _recordings() -> list:
+    return [synthetic_recording([t], seconds_each=30, seed=s) for s, t in enumerate(TERRAIN_STYLE)] + [
+        synthetic_recording(list(TERRAIN_STYLE), seconds_each=12, seed=9)
+    ]
+
+
+def test_grouped_split_never_puts_one_block_on_both_sides() -> None:
+    recs = _recordings()
+    blocks = time_blocks(recs, 3.0, validation=0.3, seed=1)
+    for t in TERRAIN_STYLE:  # stratified: every terrain on both sides
+        assert set(blocks.validation[blocks.terrain == t].tolist()) == {False, True}
+    spec = tuning.candidate_spec(recs)
+    for N in (3, 7, 16):
+        win = window_features(recs, spec, N).training()
+        sides = blocks.sides(win, N)
+        assert (sides == FIT).sum() > 0 and (sides == VALIDATION).sum() > 0
+        seen: dict[int, set[int]] = {}
+        for w in np.flatnonzero(sides >= 0):
+            ids = blocks.block[int(win.groups[w])][win.end[w] - N + 1 : win.end[w] + 1]
+            assert (ids >= 0).all()
+            assert set(blocks.validation[ids].tolist()) == {bool(sides[w] == VALIDATION)}
+            for b in ids.tolist():
+                seen.setdefault(b, set()).add(int(sides[w]))
+        assert all(len(s) == 1 for s in seen.values())
+        # only windows straddling a fit/validation boundary are dropped
+        for w in np.flatnonzero(sides < 0):
+            ids = blocks.block[int(win.groups[w])][win.end[w] - N + 1 : win.end[w] + 1]
+            assert len(set(blocks.validation[ids].tolist())) == 2
+
+
+def test_knob_parsing_and_bad_ranges() -> None:
+    assert parse_knob("3:30", "windows") == tuple(range(3, 31))
+    assert parse_knob("0.2s:1.8s", "windows", rate_hz=16.7) == tuple(range(3, 31))
+    assert parse_knob("1:all", "features", n_candidates=5) == (1, 2, 3, 4, 5)
+    variances = parse_knob("0.50:0.99:0.01", "variances")
+    assert len(variances) == 50 and variances[0] == 0.5 and variances[-1] == 0.99 and 0.65 in variances
+    assert parse_knob("1:15:2", "neighbors") == (1, 3, 5, 7, 9, 11, 13, 15)
+    for text, name, match in [
+        ("30:3", "windows", "empty range"),
+        ("1:5", "windows", "≥ 2"),
+        ("1:200", "features", "exceeds the 9 candidate"),
+        ("0.5:1.2:0.1", "variances", r"\(0, 1\]"),
+        ("a:b", "neighbors", "expected a value"),
+        ("3:9:0", "neighbors", "empty range"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            parse_knob(text, name, n_candidates=9)
+
+
+def test_impossible_data_for_the_split_or_the_grid() -> None:
+    short = [synthetic_recording([t], seconds_each=4, seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    grid = Grid((4,), (1, 2), (0.6,), (1, 3))
+    with pytest.raises(InputError, match="at least 2 per terrain"):
+        tuning.tune(short, grid, block_seconds=5.0, workers=1)
+    with pytest.raises(InputError, match="shorter than the 100-sample window"):
+        tuning.tune(_recordings(), Grid((100,), (1,), (0.6,), (1,)), block_seconds=2.0, workers=1)
+    with pytest.raises(InputError, match=r"exceeds the \d+ training windows"):
+        tuning.tune(short, Grid((4,), (1,), (0.6,), (999,)), split="random", workers=1)
+    X, y = _windows_like(60, 4, seed=1)
+    with pytest.raises(InputError, match="at least one value"):
+        score_grid(X[:40], y[:40], X[40:], y[40:], features=[], variances=[0.5], neighbors=[1])
+
+
+def test_tune_finds_the_best_cell_and_both_splits_agree_on_shapes() -> None:
+    recs = _recordings()
+    grid = Grid((4, 9), (1, 3, 6), (0.6, 0.9), (1, 5))
+    grouped = tuning.tune(recs, grid, workers=2)
+    random_ = tuning.tune(recs, grid, split="random", workers=1)
+    for res in (grouped, random_):
+        assert res.accuracy.shape == (2, 3, 2, 2)
+        best = res.best()
+        n, i, j, l_ = res.best_index()
+        assert best["accuracy"] == res.accuracy.max() == res.accuracy[n, i, j, l_]
+        assert (best["window"], best["features"]) == (grid.windows[n], grid.features[i])
+    assert tuning.split_accuracy(recs, grouped.best(), split="grouped") == grouped.best()["accuracy"]
+    # the processes' scores equal one window scored inline
+    spec = tuning.candidate_spec(recs)
+    blocks = time_blocks(recs, 5.0, validation=0.2, seed=0)
+    win, sides = tuning.split_windows(recs, spec, 9, blocks=blocks)
+    fit, val = sides == FIT, sides == VALIDATION
+    alone = score_grid(
+        win.X[fit],
+        win.labels[fit],
+        win.X[val],
+        win.labels[val],
+        features=grid.features,
+        variances=grid.variances,
+        neighbors=grid.neighbors,
+    )
+    np.testing.assert_array_equal(alone.accuracy, grouped.accuracy[1])
+
+
+def test_cli_tune_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "data"
+    for i, rec in enumerate(_recordings()):
+        write_recording(rec, data / f"rec{i}.parquet")
+    model, js, report = tmp_path / "best.npz", tmp_path / "tune.json", tmp_path / "report"
+    argv = [
+        "tune",
+        str(data),
+        "--model",
+        str(model),
+        "--json",
+        str(js),
+        "--report",
+        str(report),
+        "--windows",
+        "4,0.5s",
+        "--features",
+        "1:6",
+        "--variances",
+        "0.6:0.9:0.1",
+        "--neighbors",
+        "1:5:2",
+        "--workers",
+        "2",
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "random windows" in printed and "grouped time blocks" in printed
+    result = json.loads(js.read_text())
+    best = result["best"]
+    assert set(best) >= {"window", "features", "variance", "neighbors", "accuracy"}
+    assert result["configurations"] == 2 * 6 * 4 * 3 and result["seconds"] > 0
+    assert set(result["accuracy_at_best"]) == {"grouped", "random"}
+    assert result["accuracy_at_best"]["grouped"] == best["accuracy"]
+    with (report / "configurations.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == result["configurations"]
+    assert max(float(r["accuracy"]) for r in rows) == best["accuracy"]
+    for name in (
+        "accuracy_vs_window",
+        "accuracy_vs_features",
+        "accuracy_vs_variance",
+        "accuracy_vs_neighbors",
+        "heatmap_features_variance",
+    ):
+        assert (report / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    loaded = load_model(model)
+    assert result["grid"]["windows"] == [4, 8]  # 0.5 s at 16.7 Hz is 8 samples
+    assert loaded.window == best["window"]
+    assert dict(loaded.params) == {
+        "n_features": best["features"],
+        "variance": best["variance"],
+        "n_neighbors": best["neighbors"],
+        "scale": True,
+    }
+
+
+def test_cli_tune_bad_range_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "data"
+    for i, rec in enumerate(_recordings()[:3]):
+        write_recording(rec, data / f"rec{i}.parquet")
+    assert main(["tune", str(data), "--model", str(tmp_path / "m.npz"), "--windows", "12:4"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "empty range" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "m.npz").exists()
