@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the simulator needs the 'sim' extra (mujoco)")
 
-from proprioterrain.demo import DemoPlan, run_demo  # noqa: E402
+from proprioterrain.demo import DemoPlan, run_demo
 
 
 def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:

@@ -311,6 +311,11 @@ def _run_demo(args: argparse.Namespace) -> int:
     lag = res["mixed_lag_s"]
     table.add_row("mean transition lag (mixed course)", "—" if lag is None else f"{lag:.2f} s", '"noticeable"')
     table.add_row("operator run: speed changes and turns (S = 1)", pct(res["operator_accuracy"]), "87 % (online)")
+    table.add_row(
+        "beyond: operator run with the novelty check",
+        f"{pct(res['operator_accuracy_with_unknown'])}, {pct(res['operator_unknown_fraction'])} unknown",
+        "",
+    )
     if "accuracy_1.5" in res:
         table.add_row("offline test at 1.5 m/s (fast)", pct(res["accuracy_1.5"]), '"performed poorly" (online)')
     for speed in (0.5, 1.0, 1.5):

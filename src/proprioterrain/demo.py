@@ -16,16 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from proprioterrain.evaluation import (
-    classification_metrics,
-    mean_lag,
-    plot_confusion,
-    plot_timeline,
-    transition_lags,
-)
+from proprioterrain.evaluation import classification_metrics, plot_confusion, plot_timeline
 from proprioterrain.io import save_model, write_json
 from proprioterrain.model import PAPER, TerrainModel, train
+from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import Recording
+from proprioterrain.streaming import StreamingClassifier
 
 __all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo", "simulate_with_mujoco"]
 
@@ -169,23 +165,21 @@ def run_demo(
             mpred, _ = multi.predict_windows(mwin)
             results[f"multispeed_accuracy_{speed}"] = float(np.mean(mpred == mwin.labels))
 
-    operator = by_role["operator"][0]
-    owin = model.windows(operator, stride=1).labelled()
-    opred, _ = model.predict_windows(owin)
-    results["operator_accuracy"] = float(np.mean(opred == owin.labels))
-    plot_timeline(owin.time, owin.labels, opred, out / "operator_timeline.png", labels=model.classes,
-                  title="SIMULATED operator run (speed changes and turns), S = 1")  # fmt: skip
-
-    mixed = by_role["mixed"][0]
-    win = model.windows(mixed, stride=1)
-    pred, _ = model.predict_windows(win)
-    keep = win.labels != ""
-    lags = transition_lags(win.time, win.labels, pred)
-    results["mixed_accuracy"] = float(np.mean(pred[keep] == win.labels[keep]))
-    results["mixed_lag_s"] = mean_lag(lags)
-    results["mixed_transitions"] = lags
-    plot_timeline(win.time, win.labels, pred, out / "mixed_timeline.png", labels=model.classes,
-                  title="SIMULATED mixed course at 1 m/s, S = 1")  # fmt: skip
+    # the online phase: every sample through the circular-buffer classifier (S = 1), as onboard
+    paper_online = StreamingClassifier(model, unknown_threshold=None)
+    for role, title in (("mixed", "mixed course at 1 m/s"), ("operator", "operator run (speed changes and turns)")):
+        tl = replay(paper_online, by_role[role][0])
+        summary = summarize(tl)
+        results[f"{role}_accuracy"] = summary["accuracy"]
+        results[f"{role}_lag_s"] = summary["lag_s"]
+        results[f"{role}_transitions"] = summary["transitions"]
+        shown = tl.predicted
+        plot_timeline(tl.time[shown], tl.truth[shown], tl.label[shown], out / f"{role}_timeline.png",
+                      labels=model.classes, title=f"SIMULATED {title}, S = 1")  # fmt: skip
+    # beyond the paper: the same run with the novelty check on ("unknown" far from every training window)
+    guarded = summarize(replay(StreamingClassifier(model), by_role["operator"][0]))
+    results["operator_unknown_fraction"] = guarded["n_unknown"] / max(1, guarded["n_predictions"])
+    results["operator_accuracy_with_unknown"] = guarded["accuracy"]
     results["seconds"] = {"simulation": sim_seconds, "total": time.perf_counter() - started}
     write_json(results, out / "results.json")
     return results

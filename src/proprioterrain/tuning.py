@@ -77,7 +77,7 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
-_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET, _MIN_ROWS = 2, 8, 1, 3, 2, 200
+_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET, _MIN_ROWS = 2, 8, 1, 3, 2, 32
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
 
 
