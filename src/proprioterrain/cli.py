@@ -20,7 +20,8 @@ from proprioterrain.errors import ProprioterrainError
 __all__ = ["main"]
 
 console = Console(stderr=True)
-out = Console()
+# results tables stay readable when piped or logged (rich would otherwise wrap them at 80 columns)
+out = Console(width=None if sys.stdout.isatty() else 120)
 
 Runner = Callable[[argparse.Namespace], int | None]
 

@@ -77,7 +77,10 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
-_M_FACTOR, _SPAN0, _GROW, _SHRINK, _BUCKET, _MIN_ROWS = 2, 8, 1, 3, 2, 32
+_SPARES = 2  # neighbours followed per query, as a multiple of k: the spares tighten the next block's bound
+_FIRST_SPAN = 8  # components per block at first; the span doubles while the candidates per query average
+_GROW_BELOW, _SHRINK_ABOVE = 1, 3  # fewer than 1·m and halves above 3·m (m = the neighbours followed)
+_MIN_ROWS = 32  # a bucket of fewer queries is padded together with the next bucket
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
 
 
@@ -101,7 +104,7 @@ def prefix_neighbours(
     if any(b <= a for a, b in itertools.pairwise(cs)) or (cs and not 1 <= cs[0] <= cs[-1] <= A.shape[1]):
         raise ValueError(f"dims must ascend within 1..{A.shape[1]}, got {cs}")
     out = np.empty((len(cs), nq, k), dtype=np.intp)
-    m = min(nt, int(_M_FACTOR * k))  # k nearest plus spares: their distances give a tight bound at the next c
+    m = min(nt, _SPARES * k)
     top: NDArray[np.intp] | None = None
     j = 0
     while j < len(cs) and cs[j] <= _TREE_DIMS and nq:
@@ -239,7 +242,7 @@ def _brute_prefix(
     top = np.array(top, dtype=np.intp)
     top_values = np.take_along_axis(D, top, 1)
     top_level = level
-    span = _SPAN0  # components per block, adapted to keep the candidate lists short
+    span = _FIRST_SPAN
     i = 0
     while i < len(cs):
         e = i
@@ -255,14 +258,14 @@ def _brute_prefix(
         base = D.ravel()[flat]
         counts = np.bincount(qi, minlength=nq)
         # queries padded together when their candidate counts are within a factor of two (outliers have many)
-        bucket = np.ceil(np.log(np.maximum(counts, m) / m) / np.log(_BUCKET)).astype(np.intp)
+        bucket = np.ceil(np.log2(np.maximum(counts, m) / m)).astype(np.intp)
         ids, sizes = np.unique(bucket, return_counts=True)
         for b_, next_b, size in zip(ids[:-1].tolist(), ids[1:].tolist(), sizes[:-1].tolist(), strict=True):
             if size < _MIN_ROWS:  # too few queries to be worth a pass of their own: pad them with the next
                 bucket[bucket == b_] = next_b
         for b_ in np.unique(bucket).tolist():
             rows = np.flatnonzero(bucket == b_)
-            per_chunk = max(1, _CHUNK_PAIRS // (m * _BUCKET**b_ * max(1, ce - level)))
+            per_chunk = max(1, _CHUNK_PAIRS // (m * 2**b_ * max(1, ce - level)))
             in_bucket = bucket[qi] == b_
             for a in range(0, rows.size, per_chunk):
                 part = rows[a : a + per_chunk]
@@ -275,7 +278,7 @@ def _brute_prefix(
             _accumulate(D, A, B, level, ce, 1.0)
             level = ce
         mean = flat.size / max(nq, 1)
-        span = min(64, span * 2) if mean < _GROW * m else max(1, span // 2) if mean > _SHRINK * m else span
+        span = min(64, span * 2) if mean < _GROW_BELOW * m else max(1, span // 2) if mean > _SHRINK_ABOVE * m else span
         i = e + 1
     return out
 
@@ -782,7 +785,7 @@ def _run_tasks(
     progress: Callable[[int], None] | None,
 ) -> dict[int, GridScores]:
     """Score every window's grid, in ``workers`` processes or inline when 1; keyed by window index."""
-    if workers <= 1 or len(tasks) * len(grid.features) <= 1:
+    if workers <= 1 or len(tasks) * len(grid.features) <= 1:  # inline; threads serve the k-d tree queries
         tick = (lambda: progress(1)) if progress else None
         out: dict[int, GridScores] = {}
         for n, Xa, ya, Xb, yb in tasks:
@@ -796,7 +799,7 @@ def _run_tasks(
                 neighbors=grid.neighbors,
                 scale=scale,
                 progress=tick,
-                workers=2,
+                workers=workers,
             )
         return out
     import multiprocessing as mp
@@ -892,7 +895,7 @@ def tune(
         if progress:
             progress(count[0], total)
 
-    n_workers = min(workers or os.cpu_count() or 1, len(tasks))
+    n_workers = min(workers or os.cpu_count() or 1, len(tasks) * len(grid.features))
     scores = _run_tasks(tasks, grid, scale, n_workers, advance)
     acc = np.stack([scores[n].accuracy for n in range(len(tasks))])
     comps = np.stack([scores[n].components for n in range(len(tasks))])
