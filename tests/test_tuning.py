@@ -221,3 +221,36 @@ def test_cli_tune_bad_range_is_one_line(tmp_path: Path, capsys: pytest.CaptureFi
     err = capsys.readouterr().err.strip()
     assert "empty range" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_benchmark_smoke(tmp_path: Path) -> None:
+    """The GridSearchCV comparison of benchmarks/bench_tune.py on a tiny grid: every cell identical."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_tune.py"
+    spec = importlib.util.spec_from_file_location("bench_tune", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "tune.json"
+    argv = [
+        "--seconds",
+        "12",
+        "--windows",
+        "4,7",
+        "--features",
+        "1,3,12",
+        "--variances",
+        "0.6,0.95",
+        "--neighbors",
+        "1,3",
+        "--jobs",
+        "1",
+        "--skip-full",
+        "--json",
+        str(out),
+    ]
+    assert bench.main(argv) == 0
+    comparison = json.loads(out.read_text())["comparison"]
+    assert comparison["cells_differing"] == 0 and comparison["best_identical"]
+    assert comparison["configurations"] == 2 * 3 * 2 * 2

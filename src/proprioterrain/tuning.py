@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.blas import dgemm
 from scipy.spatial import cKDTree
+from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec, Windows, default_spec, window_features
@@ -78,7 +79,7 @@ FIT, VALIDATION, DROPPED = 0, 1, -1
 _TREE_DIMS = 8  # up to this many components a k-d tree beats the blocked brute-force search
 _CHUNK_PAIRS = 1 << 21  # query × training distances held at once by the brute-force search (16 MB)
 _SPARES = 2  # neighbours followed per query, as a multiple of k: the spares tighten the next block's bound
-_FIRST_SPAN = 8  # components per block at first; the span doubles while the candidates per query average
+_FIRST_SPAN = 4  # components per block at first; the span doubles while the candidates per query average
 _GROW_BELOW, _SHRINK_ABOVE = 1, 3  # fewer than 1·m and halves above 3·m (m = the neighbours followed)
 _MIN_ROWS = 32  # a bucket of fewer queries is padded together with the next bucket
 _SLACK = 1e-9  # relative margin on the pruning bounds: Gram-form distances carry ~1e-15 rounding
@@ -369,11 +370,11 @@ def score_grid(
     if ranking.size == 0:
         raise InputError("no feature is relevant to the labels (all F statistics are zero)")
     Za, Zb = Xa[:, ranking], Xb[:, ranking]
-    mean = Za.mean(axis=0)
+    if scale:  # per column, so fitted once for every K (the very scaler TerrainClassifier fits)
+        scaler = StandardScaler().fit(Za)
+        Za, Zb = scaler.transform(Za), scaler.transform(Zb)
+    mean = Za.mean(axis=0)  # PCA centres the (scaled) training windows
     Za, Zb = Za - mean, Zb - mean
-    if scale:
-        std = np.sqrt(np.mean(Za * Za, axis=0))  # StandardScaler's (population) std; FCQ never ranks constants
-        Za, Zb = Za / std, Zb / std
     cov = Za.T @ Za / max(Za.shape[0] - 1, 1)
     acc = np.zeros((len(features), len(variances), len(neighbors)))
     comps = np.zeros((len(features), len(variances)), dtype=np.intp)
@@ -535,8 +536,8 @@ def _expand(text: str, name: str, convert: Callable[[str], float]) -> list[float
             step = convert(parts[2]) if len(parts) == 3 else None
         except ValueError:
             raise InputError(f"{name} {text!r}: expected a value, a list a,b,c or a range start:stop[:step]") from None
-        if step is None:
-            step = 1.0 if float(start).is_integer() and float(stop).is_integer() else 0.01
+        if step is None:  # one sample, feature or neighbour; a hundredth of variance
+            step = 0.01 if name == "variances" else 1.0
         if step <= 0 or stop < start:
             raise InputError(f"{name} {text!r}: empty range (need start ≤ stop and a positive step)")
         n = math.floor((stop - start) / step + 1e-9) + 1
@@ -557,7 +558,7 @@ def parse_knob(text: str, name: str, *, rate_hz: float = math.nan, n_candidates:
         if name == "windows" and token.endswith("s"):
             if not rate_hz > 0:
                 raise InputError(f"windows {text!r}: seconds need a known sampling rate")
-            return float(token[:-1]) * rate_hz
+            return float(round(float(token[:-1]) * rate_hz))  # whole samples, endpoints and step alike
         if name == "features" and token == "all":
             return float(n_candidates)
         return float(token)
@@ -858,8 +859,8 @@ def tune(
 ) -> TuneResult:
     """Score every configuration of ``grid`` on a validation split of the labelled recordings.
 
-    ``progress(done, total)`` counts (window, K) pairs. ``workers`` processes (default: one per core, at most
-    one per window) share the windows.
+    ``progress(done, total)`` counts (window, K) pairs. ``workers`` processes (default: one per core) share the
+    windows, the costliest split over K; each cell equals refitting the classifier there (:func:`score_grid`).
     """
     spec = spec or candidate_spec(recordings)
     rate = common_rate(recordings)
