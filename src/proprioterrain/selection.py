@@ -139,9 +139,8 @@ def _check_k(k: object, name: str) -> None:
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
     """FCQ on validated arrays, with BLAS on one thread.
 
-    The work is memory-bound (one pass over the data to centre it, then one matrix-vector product per step):
-    a second BLAS thread barely helps on an idle machine and makes it several times slower when the cores
-    are shared.
+    One pass over the data builds the Gram matrix of the centred columns; a second BLAS thread barely helps on
+    an idle machine and makes it several times slower when the cores are shared.
     """
     with _threadpools().limit(limits=1, user_api="blas"):
         return _fcq_steps(X, y, k)
@@ -158,8 +157,8 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
     classes, y_codes = np.unique(y, return_inverse=True)
     if classes.size < 2:
         raise InputError("FCQ selection needs at least two classes in y (ANOVA F is undefined for one class)")
-    C, norms, relevance = _centre_and_relevance(X, y_codes.ravel(), classes.size)
-    unusable = _constant_columns(X, C)
+    gram, norms, relevance, mean = _gram_and_relevance(X, y_codes.ravel(), classes.size)
+    unusable = _constant_columns(X, mean)
     relevance[unusable] = 0.0
     unusable |= _exact_duplicates(X, unusable)
     usable = (relevance > 0) & ~unusable
@@ -179,14 +178,14 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
     if k == 0:
         return ranking, scores, relevance
 
-    # Unusable columns stay in C (dropping them would copy it) but can never be picked.
+    # Unusable columns stay in the Gram matrix (dropping them would copy it) but can never be picked.
     available = usable
     redundancy_sum = np.zeros(X.shape[1])
     step_scores = np.where(available, relevance, -1.0)
     for step in range(k):
         if step > 0:
             last = ranking[step - 1]
-            r = np.abs(C[:, last] @ C) / (norms * norms[last])
+            r = np.abs(gram[last]) / (norms * norms[last])
             np.clip(r, REDUNDANCY_FLOOR, 1.0, out=r)
             redundancy_sum += r
             mean_redundancy = redundancy_sum / step
@@ -199,27 +198,30 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
     return ranking, scores, relevance
 
 
-def _centre_and_relevance(
+def _gram_and_relevance(
     X: NDArray[np.float64], y_codes: NDArray[np.intp], n_classes: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """The centred columns, their norms (``C[:, a] @ C[:, b] / (norm_a * norm_b)`` is Pearson's r) and ANOVA F.
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The Gram matrix of the centred columns, their norms, ANOVA F and the column means, in one pass over ``X``.
 
-    F is ``f_classif``'s one-way ANOVA formula evaluated on the centred columns: the sums it needs come out of
-    the same cache-sized blocks that write ``C`` (one pass over ``X``), and centring avoids the cancellation
-    ``f_classif`` suffers on columns with a large offset.
+    ``gram[a, b] / (norm_a * norm_b)`` is Pearson's r, so every step of the selection reads one row of a
+    (columns × columns) matrix instead of the whole data. Each cache-sized block of rows is centred once and
+    feeds the Gram matrix and the sums of F: ``f_classif``'s one-way ANOVA formula evaluated on centred
+    columns, which avoids the cancellation ``f_classif`` suffers on columns with a large offset.
     """
     n_samples, n_columns = X.shape
     mean = (np.ones(n_samples) @ X) / n_samples  # BLAS: ~3x faster than X.mean(axis=0)
     one_hot = np.zeros((n_samples, n_classes))
     one_hot[np.arange(n_samples), y_codes] = 1.0
-    C = np.empty(X.shape)  # C order whatever the order of X: rows of blocks are contiguous
+    gram = np.zeros((n_columns, n_columns))
     ss_total = np.zeros(n_columns)
     class_sums = np.zeros((n_classes, n_columns))
+    scratch = np.empty((min(_BLOCK_ROWS, n_samples), n_columns))
     for start in range(0, n_samples, _BLOCK_ROWS):
         rows = slice(start, start + _BLOCK_ROWS)
-        block = np.subtract(X[rows], mean, out=C[rows])
+        block = np.subtract(X[rows], mean, out=scratch[: min(_BLOCK_ROWS, n_samples - start)])
         ss_total += np.einsum("ij,ij->j", block, block)
         class_sums += one_hot[rows].T @ block
+        gram += block.T @ block
     class_counts = np.bincount(y_codes, minlength=n_classes).astype(np.float64)
     square_of_sum = class_sums.sum(axis=0) ** 2 / n_samples  # ~0 after centring; kept for the exact formula
     ss_between = (class_sums**2 / class_counts[:, None]).sum(axis=0) - square_of_sum
@@ -229,7 +231,7 @@ def _centre_and_relevance(
     relevance = np.where(np.isnan(f_values), 0.0, f_values)
     norms = np.sqrt(ss_total)
     norms[norms == 0] = 1.0  # constant columns (never picked)
-    return C, norms, relevance
+    return gram, norms, relevance, mean
 
 
 def _sample_rows(n_rows: int) -> NDArray[np.intp]:
@@ -237,14 +239,15 @@ def _sample_rows(n_rows: int) -> NDArray[np.intp]:
     return np.unique(np.linspace(0, n_rows - 1, 16).astype(np.intp))
 
 
-def _constant_columns(X: NDArray[np.float64], C: NDArray[np.float64]) -> NDArray[np.bool_]:
+def _constant_columns(X: NDArray[np.float64], mean: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Mask of the columns holding one value in every row.
 
     A constant column is constant after centring too, so only columns whose centred values agree on a few
     sample rows are checked in full, on the original values.
     """
     rows = _sample_rows(X.shape[0])
-    maybe = np.flatnonzero((C[rows] == C[rows[0]]).all(axis=0))
+    centred = X[rows] - mean
+    maybe = np.flatnonzero((centred == centred[0]).all(axis=0))
     constant = np.zeros(X.shape[1], dtype=bool)
     constant[maybe] = [bool((X[:, j] == X[0, j]).all()) for j in maybe.tolist()]
     return constant
