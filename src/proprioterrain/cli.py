@@ -555,6 +555,9 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, type=Path, help="the data set's folder")
     p.add_argument("--folds", type=_positive_int, default=5)
     p.add_argument("--json", type=Path, help="write the results as JSON")
+    p.add_argument(
+        "--export", type=Path, help="also write each run as a labelled recording (.parquet) here, for train/tune"
+    )
     p.set_defaults(run=_run_benchmark)
 
 
@@ -569,6 +572,12 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     for line in data.skipped:
         console.print(f"[yellow]skipped[/] {line}", highlight=False)
     out.print(f"BorealTC: {len(data.runs)} complete runs, terrains {', '.join(data.terrains)}", highlight=False)
+    if args.export:
+        from proprioterrain.io import write_recording
+
+        for run in data.runs:
+            write_recording(run.recording, args.export / f"{run.terrain}_{run.run}.parquet")
+        out.print(f"exported {len(data.runs)} labelled recordings to {args.export}", highlight=False)
     with progress_bar() as bar:
         task = bar.add_task("folds × pipelines", total=None)
 
