@@ -197,8 +197,10 @@ def _partition_split(train: Windows, seed: int) -> NDArray[np.bool_]:
     return np.isin(train.groups, groups[fit_g])
 
 
-def _validated(n_features: int, seed: int) -> Callable[..., Any]:
-    """Variance threshold and k chosen on a validation split of the training partitions only."""
+def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
+    """K (among ``features``), variance and k chosen on a validation split by whole partitions of the training
+    fold only, then refitted on the whole training fold; the test fold is never seen. The window is fixed by the
+    protocol."""
 
     def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
         fit_m = _partition_split(train, seed)
@@ -207,35 +209,7 @@ def _validated(n_features: int, seed: int) -> Callable[..., Any]:
             train.labels[fit_m],
             train.X[~fit_m],
             train.labels[~fit_m],
-            features=[n_features],
-            variances=parse_knob(DEFAULT_VARIANCES, "variances"),
-            neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
-        )
-        _, variance, k, val_acc = grid.best()
-        est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k).fit(train.X, train.labels)
-        return est.predict(test.X), {
-            "variance": variance,
-            "neighbors": k,
-            "validation_accuracy": val_acc,
-            "n_components": est.n_components_,
-        }
-
-    return run
-
-
-def _tuned(n_candidates: int, seed: int) -> Callable[..., Any]:
-    """Nested tuning: K, variance and k searched (every K, the default variance and k grids) on a validation split
-    by whole partitions of the training fold only, then refitted on the whole training fold; the test fold is
-    never seen. The window is fixed by the protocol."""
-
-    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        fit_m = _partition_split(train, seed)
-        grid = score_grid(
-            train.X[fit_m],
-            train.labels[fit_m],
-            train.X[~fit_m],
-            train.labels[~fit_m],
-            features=list(range(1, n_candidates + 1)),
+            features=list(features),
             variances=parse_knob(DEFAULT_VARIANCES, "variances"),
             neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
             workers=2,
@@ -259,8 +233,10 @@ def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
     return [
         Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
         Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
-        Pipeline("validated", _validated(K, seed)),
-        Pipeline("tuned", _tuned(n_candidates, seed)),
+        # variance and k chosen on a validation split, K fixed at the paper's
+        Pipeline("validated", _searched([K], seed)),
+        # nested tuning of K, variance and k (the tune command's search)
+        Pipeline("tuned", _searched(range(1, n_candidates + 1), seed)),
     ]
 
 
