@@ -141,7 +141,7 @@ class Rolling:
     Memory is the ``deque`` of ``size`` rows of the tracked signals.
     """
 
-    def __init__(self, obj: _Statistic, size: int, *, recompute_every: int = 64) -> None:
+    def __init__(self, obj: _Statistic, size: int, *, recompute_every: int = 256) -> None:
         if size < 1 or recompute_every < 1:
             raise InputError(f"window size and recompute period must be positive (got {size}, {recompute_every})")
         self.obj = obj
@@ -312,7 +312,7 @@ class StreamingClassifier:
         unknown_threshold: float | None = 1.0,
         smoothing: str | Smoothing | None = None,
         max_gap_periods: float = 2.0,
-        recompute_every: int = 64,
+        recompute_every: int = 256,
     ) -> None:
         if model.window < 2 or not math.isfinite(model.rate_hz) or model.rate_hz <= 0:
             raise ModelError("model has no window/sampling rate (fit by train() on recordings to stream it)")
