@@ -36,8 +36,9 @@ import numpy as np
 from rich.console import Console
 
 from proprioterrain.io import write_json
+from proprioterrain.model import candidate_spec
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.tuning import VALIDATION, Grid, candidate_spec, split_windows, time_blocks, tune
+from proprioterrain.tuning import VALIDATION, Grid, split_windows, time_blocks, tune
 
 DEFAULT_JSON = Path(__file__).parent / "results" / "tune.json"
 RATE = 16.7

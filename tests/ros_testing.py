@@ -15,6 +15,8 @@ The defects (by joint_states index ``k``; each sample is one driver burst: joint
 from __future__ import annotations
 
 import math
+import signal
+import subprocess
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -262,3 +264,15 @@ LOGGED_ONCE = (
     "no odometry twist with the joint_states",
     "joint_states has 13 names but 12 velocity values",
 )
+
+
+def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
+    """Stop a node or player as Ctrl-C would (SIGINT), killing it if it does not exit in ``timeout`` s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -22,7 +21,14 @@ from typing import Any
 import pytest
 
 from proprioterrain.ros.ros1_node import find_ros1_python, ros1_environment
-from ros_testing import LOGGED_ONCE, defective_bag, expected_outputs, replay_recording, trained_model
+from ros_testing import (
+    LOGGED_ONCE,
+    defective_bag,
+    expected_outputs,
+    replay_recording,
+    stop_process,
+    trained_model,
+)
 
 from conftest import IN_CI
 
@@ -62,17 +68,6 @@ def _wait(done: Callable[[], bool], timeout: float, what: str, *procs: subproces
         time.sleep(0.05)
 
 
-def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 @pytest.fixture
 def roscore(tmp_path: Path) -> Iterator[dict[str, str]]:
     """A real master on a free loopback port; yields the environment that points at it."""
@@ -95,7 +90,7 @@ def roscore(tmp_path: Path) -> Iterator[dict[str, str]]:
         _wait(master_up, 20, "roscore", core)
         yield env
     finally:
-        _stop(core)
+        stop_process(core)
 
 
 def _messages(path: Path) -> dict[str, list[Any]]:
@@ -143,8 +138,8 @@ def test_node_publishes_the_streaming_classifiers_labels(tmp_path: Path, roscore
         _wait(all_heard, 5, f"{n} labels", node, listener)
         assert node.poll() is None, "the node died"
     finally:
-        _stop(listener)
-        status = _stop(node)
+        stop_process(listener)
+        status = stop_process(node)
     text = log.read_text()
     assert status == 0, text
 

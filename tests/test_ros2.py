@@ -9,7 +9,6 @@ Skips locally when the ROS 2 wheels are not installed; fails instead in CI.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -19,7 +18,14 @@ from typing import Any
 
 import pytest
 
-from ros_testing import LOGGED_ONCE, defective_bag, expected_outputs, replay_recording, trained_model
+from ros_testing import (
+    LOGGED_ONCE,
+    defective_bag,
+    expected_outputs,
+    replay_recording,
+    stop_process,
+    trained_model,
+)
 
 from conftest import IN_CI
 
@@ -116,17 +122,6 @@ def _logged(log: Path, needles: list[str]) -> bool:
     return all(n in text for n in needles)
 
 
-def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 def test_node_publishes_the_streaming_classifiers_labels(
     tmp_path: Path, ros_env: dict[str, str], listener: Listener
 ) -> None:
@@ -172,7 +167,7 @@ def test_node_publishes_the_streaming_classifiers_labels(
     finally:
         if player is not None and player.poll() is None:
             player.kill()
-        status = _stop(node)
+        status = stop_process(node)
     text = log.read_text()
     print(text)
     assert status == 0, text

@@ -15,7 +15,7 @@ from proprioterrain.cli import main
 from proprioterrain.errors import InputError
 from proprioterrain.features import window_features
 from proprioterrain.io import load_model, write_recording
-from proprioterrain.model import TerrainClassifier
+from proprioterrain.model import TerrainClassifier, candidate_spec
 from proprioterrain.tuning import FIT, VALIDATION, Grid, parse_knob, prefix_neighbours, score_grid, time_blocks
 
 from conftest import TERRAIN_STYLE, synthetic_recording
@@ -75,7 +75,7 @@ def test_grouped_split_never_puts_one_block_on_both_sides() -> None:
     blocks = time_blocks(recs, 3.0, validation=0.3, seed=1)
     for t in TERRAIN_STYLE:  # stratified: every terrain on both sides
         assert set(blocks.validation[blocks.terrain == t].tolist()) == {False, True}
-    spec = tuning.candidate_spec(recs)
+    spec = candidate_spec(recs)
     for N in (3, 7, 16):
         win = window_features(recs, spec, N).training()
         sides = blocks.sides(win, N)
@@ -140,7 +140,7 @@ def test_tune_finds_the_best_cell_and_both_splits_agree_on_shapes() -> None:
         assert (best["window"], best["features"]) == (grid.windows[n], grid.features[i])
     assert tuning.split_accuracy(recs, grouped.best(), split="grouped") == grouped.best()["accuracy"]
     # the processes' scores equal one window scored inline
-    spec = tuning.candidate_spec(recs)
+    spec = candidate_spec(recs)
     blocks = time_blocks(recs, 5.0, validation=0.2, seed=0)
     win, sides = tuning.split_windows(recs, spec, 9, blocks=blocks)
     fit, val = sides == FIT, sides == VALIDATION

@@ -439,12 +439,12 @@ def _run_tune(args: argparse.Namespace) -> int:
     from proprioterrain import tuning
     from proprioterrain.errors import InputError
     from proprioterrain.io import atomic_path, save_model, write_json
-    from proprioterrain.model import train
+    from proprioterrain.model import candidate_spec, common_rate, train
     from proprioterrain.progress import progress_bar
 
     recs = _read_all(args.recordings)
-    spec = tuning.candidate_spec(recs)
-    rate = tuning.common_rate(recs)
+    spec = candidate_spec(recs)
+    rate = common_rate(recs)
     grid = tuning.Grid.parse(
         rate_hz=rate,
         n_candidates=len(spec.names),

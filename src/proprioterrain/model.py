@@ -34,6 +34,8 @@ __all__ = [
     "RATE_TOLERANCE",
     "TerrainClassifier",
     "TerrainModel",
+    "candidate_spec",
+    "common_rate",
     "extend",
     "fit_projection",
     "n_components_for",
@@ -308,6 +310,33 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
         return self.model_.project(X_sel)
 
 
+def common_rate(recordings: Sequence[Recording]) -> float:
+    """The sampling rate the recordings share (median; each must be within 5 % of it)."""
+    rates = np.array([r.measured_rate for r in recordings])
+    rate = float(np.median(rates))
+    off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
+    if off.size:
+        bad = recordings[int(off[0])]
+        raise InputError(
+            f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz"
+        )
+    return rate
+
+
+def candidate_spec(recordings: Sequence[Recording]) -> FeatureSpec:
+    """The paper's candidate features over the signals every recording has."""
+    if not recordings:
+        raise InputError("no recordings given")
+    common = [n for n in recordings[0].names if all(n in r.names for r in recordings[1:])]
+    spec = default_spec(common)
+    if not spec.names:
+        raise InputError("the recordings share no feature signals")
+    return spec
+
+
+Task = tuple[int, NDArray[np.float64], NDArray[np.str_], NDArray[np.float64], NDArray[np.str_]]
+
+
 def train(
     recordings: Sequence[Recording],
     *,
@@ -325,18 +354,8 @@ def train(
     """
     if not recordings:
         raise InputError("no recordings to train on")
-    rates = np.array([r.measured_rate for r in recordings])
-    rate = float(np.median(rates))
-    off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
-    if off.size:
-        bad = recordings[int(off[0])]
-        raise InputError(
-            f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz"
-        )
-    common = [n for n in recordings[0].names if all(n in r.names for r in recordings[1:])]
-    spec = spec or default_spec(common)
-    if not spec.names:
-        raise InputError("the recordings share no feature signals")
+    rate = common_rate(recordings)
+    spec = spec or candidate_spec(recordings)
     n = resolve_window(window, rate)
     win = window_features(recordings, spec, n).training()
     classes = np.unique(win.labels)

@@ -37,8 +37,8 @@ from scipy.spatial import cKDTree
 from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.errors import InputError
-from proprioterrain.features import FeatureSpec, Windows, default_spec, window_features
-from proprioterrain.model import RATE_TOLERANCE, n_components_for
+from proprioterrain.features import FeatureSpec, Windows, window_features
+from proprioterrain.model import candidate_spec, common_rate, n_components_for
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import UNLABELLED, Recording
 
@@ -55,8 +55,6 @@ __all__ = [
     "GridScores",
     "TimeBlocks",
     "TuneResult",
-    "candidate_spec",
-    "common_rate",
     "knob_figures",
     "parse_knob",
     "prefix_neighbours",
@@ -673,30 +671,6 @@ class TuneResult:
             "components": self.components[n, i, j],
             "accuracy": self.accuracy.ravel(),
         }
-
-
-def common_rate(recordings: Sequence[Recording]) -> float:
-    """The sampling rate the recordings share (median; each within 5 %), as :func:`~proprioterrain.model.train`."""
-    rates = np.array([r.measured_rate for r in recordings])
-    rate = float(np.median(rates))
-    off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
-    if off.size:
-        bad = recordings[int(off[0])]
-        raise InputError(
-            f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz"
-        )
-    return rate
-
-
-def candidate_spec(recordings: Sequence[Recording]) -> FeatureSpec:
-    """The paper's features over the signals every recording has (as :func:`~proprioterrain.model.train`)."""
-    if not recordings:
-        raise InputError("no recordings to tune on")
-    common = [n for n in recordings[0].names if all(n in r.names for r in recordings[1:])]
-    spec = default_spec(common)
-    if not spec.names:
-        raise InputError("the recordings share no feature signals")
-    return spec
 
 
 Task = tuple[int, NDArray[np.float64], NDArray[np.str_], NDArray[np.float64], NDArray[np.str_]]
