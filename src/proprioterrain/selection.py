@@ -49,7 +49,7 @@ __all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking"]
 REDUNDANCY_FLOOR = 0.001
 """Smallest redundancy of a pair of columns (``mrmr_selection``'s ``FLOOR``): keeps the quotient finite."""
 
-_BLOCK_ROWS = 512  # rows per block of the centring pass: ~1 MB at 250 columns, stays in cache
+_BLAS_THREADS = 2  # the Gram product is compute-bound: both cores of the target machine help
 
 FCQResult = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]
 
@@ -139,10 +139,9 @@ def _check_k(k: object, name: str) -> None:
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
     """FCQ on validated arrays, with BLAS on one thread.
 
-    One pass over the data builds the Gram matrix of the centred columns; a second BLAS thread barely helps on
-    an idle machine and makes it several times slower when the cores are shared.
+    The Gram matrix of the centred columns is one compute-bound matrix product, which both cores share.
     """
-    with _threadpools().limit(limits=1, user_api="blas"):
+    with _threadpools().limit(limits=_BLAS_THREADS, user_api="blas"):
         return _fcq_steps(X, y, k)
 
 
@@ -204,24 +203,19 @@ def _gram_and_relevance(
     """The Gram matrix of the centred columns, their norms, ANOVA F and the column means, in one pass over ``X``.
 
     ``gram[a, b] / (norm_a * norm_b)`` is Pearson's r, so every step of the selection reads one row of a
-    (columns × columns) matrix instead of the whole data. Each cache-sized block of rows is centred once and
-    feeds the Gram matrix and the sums of F: ``f_classif``'s one-way ANOVA formula evaluated on centred
-    columns, which avoids the cancellation ``f_classif`` suffers on columns with a large offset.
+    (columns × columns) matrix instead of the whole data; one matrix product builds it. F is ``f_classif``'s
+    one-way ANOVA formula evaluated on the centred columns, which avoids the cancellation ``f_classif`` suffers
+    on columns with a large offset.
     """
-    n_samples, n_columns = X.shape
+    n_samples = X.shape[0]
     mean = (np.ones(n_samples) @ X) / n_samples  # BLAS: ~3x faster than X.mean(axis=0)
     one_hot = np.zeros((n_samples, n_classes))
     one_hot[np.arange(n_samples), y_codes] = 1.0
-    gram = np.zeros((n_columns, n_columns))
-    ss_total = np.zeros(n_columns)
-    class_sums = np.zeros((n_classes, n_columns))
-    scratch = np.empty((min(_BLOCK_ROWS, n_samples), n_columns))
-    for start in range(0, n_samples, _BLOCK_ROWS):
-        rows = slice(start, start + _BLOCK_ROWS)
-        block = np.subtract(X[rows], mean, out=scratch[: min(_BLOCK_ROWS, n_samples - start)])
-        ss_total += np.einsum("ij,ij->j", block, block)
-        class_sums += one_hot[rows].T @ block
-        gram += block.T @ block
+    centred = X - mean
+    class_sums = one_hot.T @ centred
+    gram = centred.T @ centred
+    del centred
+    ss_total = np.diagonal(gram).copy()
     class_counts = np.bincount(y_codes, minlength=n_classes).astype(np.float64)
     square_of_sum = class_sums.sum(axis=0) ** 2 / n_samples  # ~0 after centring; kept for the exact formula
     ss_between = (class_sums**2 / class_counts[:, None]).sum(axis=0) - square_of_sum
