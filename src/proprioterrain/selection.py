@@ -137,7 +137,7 @@ def _check_k(k: object, name: str) -> None:
 
 
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
-    """FCQ on validated arrays, with BLAS on one thread.
+    """FCQ on validated arrays, with BLAS limited to the two threads the Gram product can use.
 
     The Gram matrix of the centred columns is one compute-bound matrix product, which both cores share.
     """
