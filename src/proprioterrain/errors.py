@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError", "ModelError", "ProprioterrainError"]
+__all__ = ["InputError", "ModelError", "ProprioterrainError", "first_line"]
 
 
 class ProprioterrainError(Exception):
@@ -15,3 +15,15 @@ class InputError(ProprioterrainError, ValueError):
 
 class ModelError(ProprioterrainError, ValueError):
     """A model file is corrupt, tampered with, or does not fit the data it is applied to."""
+
+
+def first_line(err: BaseException) -> str:
+    """The first non-empty line of ``err``'s message, or its type name when the message is empty.
+
+    Third-party errors (pyarrow, rosbags, bosdyn, sqlite) often carry multi-line messages; a one-line error names
+    the file and then this.
+    """
+    for line in str(err).splitlines():
+        if line.strip():
+            return line.strip()
+    return type(err).__name__
