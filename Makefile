@@ -18,7 +18,7 @@ $(BIN)/.installed: pyproject.toml
 # ROS 2 Kilted wheels (pinned) and the spot_msgs interface package, built with CMake, into $(VENV).
 $(BIN)/.ros2-installed: $(BIN)/.installed tools/setup_ros2.sh tools/ros2-requirements.txt \
 		tools/spot_msgs_ros2/package.xml tools/spot_msgs_ros2/CMakeLists.txt \
-		src/proprioterrain/spot_msgs.py src/proprioterrain/ros/interfaces.py
+		src/proprioterrain/spot/msgs.py src/proprioterrain/spot/ros/interfaces.py
 	tools/setup_ros2.sh $(VENV)
 	touch $@
 

@@ -1,8 +1,8 @@
-"""Benchmark: ``proprioterrain.ingest.read_bag`` against ``rosbags.dataframe.get_dataframe`` on one bag.
+"""Benchmark: ``proprioterrain.spot.ingest.read_bag`` against ``rosbags.dataframe.get_dataframe`` on one bag.
 
 The bag holds one hour (default) of 16.7 Hz ``spot_ros`` driver data — ``/joint_states``, ``/spot/status/feet``
 (with the terrain block), ``/spot/odometry`` and ``/spot/odometry/twist`` — written with
-``proprioterrain.bags.write_spot_bag`` from a synthetic gait-like recording. In the same run, on one pinned
+``proprioterrain.spot.bags.write_spot_bag`` from a synthetic gait-like recording. In the same run, on one pinned
 core, we time:
 
 - ours: ``read_bag`` → a validated 119-column :class:`Recording` (feet aligned, odometry matched, gaps found);
@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 from rich.console import Console
 
-from proprioterrain.bags import write_spot_bag
 from proprioterrain.io import write_json
+from proprioterrain.schema import DOFS, LEGS
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.spot_msgs import DOFS, LEGS
+from proprioterrain.spot.bags import write_spot_bag
 
 DEFAULT_JSON = Path(__file__).parent / "results" / "ingest.json"
 RATE = 50.0 / 3.0
@@ -95,7 +95,7 @@ def driver_recording(seconds: float, seed: int = 0) -> Recording:
 
 def run_ours(path: Path) -> tuple[float, float, Recording]:
     """Wall and CPU seconds of one ``read_bag``, and its recording."""
-    from proprioterrain.ingest import read_bag
+    from proprioterrain.spot.ingest import read_bag
 
     start, cpu = time.perf_counter(), time.process_time()
     rec = read_bag(path)

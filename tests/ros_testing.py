@@ -24,12 +24,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from proprioterrain.bags import MSGTYPES, write_spot_bag
 from proprioterrain.features import FeatureSpec
 from proprioterrain.io import save_model
 from proprioterrain.model import train
+from proprioterrain.schema import DOFS, DRIVER_JOINTS, LEGS, MSGTYPES
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.spot_msgs import DOFS, DRIVER_JOINTS, LEGS, typestore_for
+from proprioterrain.spot.bags import write_spot_bag
+from proprioterrain.spot.msgs import typestore_for
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
 
 Driver = Literal["ros1", "ros2"]

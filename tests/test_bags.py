@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from proprioterrain.bags import write_spot_bag
 from proprioterrain.errors import InputError
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.spot_msgs import typestore_for
+from proprioterrain.spot.bags import write_spot_bag
+from proprioterrain.spot.msgs import typestore_for
 
 DRIVER_NAMES = [
     f"{leg}_{dof}"

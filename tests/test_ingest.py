@@ -14,14 +14,14 @@ import pytest
 from rosbags.rosbag1 import Writer as Writer1
 from scipy.spatial.transform import Rotation
 
-from proprioterrain import ingest
-from proprioterrain.bags import write_spot_bag
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError
-from proprioterrain.ingest import label_recordings, read_bag, read_bddf, read_labels
 from proprioterrain.io import read_recording
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.spot_msgs import typestore_for
+from proprioterrain.spot.bags import write_spot_bag
+from proprioterrain.spot.ingest import label_recordings, read_bag, read_bddf, read_labels, ros1_scan
+from proprioterrain.spot.ingest.decode import LayoutError
+from proprioterrain.spot.msgs import typestore_for
 from test_bags import DRIVER_NAMES, OURS, RATE, T0, small_recording
 
 LEGS = ("fl", "fr", "hl", "hr")
@@ -104,9 +104,9 @@ def test_ros1_fast_reader_matches_rosbags_reader(tmp_path: Path, monkeypatch: py
     fast = read_bag(path)
 
     def refuse(*_: Any) -> Any:
-        raise ingest._LayoutError("forced")
+        raise LayoutError("forced")
 
-    monkeypatch.setattr(ingest, "_scan_ros1", refuse)
+    monkeypatch.setattr(ros1_scan, "scan", refuse)
     slow = read_bag(path)
     assert fast.names == slow.names
     np.testing.assert_array_equal(fast.values, slow.values)

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proprioterrain.bags import write_spot_bag
 from proprioterrain.cli import main
 from proprioterrain.io import save_model, write_recording
 from proprioterrain.model import train
 from proprioterrain.replay import read_source, replay, summarize
 from proprioterrain.signals import Recording
+from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.streaming import StreamingClassifier
 
 from conftest import TERRAIN_STYLE, synthetic_recording

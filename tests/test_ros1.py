@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from proprioterrain.ros.ros1_node import find_ros1_python, ros1_environment
+from proprioterrain.spot.ros.ros1_node import find_ros1_python, ros1_environment
 from ros_testing import (
     LOGGED_ONCE,
     defective_bag,
@@ -195,8 +195,8 @@ def test_mismatching_model_is_refused_at_start_up(tmp_path: Path) -> None:
 _DECODE = """
 import json, sys
 from types import SimpleNamespace
-from proprioterrain.ros.common import BadMessageError, foot_signals
-from proprioterrain.ros.ros1_node import decode_feet, feet_classes
+from proprioterrain.spot.ros.common import BadMessageError, foot_signals
+from proprioterrain.spot.ros.ros1_node import decode_feet, feet_classes
 classes = feet_classes()
 for line in sys.stdin:
     md5, hexdata = line.split()
@@ -212,8 +212,8 @@ for line in sys.stdin:
 def test_both_spot_ros_feet_layouts_decode_and_others_are_refused() -> None:
     """genpy classes built at run time from the shipped definitions decode what rosbags serializes, by MD5."""
     python = _ros1_python()
-    from proprioterrain.ros.interfaces import ros1_definition
-    from proprioterrain.spot_msgs import typestore_for
+    from proprioterrain.spot.msgs import typestore_for
+    from proprioterrain.spot.ros.interfaces import ros1_definition
 
     lines = []
     for layout in ("terrain", "legacy"):

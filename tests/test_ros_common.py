@@ -18,7 +18,8 @@ import pytest
 
 from proprioterrain.cli import _ros_node_config, build_parser
 from proprioterrain.errors import ModelError
-from proprioterrain.ros.common import (
+from proprioterrain.spot.msgs import FOOT_STATE_ARRAY, FOOT_STATE_ROS2, typestore_for
+from proprioterrain.spot.ros.common import (
     UNKNOWN,
     BadMessageError,
     NodeConfig,
@@ -29,8 +30,7 @@ from proprioterrain.ros.common import (
     joint_signals,
     twist_signals,
 )
-from proprioterrain.ros.interfaces import ros1_definition, ros2_msg_files
-from proprioterrain.spot_msgs import FOOT_STATE_ARRAY, FOOT_STATE_ROS2, typestore_for
+from proprioterrain.spot.ros.interfaces import ros1_definition, ros2_msg_files
 from ros_testing import DEFECTS, defective_bag, expected_outputs, replay_recording, trained_model
 
 T = typestore_for("terrain").types

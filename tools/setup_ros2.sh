@@ -22,11 +22,11 @@ grep -rlZ --include='*.cmake' '/opt/python/cp311-cp311' "$VENV/share" | xargs -0
     -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$NUMPY_INCLUDE#g" \
     -e "s#/opt/python/cp311-cp311/include/python3.11#$PY_INCLUDE#g"
 
-# Staging copy of the package with msg/*.msg written from proprioterrain.spot_msgs (the only copy of the text).
+# Staging copy of the package with msg/*.msg written from proprioterrain.spot.msgs (the only copy of the text).
 rm -rf "$BUILD"
 mkdir -p "$BUILD/src"
 cp tools/spot_msgs_ros2/package.xml tools/spot_msgs_ros2/CMakeLists.txt "$BUILD/src/"
-"$PY" -m proprioterrain.ros.interfaces "$BUILD/src/msg" >/dev/null
+"$PY" -m proprioterrain.spot.ros.interfaces "$BUILD/src/msg" >/dev/null
 
 export CMAKE_PREFIX_PATH="$VENV" AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH"
 cmake -S "$BUILD/src" -B "$BUILD/build" -Wno-dev -DCMAKE_BUILD_TYPE=Release -DCMAKE_INSTALL_PREFIX="$VENV" \

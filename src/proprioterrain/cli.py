@@ -128,7 +128,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         if path.suffix == ".parquet":
             write_recording(rec, path)
         else:
-            from proprioterrain.bags import write_spot_bag
+            from proprioterrain.spot.bags import write_spot_bag
 
             write_spot_bag(rec, path)
         extra = rec.meta.extra
@@ -172,7 +172,7 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_ingest(args: argparse.Namespace) -> int:
-    from proprioterrain.ingest import describe, ingest
+    from proprioterrain.spot.ingest import describe, ingest
 
     topics = {s: t for s in ("joints", "feet", "odometry", "twist") if (t := getattr(args, f"topic_{s}"))}
 
@@ -665,7 +665,7 @@ def _run_replay(args: argparse.Namespace) -> int:
 
 
 def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
-    """Options shared by the ROS 1 and ROS 2 nodes (see proprioterrain.ros.common.NodeConfig)."""
+    """Options shared by the ROS 1 and ROS 2 nodes (see proprioterrain.spot.ros.common.NodeConfig)."""
     p.add_argument("--model", required=True, type=Path, help="trained model file, loaded once at start-up")
     p.add_argument("--namespace", help=f"the driver's namespace (default: {default_ns})")
     for name, default in (
@@ -688,7 +688,7 @@ def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
 
 
 def _ros_node_config(args: argparse.Namespace) -> Any:
-    from proprioterrain.ros.common import NodeConfig
+    from proprioterrain.spot.ros.common import NodeConfig
 
     return NodeConfig(
         model=args.model,
@@ -717,9 +717,9 @@ def _add_ros2(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_ros2(args: argparse.Namespace) -> int:
-    from proprioterrain.ros import ros2_node
+    from proprioterrain.spot.ros import ros2_node
 
-    return ros2_node.run(_ros_node_config(args), args.ros_args)
+    return ros2_node.main(_ros_node_config(args), args.ros_args)
 
 
 def _add_ros1(sub: argparse._SubParsersAction) -> None:
@@ -729,7 +729,7 @@ def _add_ros1(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_ros1(args: argparse.Namespace) -> int:
-    from proprioterrain.ros import ros1_node
+    from proprioterrain.spot.ros import ros1_node
 
     return ros1_node.main(_ros_node_config(args))
 

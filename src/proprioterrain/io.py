@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from proprioterrain.errors import InputError, ModelError
+from proprioterrain.errors import InputError, ModelError, first_line
 from proprioterrain.model import TerrainModel
 from proprioterrain.signals import Recording, RecordingError, RecordingMeta
 
@@ -155,8 +155,7 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
     except InputError:
         raise
     except (pa.ArrowException, OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise InputError(f"{src}: unreadable ({first})") from None
+        raise InputError(f"{src}: unreadable ({first_line(err)})") from err
     return _from_table(table, meta, src)
 
 
@@ -245,8 +244,7 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
         with np.load(src, allow_pickle=False) as npz:
             data = {name: npz[name] for name in npz.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ModelError(f"{src}: not a readable model file ({first})") from None
+        raise ModelError(f"{src}: not a readable model file ({first_line(err)})") from err
     if "manifest" not in data or "digest" not in data:
         raise ModelError(f"{src}: not a proprioterrain model (no manifest)")
     text = str(data.pop("manifest"))

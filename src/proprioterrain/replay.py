@@ -2,7 +2,7 @@
 
 The adapter between files and :mod:`proprioterrain.streaming`: it reads the source (a ``.parquet``/``.csv``
 recording via :func:`proprioterrain.io.read_recording`, anything else as a bag or SDK log via
-:func:`proprioterrain.ingest.read_input`), feeds every sample to a
+:func:`proprioterrain.spot.ingest.read_input`), feeds every sample to a
 :class:`~proprioterrain.streaming.StreamingClassifier` exactly as a live node would, and keeps the per-sample
 :class:`Timeline`. :func:`summarize` scores it against the recording's labels with
 :mod:`proprioterrain.evaluation` (accuracy over the samples that got a prediction, "unknown" counting as wrong;
@@ -62,19 +62,20 @@ class Timeline:
 
 
 def read_source(path: str | os.PathLike[str], *, labels: str | os.PathLike[str] | None = None) -> Recording:
-    """A recording file (``.parquet``/``.csv``), or a bag / SDK log read by :func:`proprioterrain.ingest.read_input`
-    (ROS 1 ``.bag``, ROS 2 folder, ``.mcap``, ``.db3``, ``.bddf``). ``labels`` (an intervals file, see
-    :func:`proprioterrain.ingest.read_labels`) labels the samples, replacing any labels the source has."""
+    """A recording file (``.parquet``/``.csv``), or a bag / SDK log read by
+    :func:`proprioterrain.spot.ingest.read_input` (ROS 1 ``.bag``, ROS 2 folder, ``.mcap``, ``.db3``, ``.bddf``).
+    ``labels`` (an intervals file, see
+    :func:`proprioterrain.spot.ingest.read_labels`) labels the samples, replacing any labels the source has."""
     src = Path(path)
     if src.suffix in RECORDING_SUFFIXES:
         rec = read_recording(src)
     else:
-        from proprioterrain.ingest import read_input
+        from proprioterrain.spot.ingest import read_input
 
         rec = read_input(src)
     if labels is None:
         return rec
-    from proprioterrain.ingest import label_recordings, read_labels
+    from proprioterrain.spot.ingest import label_recordings, read_labels
 
     return label_recordings([rec.with_labels(None)], read_labels(labels))[0]
 

@@ -1,6 +1,6 @@
 # The spot_msgs interface package for the ROS 2 node, built with plain CMake against the ROS 2 wheels
 # (tools/setup_ros2.sh). The .msg files are not kept here: setup_ros2.sh writes them into msg/ of a staging
-# copy of this folder from proprioterrain.spot_msgs, the project's one copy of the definitions.
+# copy of this folder from proprioterrain.spot.msgs, the project's one copy of the definitions.
 cmake_minimum_required(VERSION 3.16)
 project(spot_msgs)
 

@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>
     The spot_msgs messages of the spot_ros2 driver that proprioterrain subscribes to (FootState, FootStateArray),
-    generated from proprioterrain.spot_msgs at build time (tools/setup_ros2.sh).
+    generated from proprioterrain.spot.msgs at build time (tools/setup_ros2.sh).
   </description>
   <maintainer email="proprioterrain@example.invalid">proprioterrain</maintainer>
   <license>MIT</license>

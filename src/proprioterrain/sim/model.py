@@ -66,7 +66,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
-from proprioterrain.spot_msgs import DOFS, LEGS
+from proprioterrain.schema import DOFS, LEGS
 
 __all__ = [
     "FOOT_RADIUS",

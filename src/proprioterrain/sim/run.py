@@ -38,7 +38,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain._geometry import quat_matrix, quat_mul, yaw_quat
 from proprioterrain.errors import InputError
+from proprioterrain.schema import LEGS
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.sim.controller import GaitParams, TrotController
 from proprioterrain.sim.model import (
@@ -55,7 +57,6 @@ from proprioterrain.sim.sensors import (
     FootEstimator,
     NoiseLevels,
     Odometry,
-    quat_to_mat,
 )
 from proprioterrain.sim.terrain import (
     ROCKS,
@@ -67,7 +68,6 @@ from proprioterrain.sim.terrain import (
     straight_layout,
     strips_layout,
 )
-from proprioterrain.spot_msgs import LEGS
 
 __all__ = ["COURSES", "SimJob", "SimOptions", "simulate", "simulate_many"]
 
@@ -156,23 +156,6 @@ def _layout(what: str, speed: float, duration: float, options: SimOptions, seed:
     if what == "operator":
         return straight_layout(options.terrain) if options.terrain else Patchwork(seed)
     raise InputError(f"unknown terrain or course {what!r} (use {', '.join(TERRAINS + COURSES)})")
-
-
-def _yaw_quat(yaw: float) -> NDArray[np.float64]:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
-def _quat_mul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
 
 
 def _versions() -> dict[str, str]:
@@ -277,7 +260,7 @@ class _Run:
                 ground = max(ground, self.world.ground_height(cell, fx, fy, FOOT_RADIUS))
         ground = max(ground, 0.0)
         d.qpos[:3] = (x, y, ground + self.gait.height + FOOT_RADIUS + float(self.rng["init"].uniform(0.005, 0.015)))
-        d.qpos[3:7] = _yaw_quat(yaw)
+        d.qpos[3:7] = yaw_quat(yaw)[[3, 0, 1, 2]]  # MuJoCo order (w, x, y, z)
         d.qpos[7:] = q
         d.qvel[:] = 0.0
         d.ctrl[:] = q
@@ -537,18 +520,18 @@ class _Run:
             block[:, 15] = np.abs(block[:, 15] * (1.0 + rng.normal(0.0, 0.1, 4)))
 
         pos = d.qpos[:3]
-        quat = d.qpos[3:7]
+        quat = d.qpos[3:7][[1, 2, 3, 0]]  # (x, y, z, w)
         v_world = d.qvel[:3]
         w_world = R @ d.qvel[3:6]
         p_odom = Rd @ pos + self.odom.offset
-        q_odom = _quat_mul(_yaw_quat(self.odom.yaw), quat)
+        q_odom = quat_mul(yaw_quat(self.odom.yaw), quat)
         v_odom = Rd @ v_world
         w_odom = Rd @ w_world
         if nz.twist_lin:
             v_odom = v_odom + rng.normal(0.0, nz.twist_lin, 3)
             w_odom = w_odom + rng.normal(0.0, nz.twist_ang, 3)
-        R_ob = quat_to_mat(q_odom)
-        body = np.concatenate([p_odom, q_odom[[1, 2, 3, 0]], v_odom, w_odom, R_ob.T @ v_odom, R_ob.T @ w_odom])
+        R_ob = quat_matrix(q_odom)
+        body = np.concatenate([p_odom, q_odom, v_odom, w_odom, R_ob.T @ v_odom, R_ob.T @ w_odom])
         return np.concatenate([joints, block.ravel(), body, cmd])
 
     def _recording(

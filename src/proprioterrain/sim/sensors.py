@@ -41,28 +41,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain.schema import FOOT_FIELDS, JOINT_STATE_FIELDS, LEGS, group_signals
 from proprioterrain.sim.model import JOINTS
-from proprioterrain.spot_msgs import LEGS
 
-__all__ = ["COMMAND_NAMES", "SIGNAL_NAMES", "FootEstimator", "NoiseLevels", "Odometry", "quat_to_mat"]
+__all__ = ["COMMAND_NAMES", "SIGNAL_NAMES", "FootEstimator", "NoiseLevels", "Odometry"]
 
-_FOOT_FIELDS = (
-    *(f"position_rt_body.{a}" for a in "xyz"),
-    "contact",
-    "ground_mu_est",
-    *(f"slip_distance.{a}" for a in "xyz"),
-    *(f"slip_velocity.{a}" for a in "xyz"),
-    *(f"contact_normal.{a}" for a in "xyz"),
-    "penetration_mean",
-    "penetration_std",
-)
 SIGNAL_NAMES: tuple[str, ...] = (
-    *(f"joint.{j}.{q}" for j in JOINTS for q in ("position", "velocity", "load")),
-    *(f"foot.{leg}.{f}" for leg in LEGS for f in _FOOT_FIELDS),
-    *(f"body.odom.position.{a}" for a in "xyz"),
-    *(f"body.odom.orientation.{a}" for a in "xyzw"),
-    *(f"body.vel_odom.{k}.{a}" for k in ("linear", "angular") for a in "xyz"),
-    *(f"body.vel_body.{k}.{a}" for k in ("linear", "angular") for a in "xyz"),
+    *(f"joint.{j}.{q}" for j in JOINTS for q in JOINT_STATE_FIELDS),
+    *(f"foot.{leg}.{f}" for leg in LEGS for f in FOOT_FIELDS),
+    *group_signals("body.odom", "body.vel_odom", "body.vel_body"),
 )
 """The driver signals, in column order (119)."""
 COMMAND_NAMES = ("cmd.linear.x", "cmd.linear.y", "cmd.angular.z")
@@ -70,18 +57,6 @@ COMMAND_NAMES = ("cmd.linear.x", "cmd.linear.y", "cmd.angular.z")
 CONTACT_MADE, CONTACT_LOST = 1.0, 2.0
 _F_ON, _F_OFF = 20.0, 8.0
 _MU_PRIOR, _MU_TAU = 0.8, 0.3
-
-
-def quat_to_mat(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation matrix of a MuJoCo (w, x, y, z) quaternion."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclass

@@ -59,8 +59,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
+from proprioterrain.schema import LEGS
 from proprioterrain.sim.model import TERRAIN_BIT, import_mujoco
-from proprioterrain.spot_msgs import LEGS
 
 __all__ = [
     "CELL",

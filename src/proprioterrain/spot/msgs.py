@@ -20,49 +20,19 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 __all__ = [
-    "DOFS",
-    "DRIVER_JOINTS",
     "FOOT_STATE",
     "FOOT_STATE_ARRAY",
     "FOOT_STATE_LEGACY",
     "FOOT_STATE_ROS2",
-    "LEGS",
-    "ROS1_TOPICS",
-    "ROS2_TOPICS",
     "TERRAIN_STATE",
-    "Layout",
+    "FootStateLayout",
     "definitions",
     "register_spot_msgs",
     "typestore_for",
 ]
 
-Layout = Literal["terrain", "legacy", "ros2"]
-
-# ---------------------------------------------------------------- driver conventions (spot-interface notes)
-LEGS = ("fl", "fr", "hl", "hr")
-"""Our leg names, in the drivers' foot order (FootStateArray.states[i] is LEGS[i])."""
-DOFS = ("hx", "hy", "kn")
-_DRIVER_LEG = {"fl": "front_left", "fr": "front_right", "hl": "rear_left", "hr": "rear_right"}
-_DRIVER_DOF = {"hx": "hip_x", "hy": "hip_y", "kn": "knee"}
-DRIVER_JOINTS: dict[str, str] = {
-    f"{_DRIVER_LEG[leg]}_{_DRIVER_DOF[dof]}": f"{leg}_{dof}" for leg in LEGS for dof in DOFS
-}
-"""Driver joint name (``front_left_hip_x`` ...) → our joint name (``fl_hx`` ...), in driver order."""
-
-ROS1_TOPICS = {
-    "joints": "/joint_states",
-    "feet": "/spot/status/feet",
-    "odometry": "/spot/odometry",
-    "twist": "/spot/odometry/twist",
-}
-"""Topic names of ROS 1 ``spot_ros``."""
-ROS2_TOPICS = {
-    "joints": "joint_states",
-    "feet": "status/feet",
-    "odometry": "odometry",
-    "twist": "odometry/twist",
-}
-"""Topic names of ROS 2 ``spot_ros2``, relative to the robot's namespace (``/<ns>/joint_states``)."""
+FootStateLayout = Literal["terrain", "legacy", "ros2"]
+"""Which ``FootState`` definition: ROS 1 with the terrain block, ROS 1 before it (legacy), or ROS 2."""
 
 _CONTACT_CONSTANTS = """\
 uint8 CONTACT_UNKNOWN=0
@@ -104,7 +74,7 @@ spot_msgs/FootState[] states
 """
 
 
-def definitions(layout: Layout) -> dict[str, str]:
+def definitions(layout: FootStateLayout) -> dict[str, str]:
     """Message type name (ROS 2 style, ``spot_msgs/msg/X``) → definition text for ``layout``."""
     defs = {"spot_msgs/msg/FootStateArray": FOOT_STATE_ARRAY}
     if layout == "terrain":
@@ -117,7 +87,7 @@ def definitions(layout: Layout) -> dict[str, str]:
     return defs
 
 
-def register_spot_msgs(typestore: Typestore, layout: Layout = "terrain") -> Typestore:
+def register_spot_msgs(typestore: Typestore, layout: FootStateLayout = "terrain") -> Typestore:
     """Register the ``spot_msgs`` types of ``layout`` in ``typestore`` (in place) and return it."""
     types = {}
     for name, text in definitions(layout).items():
@@ -126,7 +96,7 @@ def register_spot_msgs(typestore: Typestore, layout: Layout = "terrain") -> Type
     return typestore
 
 
-def typestore_for(layout: Layout) -> Typestore:
+def typestore_for(layout: FootStateLayout) -> Typestore:
     """A fresh typestore with the standard messages of the driver's ROS and the ``spot_msgs`` of ``layout``.
 
     ROS 1 layouts (``terrain``, ``legacy``) use the Noetic store, ``ros2`` the Humble store (spot_ros2's

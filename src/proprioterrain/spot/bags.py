@@ -55,28 +55,24 @@ from rosbags.typesys.store import Typestore
 
 from proprioterrain.errors import InputError
 from proprioterrain.io import atomic_path
-from proprioterrain.signals import Recording
-from proprioterrain.spot_msgs import (
+from proprioterrain.schema import (
+    AXES,
     DRIVER_JOINTS,
     LEGS,
+    MSGTYPES,
     ROS1_TOPICS,
     ROS2_TOPICS,
-    Layout,
-    typestore_for,
+    TERRAIN_FIELDS,
+    TERRAIN_SIGNALS,
+    TERRAIN_VECTORS,
 )
+from proprioterrain.signals import Recording
+from proprioterrain.spot.msgs import FootStateLayout, typestore_for
 
-__all__ = ["MSGTYPES", "bag_format", "write_spot_bag"]
+__all__ = ["bag_format", "write_spot_bag"]
 
 Driver = Literal["ros1", "ros2"]
 Storage = Literal["sqlite3", "mcap"]
-
-MSGTYPES = {
-    "joints": "sensor_msgs/msg/JointState",
-    "feet": "spot_msgs/msg/FootStateArray",
-    "odometry": "nav_msgs/msg/Odometry",
-    "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
-}
-"""Message type of each driver stream (rosbags' ROS 2 style names; ROS 1 drops the ``/msg``)."""
 
 _RECEIVE_OFFSET_NS = {"joints": 0, "feet": 1000, "odometry": 2000, "twist": 3000}
 
@@ -143,15 +139,7 @@ def _messages(
 
     foot_xyz = {axis: foot_block(f"position_rt_body.{axis}") for axis in "xyz"}
     contact = np.clip(np.rint(foot_block("contact")), 0, 255).astype(np.uint8)
-    terr = {
-        name: foot_block(name)
-        for name in (
-            "ground_mu_est",
-            "penetration_mean",
-            "penetration_std",
-            *(f"{v}.{a}" for v in ("slip_distance", "slip_velocity", "contact_normal") for a in "xyz"),
-        )
-    }
+    terr = {name: foot_block(name) for name in TERRAIN_SIGNALS}
     odom_p = col.block([f"body.odom.position.{a}" for a in "xyz"])
     odom_q = col.block([f"body.odom.orientation.{a}" for a in "xyzw"])
     lin = col.block([f"body.vel_odom.linear.{a}" for a in "xyz"])
@@ -185,7 +173,14 @@ def _messages(
         )
 
     def vec(block: str, i: int, k: int) -> Any:
-        return Vector3(x=terr[f"{block}.x"][i, k], y=terr[f"{block}.y"][i, k], z=terr[f"{block}.z"][i, k])
+        return Vector3(**{a: terr[f"{block}.{a}"][i, k] for a in AXES})
+
+    def terrain_state(i: int, k: int) -> Any:
+        fields = {
+            theirs: vec(ours, i, k) if ours in TERRAIN_VECTORS else float(terr[ours][i, k])
+            for ours, theirs in TERRAIN_FIELDS.items()
+        }
+        return T["spot_msgs/msg/TerrainState"](frame_name="odom", **fields)
 
     def foot(i: int, k: int) -> Any:
         fields: dict[str, Any] = {
@@ -193,15 +188,7 @@ def _messages(
             "contact": int(contact[i, k]),
         }
         if terrain:
-            fields["terrain"] = T["spot_msgs/msg/TerrainState"](
-                ground_mu_est=float(terr["ground_mu_est"][i, k]),
-                frame_name="odom",
-                foot_slip_distance_rt_frame=vec("slip_distance", i, k),
-                foot_slip_velocity_rt_frame=vec("slip_velocity", i, k),
-                ground_contact_normal_rt_frame=vec("contact_normal", i, k),
-                visual_surface_ground_penetration_mean=float(terr["penetration_mean"][i, k]),
-                visual_surface_ground_penetration_std=float(terr["penetration_std"][i, k]),
-            )
+            fields["terrain"] = terrain_state(i, k)
         return T["spot_msgs/msg/FootState"](**fields)
 
     def feet(i: int, ns: int) -> Any:
@@ -302,7 +289,7 @@ def write_spot_bag(
         raise InputError(f"{target}: compression={compression!r} applies to ROS 1 bags only")
     if not embed_definitions and store_kind != "sqlite3":
         raise InputError(f"{target}: only sqlite3 bags can be written without message definitions")
-    layout: Layout = footstate_layout if driver == "ros1" else "ros2"
+    layout: FootStateLayout = footstate_layout if driver == "ros1" else "ros2"
     store = typestore_for(layout)
     ros1 = driver == "ros1"
     stamps = _stamp_ns(rec.time, time_offset, target)

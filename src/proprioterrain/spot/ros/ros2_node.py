@@ -23,7 +23,7 @@ from dataclasses import fields
 from typing import Any
 
 from proprioterrain.errors import InputError
-from proprioterrain.ros.common import (
+from proprioterrain.spot.ros.common import (
     NodeConfig,
     NodeCore,
     Output,
@@ -33,7 +33,7 @@ from proprioterrain.ros.common import (
     with_overrides,
 )
 
-__all__ = ["run"]
+__all__ = ["main"]
 
 NODE_NAME = "proprioterrain_terrain"
 
@@ -145,7 +145,7 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
     return TerrainNode(config)
 
 
-def run(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
+def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
     """Run the node until interrupted (Ctrl-C or SIGTERM); the model is loaded once, before spinning."""
     rclpy = _import_ros()
     from rclpy.executors import ExternalShutdownException

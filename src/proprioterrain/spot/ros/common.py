@@ -24,7 +24,17 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from proprioterrain.spot_msgs import DOFS, DRIVER_JOINTS, LEGS, ROS1_TOPICS, ROS2_TOPICS
+from proprioterrain.schema import (
+    AXES,
+    DRIVER_JOINTS,
+    JOINT_STATE_FIELDS,
+    LEGS,
+    ROS1_TOPICS,
+    ROS2_TOPICS,
+    TERRAIN_FIELDS,
+    TERRAIN_VECTORS,
+    group_signals,
+)
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
 
 __all__ = [
@@ -34,11 +44,11 @@ __all__ = [
     "UNKNOWN",
     "WARMING_UP",
     "BadMessageError",
-    "Classifier",
+    "ClassifierLike",
     "NodeConfig",
     "NodeCore",
     "Output",
-    "Prediction",
+    "PredictionLike",
     "Problem",
     "Topics",
     "available_signals",
@@ -73,23 +83,12 @@ OUTPUT_TOPICS = {
 probabilities (``std_msgs/Float32MultiArray``, see :func:`probability_layout`), the traversability cost
 (``std_msgs/Float32``) and why there is no confident label (``std_msgs/String``, empty when fine)."""
 
-_VECTORS = ("x", "y", "z")
 _TWIST_FRAMES = {"": "vel_odom", "odom": "vel_odom", "vision": "vel_vision", "body": "vel_body"}
-_TERRAIN_VECTORS = {
-    "slip_distance": "foot_slip_distance_rt_frame",
-    "slip_velocity": "foot_slip_velocity_rt_frame",
-    "contact_normal": "ground_contact_normal_rt_frame",
-}
-_TERRAIN_SCALARS = {
-    "ground_mu_est": "ground_mu_est",
-    "penetration_mean": "visual_surface_ground_penetration_mean",
-    "penetration_std": "visual_surface_ground_penetration_std",
-}
 
 
 # ---------------------------------------------------------------------------------------------------- interface
-class Prediction(Protocol):
-    """What :meth:`Classifier.update` returns (``proprioterrain.streaming.Prediction``)."""
+class PredictionLike(Protocol):
+    """What :meth:`ClassifierLike.update` returns (``proprioterrain.streaming.Prediction``)."""
 
     @property
     def label(self) -> str: ...
@@ -103,14 +102,14 @@ class Prediction(Protocol):
     def time(self) -> float: ...
 
 
-class Classifier(Protocol):
+class ClassifierLike(Protocol):
     """The streaming classifier as the nodes use it (``proprioterrain.streaming.StreamingClassifier``)."""
 
     @property
     def signals(self) -> Sequence[str]: ...
     @property
     def status(self) -> str: ...
-    def update(self, t: float, sample: Mapping[str, float]) -> Prediction | None: ...
+    def update(self, t: float, sample: Mapping[str, float]) -> PredictionLike | None: ...
     def require(self, available: Iterable[str], *, source: str = ...) -> None: ...
 
 
@@ -216,18 +215,18 @@ def joint_signals(msg: Any) -> tuple[float, dict[str, float], list[Problem]]:
     definition); an array of another length than ``name`` makes the message unusable (:class:`BadMessageError`).
     """
     names = [str(n) for n in msg.name]
-    arrays = {"position": msg.position, "velocity": msg.velocity, "load": msg.effort}
+    arrays = {quantity: getattr(msg, field) for quantity, field in JOINT_STATE_FIELDS.items()}
     problems: list[Problem] = []
     for quantity, array in arrays.items():
         if len(array) not in (0, len(names)):
-            field_name = "effort" if quantity == "load" else quantity
+            field_name = JOINT_STATE_FIELDS[quantity]
             raise BadMessageError(
                 "joint_states.lengths",
                 f"joint_states has {len(names)} names but {len(array)} {field_name} values",
             )
     filled = {q: a for q, a in arrays.items() if len(a)}
     for quantity in arrays.keys() - filled.keys():
-        field_name = "effort" if quantity == "load" else quantity
+        field_name = JOINT_STATE_FIELDS[quantity]
         problems.append(Problem("joint_states.empty", f"joint_states has no {field_name} values"))
     values: dict[str, float] = {}
     seen: set[str] = set()
@@ -246,7 +245,7 @@ def joint_signals(msg: Any) -> tuple[float, dict[str, float], list[Problem]]:
 
 
 def _xyz(values: dict[str, float], prefix: str, vec: Any) -> None:
-    for axis in _VECTORS:
+    for axis in AXES:
         values[f"{prefix}.{axis}"] = float(getattr(vec, axis))
 
 
@@ -266,10 +265,11 @@ def foot_signals(msg: Any) -> tuple[dict[str, float], list[Problem]]:
         terrain = getattr(state, "terrain", None)
         if terrain is None:
             continue
-        for ours, theirs in _TERRAIN_SCALARS.items():
-            values[f"foot.{leg}.{ours}"] = float(getattr(terrain, theirs))
-        for ours, theirs in _TERRAIN_VECTORS.items():
-            _xyz(values, f"foot.{leg}.{ours}", getattr(terrain, theirs))
+        for ours, theirs in TERRAIN_FIELDS.items():
+            if ours in TERRAIN_VECTORS:
+                _xyz(values, f"foot.{leg}.{ours}", getattr(terrain, theirs))
+            else:
+                values[f"foot.{leg}.{ours}"] = float(getattr(terrain, theirs))
     return values, _nan_problem("feet", values)
 
 
@@ -292,24 +292,22 @@ def twist_signals(msg: Any) -> tuple[dict[str, float], list[Problem]]:
 
 def available_signals(driver: Driver) -> set[str]:
     """Every signal the node can get from the driver's three topics (ROS 2 ``spot_ros2`` has no terrain block)."""
-    names = {f"joint.{leg}_{dof}.{q}" for leg in LEGS for dof in DOFS for q in ("position", "velocity", "load")}
-    foot = [f"position_rt_body.{a}" for a in _VECTORS] + ["contact"]
+    groups = [f"joint.*.{q}" for q in JOINT_STATE_FIELDS]
+    groups += ["foot.*.position_rt_body", "foot.*.contact", "body.vel_odom", "body.vel_vision"]
     if driver == "ros1":
-        foot += [*_TERRAIN_SCALARS, *(f"{v}.{a}" for v in _TERRAIN_VECTORS for a in _VECTORS)]
-    names |= {f"foot.{leg}.{f}" for leg in LEGS for f in foot}
-    names |= {f"body.{b}.{k}.{a}" for b in ("vel_odom", "vel_vision") for k in ("linear", "angular") for a in _VECTORS}
-    return names
+        groups.append("foot.*.terrain")
+    return set(group_signals(*groups))
 
 
-def check_model(classifier: Classifier, driver: Driver, model: Path) -> None:
+def check_model(classifier: ClassifierLike, driver: Driver, model: Path) -> None:
     """Refuse, with one line, a model that needs signals the driver's topics never carry."""
     source = "ROS 1 spot_ros" if driver == "ros1" else "ROS 2 spot_ros2"
     classifier.require(available_signals(driver), source=f"{model} on the {source} topics")
 
 
-def load_classifier(model: Path, driver: Driver) -> Classifier:
+def load_classifier(model: Path, driver: Driver) -> ClassifierLike:
     """Load the streaming classifier from ``model`` once, at start-up, and refuse a model the driver can't feed."""
-    classifier: Classifier = StreamingClassifier.load(model)
+    classifier: ClassifierLike = StreamingClassifier.load(model)
     check_model(classifier, driver, model)
     return classifier
 
@@ -349,7 +347,7 @@ class NodeCore:
     """
 
     def __init__(
-        self, classifier: Classifier, warn: Callable[[str], object], burst_window: float = DEFAULT_BURST_WINDOW
+        self, classifier: ClassifierLike, warn: Callable[[str], object], burst_window: float = DEFAULT_BURST_WINDOW
     ) -> None:
         self.classifier = classifier
         self.warn = warn

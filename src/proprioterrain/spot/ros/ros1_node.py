@@ -3,11 +3,11 @@
 Subscribes to ``/joint_states`` (``sensor_msgs/JointState``, at the root as ``spot_ros`` publishes it),
 ``<ns>/status/feet`` (``spot_msgs/FootStateArray``) and ``<ns>/odometry/twist``
 (``geometry_msgs/TwistWithCovarianceStamped``), ``<ns>`` = ``/spot`` by default; publishes the same four topics
-as the ROS 2 node (:mod:`proprioterrain.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
+as the ROS 2 node (:mod:`proprioterrain.spot.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
 ``<ns>/terrain/cost``, ``<ns>/terrain/reason``. Topic names and the namespace are command-line options.
 
 The ``spot_msgs`` classes are generated at run time with ``genpy`` from the project's definitions
-(:mod:`proprioterrain.spot_msgs`), in both driver layouts: with the terrain block (since 2022) and without
+(:mod:`proprioterrain.spot.msgs`), in both driver layouts: with the terrain block (since 2022) and without
 ("legacy"). The feet topic is subscribed untyped and each connection decoded by the MD5 sum its publisher
 announces, so both driver versions work.
 
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from proprioterrain.errors import InputError
-from proprioterrain.ros.common import (
+from proprioterrain.spot.ros.common import (
     BadMessageError,
     NodeConfig,
     NodeCore,
@@ -37,9 +37,9 @@ from proprioterrain.ros.common import (
     load_classifier,
     probability_layout,
 )
-from proprioterrain.ros.interfaces import ros1_definition
+from proprioterrain.spot.ros.interfaces import ros1_definition
 
-__all__ = ["decode_feet", "feet_classes", "find_ros1_python", "main", "ros1_environment", "run"]
+__all__ = ["decode_feet", "feet_classes", "find_ros1_python", "main", "ros1_environment"]
 
 NODE_NAME = "proprioterrain_terrain"
 FEET_TYPE = "spot_msgs/FootStateArray"
@@ -59,7 +59,7 @@ def find_ros1_python() -> Path | None:
     explicit = os.environ.get(PYTHON_ENV)
     if explicit:
         return Path(explicit) if Path(explicit).exists() else None
-    repo = Path(__file__).resolve().parents[3]
+    repo = Path(__file__).resolve().parents[4]  # src/proprioterrain/spot/ros/ros1_node.py
     candidate = repo / ".venv-ros1" / "bin" / "python"
     return candidate if (repo / "pyproject.toml").is_file() and candidate.exists() else None
 
@@ -79,10 +79,15 @@ def ros1_environment(env: Mapping[str, str] | None = None, prefix: str | None = 
     return env
 
 
-def main(config: NodeConfig) -> int:
-    """Run the node here if rospy imports, else re-execute the sub-command under the ROS 1 interpreter."""
+def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
+    """Run the node here if rospy imports, else re-execute the sub-command under the ROS 1 interpreter.
+
+    ``ros_args`` are ROS 1 remapping arguments (``name:=value``), given to ``rospy.init_node``.
+    """
     if have_rospy():
-        return run(config)
+        return _run(config, ros_args)
+    if ros_args:
+        raise InputError("ROS 1 remapping arguments need Debian's rospy in this Python (run under .venv-ros1)")
     python = find_ros1_python()
     if python is None or os.environ.get(_REEXEC_GUARD):
         raise InputError(
@@ -204,12 +209,12 @@ class _Node:
         return f"problems seen: {counts}" if counts else "no problems seen"
 
 
-def run(config: NodeConfig) -> int:
+def _run(config: NodeConfig, ros_args: Sequence[str]) -> int:
     """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
     classifier = load_classifier(config.model, "ros1")
     import rospy
 
-    rospy.init_node(NODE_NAME, argv=[sys.argv[0]])
+    rospy.init_node(NODE_NAME, argv=[sys.argv[0], *ros_args])
     node = _Node(config, classifier)
     rospy.spin()
     print(f"[{NODE_NAME}] {node.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now

@@ -1,8 +1,8 @@
-"""``spot_msgs`` definitions in the forms ROS itself needs, made from :mod:`proprioterrain.spot_msgs`.
+"""``spot_msgs`` definitions in the forms ROS itself needs, made from :mod:`proprioterrain.spot.msgs`.
 
 ROS 2 wants ``.msg`` files in an interface package (built by ``tools/setup_ros2.sh``, which runs this module as
-``python -m proprioterrain.ros.interfaces DEST``); ROS 1's ``genpy`` wants a full ROS 1 definition text with the
-dependencies appended. Both come from the one copy of the text in :mod:`proprioterrain.spot_msgs`.
+``python -m proprioterrain.spot.ros.interfaces DEST``); ROS 1's ``genpy`` wants a full ROS 1 definition text with the
+dependencies appended. Both come from the one copy of the text in :mod:`proprioterrain.spot.msgs`.
 """
 
 from __future__ import annotations
@@ -12,17 +12,17 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from proprioterrain.spot_msgs import Layout, definitions, typestore_for
+from proprioterrain.spot.msgs import FootStateLayout, definitions, typestore_for
 
 __all__ = ["ros1_definition", "ros2_msg_files", "write_ros2_msg_files"]
 
 
-def ros2_msg_files(layout: Layout = "ros2") -> dict[str, str]:
+def ros2_msg_files(layout: FootStateLayout = "ros2") -> dict[str, str]:
     """File name (``FootState.msg``) → text of the ``spot_msgs`` interface package's messages."""
     return {f"{name.rsplit('/', 1)[-1]}.msg": text for name, text in definitions(layout).items()}
 
 
-def write_ros2_msg_files(dest: str | os.PathLike[str], layout: Layout = "ros2") -> list[Path]:
+def write_ros2_msg_files(dest: str | os.PathLike[str], layout: FootStateLayout = "ros2") -> list[Path]:
     """Write the ``.msg`` files into ``dest`` (created if needed); return their paths."""
     folder = Path(dest)
     folder.mkdir(parents=True, exist_ok=True)
@@ -34,7 +34,7 @@ def write_ros2_msg_files(dest: str | os.PathLike[str], layout: Layout = "ros2") 
     return written
 
 
-def ros1_definition(typename: str = "spot_msgs/FootStateArray", layout: Layout = "terrain") -> tuple[str, str]:
+def ros1_definition(typename: str = "spot_msgs/FootStateArray", layout: FootStateLayout = "terrain") -> tuple[str, str]:
     """ROS 1 full definition text (dependencies appended) and MD5 sum of ``typename`` in ``layout``."""
     pkg, _, name = typename.partition("/")
     text, md5 = typestore_for(layout).generate_msgdef(f"{pkg}/msg/{name}", ros_version=1)
