@@ -10,12 +10,18 @@ indexed scanner (:mod:`~proprioterrain.spot.ingest.ros1_scan`), everything else 
 from __future__ import annotations
 
 import os
+import sqlite3
+import struct
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+from rosbags.serde import SerdeError
 from rosbags.typesys.store import Typestore
 
 from proprioterrain.errors import InputError, first_line
@@ -29,6 +35,29 @@ from proprioterrain.spot.msgs import typestore_for
 __all__ = ["BAG_SUFFIXES", "read_bag"]
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+try:  # the zstd rosbags' MCAP reader uses (Python 3.14+, else its backport)
+    from compression.zstd import ZstdError  # type: ignore[import-not-found,unused-ignore]
+except ImportError:
+    from backports.zstd import ZstdError  # type: ignore[import-not-found,no-redef,unused-ignore]
+
+_OPEN_ERRORS = (AnyReaderError, OSError)
+"""What ``AnyReader`` raises for an unreadable bag: it wraps its readers' and typesys errors; OSError for access."""
+_READ_ERRORS = (
+    *_OPEN_ERRORS,
+    Ros1ReaderError,
+    Ros2ReaderError,
+    ZstdError,
+    sqlite3.Error,
+    struct.error,
+    EOFError,
+    RuntimeError,
+    ValueError,
+)
+"""What reading damaged messages raises: rosbags' readers, then bz2 (OSError), lz4 (RuntimeError), zstd, sqlite3
+and struct below them, and UnicodeDecodeError (a ValueError) for a damaged connection header."""
+_DESERIALIZE_ERRORS = (SerdeError, struct.error, IndexError, KeyError, ValueError)
+"""What rosbags' deserializers raise for malformed message bytes (they read them with struct and slicing)."""
 
 
 def _choose_topics(
@@ -91,7 +120,7 @@ def _merge(parts: Sequence[tuple[RawMessages, NDArray[np.int64]]]) -> tuple[RawM
     return RawMessages.from_list([raws[i] for i in order]), receive[order]
 
 
-def _bag_definitions_missing(err: Exception) -> bool:
+def _bag_definitions_missing(err: AnyReaderError) -> bool:
     return "no type definitions" in str(err).lower()
 
 
@@ -99,7 +128,6 @@ def _read_streams(
     path: Path, overrides: Mapping[str, str], progress: bool
 ) -> tuple[dict[str, Stream], Typestore, str, dict[str, Any]]:
     """Open a bag and read the raw messages of the chosen topics, decoding them by layout."""
-    from rosbags.highlevel import AnyReader
 
     def open_reader(default: Typestore | None) -> Any:
         reader = AnyReader([path], default_typestore=default)
@@ -110,15 +138,13 @@ def _read_streams(
     try:
         try:
             reader = open_reader(None)
-        except Exception as err:  # rosbags raises several unrelated types for unreadable input
+        except AnyReaderError as err:
             if not _bag_definitions_missing(err):
                 raise
             reader = open_reader(typestore_for("ros2"))
             info["definitions"] = "shipped spot_msgs (bag embeds none)"
-    except InputError:
-        raise
-    except Exception as err:
-        raise InputError(f"{path}: not a readable bag ({first_line(err)})") from None
+    except _OPEN_ERRORS as err:
+        raise InputError(f"{path}: not a readable bag ({first_line(err)})") from err
     try:
         if not reader.connections or reader.message_count == 0:
             raise InputError(f"{path}: bag holds no messages")
@@ -146,9 +172,9 @@ def _read_streams(
         try:
             groups = decode(store, msgtype, raws, ros1=ros1)
         except LayoutError as err:
-            raise InputError(f"{path}: topic {topic}: unsupported message layout ({err})") from None
-        except Exception as err:
-            raise InputError(f"{path}: topic {topic}: undecodable message ({first_line(err)})") from None
+            raise InputError(f"{path}: topic {topic}: unsupported message layout ({err})") from err
+        except _DESERIALIZE_ERRORS as err:
+            raise InputError(f"{path}: topic {topic}: undecodable message ({first_line(err)})") from err
         streams[stream] = Stream(topic, receive, groups)
     if "joints" not in streams:
         raise InputError(f"{path}: no {MSGTYPES['joints']} messages")
@@ -174,8 +200,8 @@ def _read_with_rosbags(
                 times[conn.id].append(ts)
                 if k % 8192 == 8191:
                     bar.advance(task, 8192)
-    except Exception as err:  # damaged data surfaces here as struct, zstd, sqlite or rosbags errors
-        raise InputError(f"{path}: unreadable bag ({first_line(err)})") from None
+    except _READ_ERRORS as err:
+        raise InputError(f"{path}: unreadable bag ({first_line(err)})") from err
     return {cid: (RawMessages.from_list(raws[cid]), np.asarray(times[cid], dtype=np.int64)) for cid in raws}
 
 
@@ -203,7 +229,7 @@ def read_bag(
         assembled = assemble(src, streams, joint_prefix)
     except (KeyError, AttributeError) as err:  # the bag defines a driver type without a field the driver's has
         field = err.args[0] if isinstance(err, KeyError) else getattr(err, "name", None) or first_line(err)
-        raise InputError(f"{src}: a message definition in the bag lacks the field {field!r}") from None
+        raise InputError(f"{src}: a message definition in the bag lacks the field {field!r}") from err
     kind = {"ros1": "ros1 bag"}.get(driver, f"ros2 {_ros2_storage(src)}")
     return finish(src, assembled.time, assembled.columns, {**info, **assembled.extra}, speed=speed, source_kind=kind)
 

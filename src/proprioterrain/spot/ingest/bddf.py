@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -67,11 +68,10 @@ def read_bddf(path: str | os.PathLike[str], *, speed: float | None = None, progr
     check_exists(src)
     try:
         from bosdyn.api import robot_state_pb2
-        from bosdyn.bddf import DataReader, ProtobufReader
-    except ImportError:
-        raise InputError(
-            f"{src}: reading .bddf logs needs bosdyn-core (pip install 'proprioterrain[bosdyn]')"
-        ) from None
+        from bosdyn.bddf import DataError, DataReader, ProtobufReader
+        from google.protobuf.message import DecodeError
+    except ImportError as err:
+        raise InputError(f"{src}: reading .bddf logs needs bosdyn-core (pip install 'proprioterrain[bosdyn]')") from err
     try:
         with src.open("rb") as fh:
             data = DataReader(fh)
@@ -98,8 +98,10 @@ def read_bddf(path: str | os.PathLike[str], *, speed: float | None = None, progr
                 stamps.append(ts)
     except InputError:
         raise
-    except Exception as err:  # bosdyn raises ParseError, struct.error, DecodeError... for damaged logs
-        raise InputError(f"{src}: not a readable .bddf log ({first_line(err)})") from None
+    except (DataError, DecodeError, EOFError, OSError, struct.error, KeyError, IndexError, ValueError) as err:
+        # bosdyn's ParseError/ChecksumError/DataFormatError (DataError), protobuf's DecodeError, and EOFError,
+        # struct.error or index errors from a truncated or damaged file
+        raise InputError(f"{src}: not a readable .bddf log ({first_line(err)})") from err
     if not states:
         raise InputError(f"{src}: RobotState series {name!r} is empty")
     time, columns, extra = _robot_states(src, states, stamps)

@@ -67,7 +67,7 @@ def read_labels(path: str | os.PathLike[str]) -> Labels:
     try:
         text = src.read_text()
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{src}: unreadable labels file ({first_line(err)})") from None
+        raise InputError(f"{src}: unreadable labels file ({first_line(err)})") from err
     clock: Clock | None = None
     rows: list[Mapping[str, Any]]
     if suffix == ".csv":
@@ -88,7 +88,7 @@ def read_labels(path: str | os.PathLike[str]) -> Labels:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as err:
-            raise InputError(f"{src}: not valid YAML ({first_line(err)})") from None
+            raise InputError(f"{src}: not valid YAML ({first_line(err)})") from err
         if isinstance(data, Mapping):
             clock = _clock(src, data.get("clock"))
             data = data.get("intervals")
@@ -102,8 +102,8 @@ def read_labels(path: str | os.PathLike[str]) -> Labels:
         try:
             start, end = float(row["start"]), float(row["end"])
             terrain = str(row["terrain"]).strip()
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"{src}: interval {k} needs numeric start, end and a terrain") from None
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"{src}: interval {k} needs numeric start, end and a terrain") from err
         if not (math.isfinite(start) and math.isfinite(end)) or end <= start:
             raise InputError(f"{src}: interval {k} ({start:g}..{end:g} s) must have start < end")
         if not terrain or terrain == "None":
