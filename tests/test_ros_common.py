@@ -24,6 +24,7 @@ from proprioterrain.spot.ros.common import (
     BadMessageError,
     NodeConfig,
     NodeCore,
+    Problem,
     available_signals,
     check_model,
     foot_signals,
@@ -385,3 +386,12 @@ def test_a_failing_callback_is_swallowed_and_reported_once() -> None:
     assert calls == [1, 2]
     assert core.counts["/spot/status/feet.error"] == 2
     assert len(warnings) == 1 and "ValueError('nope')" in warnings[0]
+
+
+def test_the_exit_summary_counts_each_kind_of_problem() -> None:
+    core, _, _ = _core()
+    assert core.summary() == "no problems seen"
+    core.problem(Problem("twist.frame", "x"))
+    core.problem(Problem("feet.count", "y"))
+    core.problem(Problem("feet.count", "z"))
+    assert core.summary() == "problems seen: feet.count ×2, twist.frame ×1"

@@ -369,6 +369,11 @@ class NodeCore:
         if self.counts[problem.kind] == 1:
             self.warn(f"{problem.detail} (reported once; further '{problem.kind}' problems are counted)")
 
+    def summary(self) -> str:
+        """One line on the problems seen, for the node's exit."""
+        counts = ", ".join(f"{k} ×{v}" for k, v in sorted(self.counts.items()))
+        return f"problems seen: {counts}" if counts else "no problems seen"
+
     def guard(self, kind: str, callback: Callable[..., None]) -> Callable[..., None]:
         """``callback`` made unable to raise: a ROS callback that raises would stop the node (ROS 2) or print a
         traceback per message (ROS 1); this counts and reports it once instead."""

@@ -204,10 +204,6 @@ class _Node:
             except Exception as err:  # e.g. while shutting down: count it, keep going
                 self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
-    def summary(self) -> str:
-        counts = ", ".join(f"{k} ×{v}" for k, v in sorted(self.core.counts.items()))
-        return f"problems seen: {counts}" if counts else "no problems seen"
-
 
 def _run(config: NodeConfig, ros_args: Sequence[str]) -> int:
     """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
@@ -217,5 +213,5 @@ def _run(config: NodeConfig, ros_args: Sequence[str]) -> int:
     rospy.init_node(NODE_NAME, argv=[sys.argv[0], *ros_args])
     node = _Node(config, classifier)
     rospy.spin()
-    print(f"[{NODE_NAME}] {node.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now
+    print(f"[{NODE_NAME}] {node.core.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now
     return 0

@@ -138,10 +138,6 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
                 except Exception as err:  # e.g. during shutdown: log, keep going
                     self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
-        def summary(self) -> str:
-            counts = ", ".join(f"{k} ×{v}" for k, v in sorted(self.core.counts.items()))
-            return f"problems seen: {counts}" if counts else "no problems seen"
-
     return TerrainNode(config)
 
 
@@ -160,7 +156,7 @@ def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
     finally:
         if node is not None:
             # the context is already shut down after Ctrl-C/SIGTERM, so not through the ROS logger
-            print(f"[{NODE_NAME}] {node.summary()}", file=sys.stderr, flush=True)
+            print(f"[{NODE_NAME}] {node.core.summary()}", file=sys.stderr, flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
