@@ -167,6 +167,11 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     for stream in ("joints", "feet", "odometry", "twist"):
         p.add_argument(f"--topic-{stream}", metavar="TOPIC", help=f"use this topic for the {stream} stream")
     p.add_argument("--joint-prefix", metavar="PREFIX", help="required joint-name prefix, e.g. 'spot/' (ROS 2)")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse recordings a killed recorder left unindexed or torn instead of recovering their complete messages",
+    )
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.set_defaults(run=_run_ingest)
 
@@ -189,6 +194,7 @@ def _run_ingest(args: argparse.Namespace) -> int:
         joint_prefix=args.joint_prefix,
         progress=True,
         report=report,
+        strict=args.strict,
     )
     return 0
 

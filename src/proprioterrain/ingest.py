@@ -905,19 +905,27 @@ def read_bag(
     joint_prefix: str | None = None,
     speed: float | None = None,
     progress: bool = False,
+    strict: bool = False,
 ) -> Recording:
     """Read one Spot driver bag (``.bag``, ``.mcap``, ``.db3`` or a ROS 2 bag folder) into an unlabelled recording.
 
     ``topics`` maps streams (``joints``, ``feet``, ``odometry``, ``twist``) to topic names, overriding the
     search by message type. ``joint_prefix`` (e.g. ``"spot/"``) requires exactly that joint-name prefix;
     by default names match with or without any ``<robot>/`` prefix. Raises :class:`InputError` (one line naming
-    the file) on anything unusable.
+    the file) on anything unusable. A recording its recorder never closed (:mod:`proprioterrain.recovery`) is
+    read from a repaired copy, and ``meta.extra["recovered"]`` says what was kept; ``strict`` refuses it instead.
     """
+    from proprioterrain.recovery import readable
+
     src = Path(path)
-    _check_exists(src)
-    if src.is_file() and src.suffix not in BAG_SUFFIXES:
-        raise InputError(f"{src}: not a bag (expected .bag, .mcap, .db3 or a ROS 2 bag folder)")
-    streams, _, driver, info = _read_streams(src, topics or {}, progress)
+    with readable(src, strict=strict) as (copy, recovered):
+        if recovered is None:
+            _check_exists(src)
+            if src.is_file() and src.suffix not in BAG_SUFFIXES:
+                raise InputError(f"{src}: not a bag (expected .bag, .mcap, .db3 or a ROS 2 bag folder)")
+        streams, _, driver, info = _read_streams(copy, topics or {}, progress)
+    if recovered is not None:
+        info["recovered"] = recovered.line()
     try:
         assembled = _assemble(src, streams, joint_prefix)
     except (KeyError, AttributeError) as err:  # the bag defines a driver type without a field the driver's has
@@ -1314,7 +1322,8 @@ def expand_inputs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
         bag_dirs = sorted(d.parent for d in p.rglob("metadata.yaml"))
         found.extend(bag_dirs)
         for f in sorted(p.rglob("*")):
-            if f.is_file() and f.suffix in INPUT_SUFFIXES and not any(d in f.parents for d in bag_dirs):
+            known = f.suffix in INPUT_SUFFIXES or f.name.endswith(".bag.active")
+            if f.is_file() and known and not any(d in f.parents for d in bag_dirs):
                 found.append(f)
         if not found:
             raise InputError(f"{p}: folder holds no bags or .bddf logs")
@@ -1329,17 +1338,19 @@ def read_input(
     joint_prefix: str | None = None,
     speed: float | None = None,
     progress: bool = False,
+    strict: bool = False,
 ) -> Recording:
     """:func:`read_bddf` for ``.bddf`` logs, :func:`read_bag` for everything else."""
     src = Path(path)
     if src.suffix == ".bddf":
         return read_bddf(src, speed=speed, progress=progress)
-    return read_bag(src, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress)
+    return read_bag(src, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress, strict=strict)
 
 
 def output_name(path: Path) -> str:
-    """``run.bag`` → ``run.parquet``; a ROS 2 bag folder ``run/`` → ``run.parquet``."""
-    return (path.name if path.is_dir() else path.stem) + ".parquet"
+    """``run.bag`` (or ``run.bag.active``) → ``run.parquet``; a ROS 2 bag folder ``run/`` → ``run.parquet``."""
+    name = path.name.removesuffix(".active")
+    return (name if path.is_dir() else Path(name).stem) + ".parquet"
 
 
 def ingest(
@@ -1353,11 +1364,13 @@ def ingest(
     joint_prefix: str | None = None,
     progress: bool = False,
     report: Callable[[Path, Recording, Path], None] | None = None,
+    strict: bool = False,
 ) -> list[tuple[Path, Recording]]:
     """Read every input, label it, and write one Parquet per input into ``out_dir``.
 
     Everything is read and checked before anything is written, so a bad input leaves no output at all; each
-    file is written atomically. Returns ``(output path, recording)`` pairs.
+    file is written atomically. ``strict`` refuses crashed recordings instead of recovering them. Returns
+    ``(output path, recording)`` pairs.
     """
     from proprioterrain.io import write_recording
 
@@ -1378,7 +1391,10 @@ def ingest(
         if name in targets:
             raise InputError(f"{p}: output {name} would overwrite the one from {targets[name]}; rename one input")
         targets[name] = p
-    recs = [read_input(p, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress) for p in inputs]
+    recs = [
+        read_input(p, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress, strict=strict)
+        for p in inputs
+    ]
     if terrain is not None:
         recs = [r.with_labels(np.full(len(r), terrain.strip(), dtype=object)) for r in recs]
     elif label_set is not None:
@@ -1408,6 +1424,8 @@ def describe(rec: Recording, max_gaps: int = 5) -> str:
         parts.append("samples dropped (no matching message): " + ", ".join(f"{k} {v}" for k, v in dropped.items()))
     if extra.get("duplicate_stamps_dropped"):
         parts.append(f"{extra['duplicate_stamps_dropped']} duplicate stamps dropped")
+    if extra.get("recovered"):
+        parts.append(extra["recovered"])
     if extra.get("missing"):
         parts.append("absent: " + ", ".join(extra["missing"]))
     if extra.get("vel_body_skipped"):
