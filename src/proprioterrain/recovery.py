@@ -119,11 +119,25 @@ def _detect_ros1(path: Path, *, active: bool) -> Damage | None:
         return None
     if index_pos == 0:
         return Damage("ros1", path, "unindexed ROS 1 bag (its recorder never closed it)")
-    if index_pos is not None and index_pos >= size:
+    if index_pos is not None and (index_pos >= size or not _whole_records(path, index_pos)):
         return Damage("ros1", path, f"ROS 1 bag cut short (index at byte {index_pos}, file ends at {size})")
     if active:
         return Damage("ros1", path, "ROS 1 bag left .active by its recorder")
     return None
+
+
+def _whole_records(path: Path, pos: int) -> bool:
+    """Whether the records from ``pos`` (the index section of a closed bag) run whole to the end of the file."""
+    with path.open("rb") as fh:
+        fh.seek(pos)
+        tail = fh.read()
+    pos = 0
+    try:
+        while pos < len(tail):
+            _, _, pos = _ros1_record(tail, pos)
+    except (ValueError, struct.error):
+        return False
+    return True
 
 
 def _detect_mcap(path: Path) -> Damage | None:
