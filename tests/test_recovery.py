@@ -206,7 +206,10 @@ def test_mcap_torn_last_chunk_keeps_the_complete_chunks(
     rec = read_bag(bad)
     assert_prefix(rec, ref, complete // MSGS_PER_SAMPLE)
     line = recovered_line(rec)
-    assert line.startswith(f"recovered {complete} messages (") and f"after {chunks[1].message_end_time / 1e9:.3f} s" in line
+    assert (
+        line.startswith(f"recovered {complete} messages (")
+        and f"after {chunks[1].message_end_time / 1e9:.3f} s" in line
+    )
     assert digest(bad) == before
 
 
@@ -324,7 +327,9 @@ def test_nothing_complete_is_still_a_one_line_error(tmp_path: Path, closed: dict
     path = closed["run.mcap"][0]
     bad = tmp_path / "stub.mcap"
     bad.write_bytes(path.read_bytes()[:300])  # header, then the first chunk torn
-    with pytest.raises(InputError, match=r"stub\.mcap: MCAP without summary or footer .*, and no complete message in it$"):
+    with pytest.raises(
+        InputError, match=r"stub\.mcap: MCAP without summary or footer .*, and no complete message in it$"
+    ):
         read_bag(bad)
 
 
@@ -355,8 +360,10 @@ def test_killed_rosbag_record_is_recovered(tmp_path: Path) -> None:
     procs: list[subprocess.Popen[bytes]] = []
 
     def start(*argv: str) -> subprocess.Popen[bytes]:
-        log = (tmp_path / f"{argv[0]}-{len(procs)}.log").open("wb")
-        proc = subprocess.Popen(argv, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        with (tmp_path / f"{argv[0]}-{len(procs)}.log").open("wb") as log:
+            proc = subprocess.Popen(
+                argv, env=env, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
         procs.append(proc)
         return proc
 
@@ -393,6 +400,8 @@ def test_killed_rosbag_record_is_recovered(tmp_path: Path) -> None:
                     os.killpg(proc.pid, signal.SIGKILL)
                     proc.wait()
     assert active.exists() and not (tmp_path / "rec.bag").exists()
+    damage = detect(active)
+    assert damage is not None and damage.what.startswith("unindexed ROS 1 bag")
     rec = read_bag(active)
     assert recovered_line(rec).startswith("recovered "), rec.meta.extra
     # the recorder heard the play from some sample on; from there every sample equals the closed bag's

@@ -87,11 +87,10 @@ def detect(path: Path) -> Damage | None:
                 raise InputError(f"{path}: split bag ({len(files)} storage files) without metadata.yaml")
             return None
         inner = detect(files[0])
-        if inner is not None:
+        if inner is not None or not no_meta:
             return inner
-        return Damage(files[0].suffix.lstrip(".").replace("db3", "sqlite3"), files[0], "no metadata.yaml") if (
-            no_meta
-        ) else None
+        kind = "mcap" if files[0].suffix == ".mcap" else "sqlite3"
+        return Damage(kind, files[0], "ROS 2 bag folder without metadata.yaml")
     if not path.is_file():
         return None
     name = path.name.lower()
@@ -377,9 +376,7 @@ def _repair_mcap(src: Path, dst: Path) -> tuple[int, int, int, int]:
     with dst.open("wb") as fh:
         writer = Writer(fh, compression=CompressionType.NONE)
         writer.start(profile=header.profile, library=header.library)
-        schema_ids = {
-            sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items() if sid != 0
-        }
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items() if sid != 0}
         channel_ids = {
             cid: writer.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata))
             for cid, c in channels.items()
