@@ -17,6 +17,7 @@ import xmlrpc.client
 from collections.abc import Iterator
 from pathlib import Path
 
+import lz4.frame
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -92,10 +93,13 @@ def chunk_messages(body: bytes) -> list[tuple[int, int]]:
     return [(s, e) for s, f, _, e in ros1_records(body, 0, len(body)) if f[b"op"] == b"\x02"]
 
 
-def as_killed_recording(closed: Path, dst: Path, *, open_last: bool, cut_message: int | None = None) -> int:
+def as_killed_recording(
+    closed: Path, dst: Path, *, open_last: bool, cut_message: int | None = None, lz4_open: bool = False
+) -> int:
     """Write ``closed`` as ``rosbag record`` leaves it when killed: header ``index_pos`` 0, no index section, and
     (``open_last``) the last chunk still open: a chunk header of size 0 with its records following, cut inside
-    its message number ``cut_message``. Returns how many messages are complete in the result."""
+    its message number ``cut_message`` (``lz4_open``: its records as an lz4 stream of 64 KiB blocks, cut in the
+    middle). Returns how many messages are complete in the result."""
     data = closed.read_bytes()
     magic = len(b"#ROSBAG V2.0\n")
     _, bag_header, _, _ = next(ros1_records(data, magic, len(data)))
@@ -112,6 +116,15 @@ def as_killed_recording(closed: Path, dst: Path, *, open_last: bool, cut_message
         assert fields[b"compression"] == b"none"
         body = bodies[-1]
         del out[last_start:]
+        if lz4_open:
+            stream = lz4.frame.compress(body, block_size=lz4.frame.BLOCKSIZE_MAX64KB, content_checksum=True)
+            stream = stream[: len(stream) // 2]
+            readable = lz4.frame.LZ4FrameDecompressor().decompress(stream)
+            out += ros1_record({b"op": b"\x05", b"compression": b"lz4", b"size": U32.pack(0)}, b"") + stream
+            kept = [m for m in chunk_messages(body) if m[1] <= len(readable)]
+            assert 0 < len(kept) < len(chunk_messages(body))
+            dst.write_bytes(bytes(out))
+            return complete - len(chunk_messages(body)) + len(kept)
         out += ros1_record({b"op": b"\x05", b"compression": b"none", b"size": U32.pack(0)}, b"") + body
         if cut_message is not None:
             messages = chunk_messages(body)
@@ -155,6 +168,16 @@ def test_open_last_chunk_keeps_every_complete_message(
         assert complete == N * MSGS_PER_SAMPLE and line.endswith("(0 bytes)")
     else:
         assert complete < N * MSGS_PER_SAMPLE and not line.endswith("(0 bytes)")
+
+
+def test_open_lz4_chunk_keeps_what_its_stream_yields(tmp_path: Path, closed: dict[str, tuple[Path, Recording]]) -> None:
+    path, ref = closed["run.bag"]
+    bad = tmp_path / "killed.bag"
+    complete = as_killed_recording(path, bad, open_last=True, lz4_open=True)
+    rec = read_bag(bad)
+    assert_prefix(rec, ref, complete // MSGS_PER_SAMPLE)
+    line = recovered_line(rec)
+    assert line.startswith(f"recovered {complete} messages (") and line.endswith(" s"), line
 
 
 def test_closed_ros1_bag_cut_inside_its_index_loses_nothing(

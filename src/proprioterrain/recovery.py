@@ -288,8 +288,9 @@ def _ros1_open_chunk(kind: bytes, data: bytes) -> bytes:
 
 
 def _msgtype(ros1_type: bytes) -> str:
+    """``sensor_msgs/JointState`` → ``sensor_msgs/msg/JointState`` (rosbags' names)."""
     pkg, _, name = ros1_type.decode().rpartition("/")
-    return f"{pkg}/msg/{name}" if "/msg/" not in ros1_type.decode() else ros1_type.decode()
+    return name if not pkg else f"{pkg.removesuffix('/msg')}/msg/{name}"
 
 
 def _repair_ros1(src: Path, dst: Path) -> tuple[int, int, int, int | None]:
