@@ -236,6 +236,53 @@ def test_mcap_torn_last_chunk_keeps_the_complete_chunks(
     assert digest(bad) == before
 
 
+MCAP_RECORDER = """
+import sys
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+from proprioterrain.spot_msgs import typestore_for
+src, dst, stop = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+store = typestore_for("ros2")
+with AnyReader([src]) as reader:
+    writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store) for c in reader.connections}
+    for k, (conn, ts, raw) in enumerate(reader.messages()):
+        writer.write(conns[conn.id], ts, raw)
+        if k == stop:
+            break
+print("ready", flush=True)  # mid-chunk, never closed: the parent kills us now
+sys.stdin.read()
+"""
+
+
+def test_killed_mcap_recorder_folder_without_metadata(
+    tmp_path: Path, closed: dict[str, tuple[Path, Recording]]
+) -> None:
+    """A child process records the closed MCAP's messages with rosbags' writer and is SIGKILLed mid-chunk: the
+    folder has no metadata.yaml, its MCAP no summary and no footer, and the chunk being filled is lost."""
+    path, ref = closed["run.mcap"]
+    folder = tmp_path / "killed"
+    stop = int(N * MSGS_PER_SAMPLE * 0.6)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", MCAP_RECORDER, str(path), str(folder), str(stop)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert [p.name for p in folder.iterdir()] == ["killed.mcap"]
+    rec = read_bag(folder)
+    assert 0 < len(rec) < stop // MSGS_PER_SAMPLE
+    assert_prefix(rec, ref, len(rec))
+    assert recovered_line(rec).startswith("recovered "), rec.meta.extra
+
+
 # ------------------------------------------------------------------------------------------ sqlite3 + WAL
 RECORDER = """
 import os, sqlite3, sys
@@ -340,7 +387,7 @@ def test_cli_recovers_and_reports_or_refuses_with_strict(
     assert main(["ingest", *inputs, "--strict", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "a.bag.active: unindexed ROS 1 bag" in err and not out.exists()
-    assert main(["ingest", *inputs, "--terrain", "grass", "--out", str(out)]) == 0
+    assert main(["ingest", str(tmp_path / "in"), "--terrain", "grass", "--out", str(out)]) == 0  # found in a folder
     printed = capsys.readouterr().out
     assert printed.count("recovered ") == 3 and printed.count("lost the torn tail after") == 3
     assert sorted(p.name for p in out.iterdir()) == ["a.parquet", "b.parquet", "c.parquet"]
