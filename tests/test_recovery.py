@@ -393,6 +393,16 @@ def test_cli_recovers_and_reports_or_refuses_with_strict(
     assert sorted(p.name for p in out.iterdir()) == ["a.parquet", "b.parquet", "c.parquet"]
 
 
+def test_errors_about_a_repaired_copy_name_the_original(
+    tmp_path: Path, closed: dict[str, tuple[Path, Recording]]
+) -> None:
+    bad = tmp_path / "killed.bag.active"
+    as_killed_recording(closed["run.bag"][0], bad, open_last=True)
+    with pytest.raises(InputError) as err:
+        read_bag(bad, topics={"joints": "/nowhere"})
+    assert str(err.value).startswith(f"{bad}: no topic /nowhere (topics: /joint_states, "), str(err.value)
+
+
 def test_nothing_complete_is_still_a_one_line_error(tmp_path: Path, closed: dict[str, tuple[Path, Recording]]) -> None:
     path = closed["run.mcap"][0]
     bad = tmp_path / "stub.mcap"
