@@ -212,19 +212,28 @@ def read_bag(
     joint_prefix: str | None = None,
     speed: float | None = None,
     progress: bool = False,
+    strict: bool = False,
 ) -> Recording:
     """Read one Spot driver bag (``.bag``, ``.mcap``, ``.db3`` or a ROS 2 bag folder) into an unlabelled recording.
 
     ``topics`` maps streams (``joints``, ``feet``, ``odometry``, ``twist``) to topic names, overriding the
     search by message type. ``joint_prefix`` (e.g. ``"spot/"``) requires exactly that joint-name prefix;
     by default names match with or without any ``<robot>/`` prefix. Raises :class:`InputError` (one line naming
-    the file) on anything unusable.
+    the file) on anything unusable. A recording its recorder never closed
+    (:mod:`proprioterrain.spot.ingest.recovery`) is read from a repaired copy, and ``meta.extra["recovered"]``
+    says what was kept; ``strict`` refuses it instead.
     """
+    from proprioterrain.spot.ingest.recovery import readable
+
     src = Path(path)
-    check_exists(src)
-    if src.is_file() and src.suffix not in BAG_SUFFIXES:
-        raise InputError(f"{src}: not a bag (expected .bag, .mcap, .db3 or a ROS 2 bag folder)")
-    streams, _, driver, info = _read_streams(src, topics or {}, progress)
+    with readable(src, strict=strict) as (copy, recovered):
+        if recovered is None:
+            check_exists(src)
+            if src.is_file() and src.suffix not in BAG_SUFFIXES:
+                raise InputError(f"{src}: not a bag (expected .bag, .mcap, .db3 or a ROS 2 bag folder)")
+        streams, _, driver, info = _read_streams(copy, topics or {}, progress)
+    if recovered is not None:
+        info["recovered"] = recovered.line()
     try:
         assembled = assemble(src, streams, joint_prefix)
     except (KeyError, AttributeError) as err:  # the bag defines a driver type without a field the driver's has

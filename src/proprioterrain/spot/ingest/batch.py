@@ -34,7 +34,8 @@ def expand_inputs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
         bag_dirs = sorted(d.parent for d in p.rglob("metadata.yaml"))
         found.extend(bag_dirs)
         for f in sorted(p.rglob("*")):
-            if f.is_file() and f.suffix in INPUT_SUFFIXES and not any(d in f.parents for d in bag_dirs):
+            known = f.suffix in INPUT_SUFFIXES or f.name.endswith(".bag.active")
+            if f.is_file() and known and not any(d in f.parents for d in bag_dirs):
                 found.append(f)
         if not found:
             raise InputError(f"{p}: folder holds no bags or .bddf logs")
@@ -49,17 +50,19 @@ def read_input(
     joint_prefix: str | None = None,
     speed: float | None = None,
     progress: bool = False,
+    strict: bool = False,
 ) -> Recording:
     """:func:`read_bddf` for ``.bddf`` logs, :func:`read_bag` for everything else."""
     src = Path(path)
     if src.suffix == ".bddf":
         return read_bddf(src, speed=speed, progress=progress)
-    return read_bag(src, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress)
+    return read_bag(src, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress, strict=strict)
 
 
 def output_name(path: Path) -> str:
     """``run.bag`` → ``run.parquet``; a ROS 2 bag folder ``run/`` → ``run.parquet``."""
-    return (path.name if path.is_dir() else path.stem) + ".parquet"
+    name = path.name.removesuffix(".active")
+    return (name if path.is_dir() else Path(name).stem) + ".parquet"
 
 
 def ingest(
@@ -73,11 +76,13 @@ def ingest(
     joint_prefix: str | None = None,
     progress: bool = False,
     report: Callable[[Path, Recording, Path], None] | None = None,
+    strict: bool = False,
 ) -> list[tuple[Path, Recording]]:
     """Read every input, label it, and write one Parquet per input into ``out_dir``.
 
     Everything is read and checked before anything is written, so a bad input leaves no output at all; each
-    file is written atomically. Returns ``(output path, recording)`` pairs.
+    file is written atomically. ``strict`` refuses crashed recordings instead of recovering them. Returns
+    ``(output path, recording)`` pairs.
     """
     from proprioterrain.io import write_recording
 
@@ -98,7 +103,10 @@ def ingest(
         if name in targets:
             raise InputError(f"{p}: output {name} would overwrite the one from {targets[name]}; rename one input")
         targets[name] = p
-    recs = [read_input(p, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress) for p in inputs]
+    recs = [
+        read_input(p, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress, strict=strict)
+        for p in inputs
+    ]
     if terrain is not None:
         recs = [r.with_labels(np.full(len(r), terrain.strip(), dtype=object)) for r in recs]
     elif label_set is not None:
@@ -128,6 +136,8 @@ def describe(rec: Recording, max_gaps: int = 5) -> str:
         parts.append("samples dropped (no matching message): " + ", ".join(f"{k} {v}" for k, v in dropped.items()))
     if extra.get("duplicate_stamps_dropped"):
         parts.append(f"{extra['duplicate_stamps_dropped']} duplicate stamps dropped")
+    if extra.get("recovered"):
+        parts.append(extra["recovered"])
     if extra.get("missing"):
         parts.append("absent: " + ", ".join(extra["missing"]))
     if extra.get("vel_body_skipped"):
