@@ -10,10 +10,9 @@ import pytest
 from proprioterrain.evaluation import (
     classification_metrics,
     mean_lag,
-    plot_confusion,
-    plot_timeline,
     transition_lags,
 )
+from proprioterrain.plots import plot_confusion, plot_timeline
 
 
 def test_metrics_by_hand() -> None:

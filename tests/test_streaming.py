@@ -163,13 +163,13 @@ def test_mapping_path_equals_array_path(model: TerrainModel) -> None:
         assert pa == pb
 
 
-def test_learn_one_then_predict_one_equals_update(model: TerrainModel) -> None:
+def test_push_then_classify_equals_update(model: TerrainModel) -> None:
     rec = regular(30)
     a, b = StreamingClassifier(model), StreamingClassifier(model)
     for i, t in enumerate(rec.time.tolist()):
         sample = dict(zip(rec.names, rec.values[i].tolist(), strict=True))
-        assert a.learn_one(t, sample) == ""
-        assert a.predict_one() == b.update(t, sample)
+        assert a.push(t, sample) == ""
+        assert a.classify() == b.update(t, sample)
 
 
 # ---------------------------------------------------------------------------------------------------- window
@@ -230,7 +230,7 @@ def test_none_while_the_buffer_fills(model: TerrainModel) -> None:
     out = stream(clf, rec.slice(0, model.window - 1))
     assert out == [None] * (model.window - 1)
     assert clf.status == f"buffer filling ({model.window - 1}/{model.window})"
-    assert clf.predict_one() is None and clf.features() is None
+    assert clf.classify() is None and clf.features() is None
 
 
 def test_gap_resets_the_buffer(model: TerrainModel) -> None:

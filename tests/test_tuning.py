@@ -16,7 +16,16 @@ from proprioterrain.errors import InputError
 from proprioterrain.features import window_features
 from proprioterrain.io import load_model, write_recording
 from proprioterrain.model import TerrainClassifier, candidate_spec
-from proprioterrain.tuning import FIT, VALIDATION, Grid, parse_knob, prefix_neighbours, score_grid, time_blocks
+from proprioterrain.tuning import (
+    FIT,
+    VALIDATION,
+    Grid,
+    neighbours,
+    parse_knob,
+    prefix_neighbours,
+    score_grid,
+    time_blocks,
+)
 
 from conftest import TERRAIN_STYLE, synthetic_recording
 
@@ -57,7 +66,7 @@ def test_prefix_neighbours_match_a_kd_tree_per_dimension(monkeypatch: pytest.Mon
     query[:5] *= 6  # outliers far from everything: many candidates each
     dims = [1, 2, 5, 9, 10, 11, 14, 22, 23, 30]
     for chunk in (1 << 21, 4000):  # one chunk of queries, and many
-        monkeypatch.setattr(tuning, "_CHUNK_PAIRS", chunk)
+        monkeypatch.setattr(neighbours, "_CHUNK_PAIRS", chunk)
         got = prefix_neighbours(train, query, dims, 7)
         for s, c in enumerate(dims):
             _, ref = cKDTree(train[:, :c]).query(query[:, :c], k=7)

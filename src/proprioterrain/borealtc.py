@@ -29,6 +29,7 @@ import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 from sklearn.model_selection import StratifiedKFold, StratifiedShuffleSplit
 
+from proprioterrain._parallel import available_cpus
 from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec, Windows, window_features
 from proprioterrain.model import PAPER, TerrainClassifier
@@ -38,7 +39,7 @@ from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_kn
 __all__ = [
     "BorealRun",
     "BorealTC",
-    "Pipeline",
+    "Method",
     "load_borealtc",
     "run_benchmark",
 ]
@@ -172,15 +173,15 @@ def _balanced_strides(parts: Sequence[Partition], idx: NDArray[np.intp], base: i
 
 
 @dataclass(frozen=True)
-class Pipeline:
-    """A named way of fitting on one training fold and predicting the test windows."""
+class Method:
+    """A named way of fitting on one training fold and predicting the test windows (not a scikit-learn Pipeline)."""
 
     name: str
-    fit_predict: Callable[[Windows, Windows, NDArray[np.str_]], tuple[NDArray[np.str_], dict[str, Any]]]
+    fit_predict: Callable[[Windows, Windows], tuple[NDArray[np.str_], dict[str, Any]]]
 
 
 def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..., Any]:
-    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+    def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
         est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k, scale=scale)
         est.fit(train.X, train.labels)
         return est.predict(test.X), {"n_components": est.n_components_}
@@ -202,7 +203,7 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     fold only, then refitted on the whole training fold; the test fold is never seen. The window is fixed by the
     protocol."""
 
-    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+    def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
         fit_m = _partition_split(train, seed)
         grid = score_grid(
             train.X[fit_m],
@@ -212,7 +213,7 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
             features=list(features),
             variances=parse_knob(DEFAULT_VARIANCES, "variances"),
             neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
-            workers=2,
+            workers=available_cpus(),
         )
         K, variance, k, val_acc = grid.best()
         est = TerrainClassifier(n_features=K, variance=variance, n_neighbors=k).fit(train.X, train.labels)
@@ -228,22 +229,22 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     return run
 
 
-def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
+def default_methods(n_candidates: int, seed: int = 21) -> list[Method]:
     K = min(int(PAPER["n_features"]), n_candidates)
     return [
-        Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
-        Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
+        Method("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
+        Method("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
         # variance and k chosen on a validation split, K fixed at the paper's
-        Pipeline("validated", _searched([K], seed)),
+        Method("validated", _searched([K], seed)),
         # nested tuning of K, variance and k (the tune command's search)
-        Pipeline("tuned", _searched(range(1, n_candidates + 1), seed)),
+        Method("tuned", _searched(range(1, n_candidates + 1), seed)),
     ]
 
 
 def run_benchmark(
     data: BorealTC,
     *,
-    pipelines: Sequence[Pipeline] | None = None,
+    methods: Sequence[Method] | None = None,
     folds: int = 5,
     seed: int = 21,
     partition_s: float = 5.0,
@@ -260,19 +261,19 @@ def run_benchmark(
     # number the partitions so grouped validation splits never cut one
     parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
     terrain = np.array([p.terrain for p in parts])
-    pipes = list(pipelines) if pipelines is not None else default_pipelines(len(spec.names), seed)
-    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in pipes}
+    chosen = list(methods) if methods is not None else default_methods(len(spec.names), seed)
+    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in chosen}
     kfold = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
     for f, (tr, te) in enumerate(kfold.split(np.zeros(len(parts)), terrain)):
         strides = _balanced_strides(parts, tr, stride)
         train = _take(parts, tr, strides)
         test = _take(parts, te, dict.fromkeys(data.terrains, stride))
-        for pipe in pipes:
-            pred, extra = pipe.fit_predict(train, test, terrain[tr])
+        for method in chosen:
+            pred, extra = method.fit_predict(train, test)
             acc = float(np.mean(pred == test.labels))
-            results[pipe.name]["folds"].append({"fold": f, "accuracy": acc, "test_windows": len(test), **extra})
+            results[method.name]["folds"].append({"fold": f, "accuracy": acc, "test_windows": len(test), **extra})
             if progress:
-                progress(f"fold {f + 1}/{folds} {pipe.name}: {acc:.4f}")
+                progress(f"fold {f + 1}/{folds} {method.name}: {acc:.4f}")
     for res in results.values():
         res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
     best = max(results.values(), key=lambda r: r["accuracy"])

@@ -1,8 +1,9 @@
 """The ``proprioterrain`` command line.
 
-Each sub-command is a ``_add_<name>(subparsers)`` that declares its options and a ``_run_<name>(args)`` that does
-the work. Every user-facing failure is a :class:`~proprioterrain.errors.ProprioterrainError`, printed as one line
-on stderr with exit status 2; nothing prints a traceback.
+Each sub-command is a ``_add_<name>(subparsers)`` that declares its options (listed in :data:`COMMANDS`) and a
+``_run_<name>(args)`` that does the work. Every user-facing failure is a
+:class:`~proprioterrain.errors.ProprioterrainError`, printed as one line on stderr with exit status 2; nothing
+prints a traceback.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 from rich.console import Console
 
 from proprioterrain.errors import ProprioterrainError
+from proprioterrain.paper import PAPER
 
 __all__ = ["main"]
 
@@ -40,13 +42,8 @@ def _fraction(text: str) -> float:
     return value
 
 
-def _window(text: str) -> str:
-    """A window is N samples (``9``) or a duration in seconds (``0.5s``); validated by the features module."""
-    return text
-
-
 # ---------------------------------------------------------------------------------------------------- commands
-# (sub-commands are added below this line, one _add_/_run_ pair each)
+# (one _add_/_run_ pair each; a new one also goes into COMMANDS)
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
@@ -205,10 +202,28 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train the paper's classifier on labelled recordings")
     p.add_argument("recordings", nargs="+", help="recording files (.parquet/.csv) or folders of them")
     p.add_argument("--model", required=True, type=Path, help="model file to write (.npz)")
-    p.add_argument("--window", type=_window, default="9", help="window N in samples (9) or seconds (0.5s)")
-    p.add_argument("--features", type=_positive_int, default=22, help="number of FCQ mRMR features (22)")
-    p.add_argument("--variance", type=_fraction, default=0.65, help="PCA cumulative explained variance (0.65)")
-    p.add_argument("--neighbors", type=_positive_int, default=5, help="k of the KNN vote (5)")
+    # a window is N samples ("9") or a duration in seconds ("0.5s"), validated by the features module
+    p.add_argument(
+        "--window", default=str(PAPER["window"]), help=f"window N in samples ({PAPER['window']}) or seconds (0.5s)"
+    )
+    p.add_argument(
+        "--features",
+        type=_positive_int,
+        default=PAPER["n_features"],
+        help=f"number of FCQ mRMR features ({PAPER['n_features']})",
+    )
+    p.add_argument(
+        "--variance",
+        type=_fraction,
+        default=PAPER["variance"],
+        help=f"PCA cumulative explained variance ({PAPER['variance']})",
+    )
+    p.add_argument(
+        "--neighbors",
+        type=_positive_int,
+        default=PAPER["n_neighbors"],
+        help=f"k of the KNN vote ({PAPER['n_neighbors']})",
+    )
     p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
@@ -351,8 +366,9 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
-    from proprioterrain.evaluation import classification_metrics, plot_confusion
+    from proprioterrain.evaluation import classification_metrics
     from proprioterrain.io import load_model, write_json
+    from proprioterrain.plots import plot_confusion
 
     model = load_model(args.model)
     recs = _read_all(args.recordings)
@@ -440,6 +456,7 @@ def _run_tune(args: argparse.Namespace) -> int:
     from proprioterrain.errors import InputError
     from proprioterrain.io import atomic_path, save_model, write_json
     from proprioterrain.model import candidate_spec, common_rate, train
+    from proprioterrain.plots import knob_figures, save_figure
     from proprioterrain.progress import progress_bar
 
     recs = _read_all(args.recordings)
@@ -511,9 +528,8 @@ def _run_tune(args: argparse.Namespace) -> int:
     if args.report:
         with atomic_path(args.report / "configurations.csv") as tmp:
             pacsv.write_csv(pa.table(result.table()), tmp)
-        for name, fig in tuning.knob_figures(result).items():
-            with atomic_path(args.report / name) as tmp:
-                fig.savefig(tmp, format="png")
+        for name, fig in knob_figures(result).items():
+            save_figure(fig, args.report / name)
         out.print(
             f"report written to {args.report} (configurations.csv and PNG plots)", highlight=False, soft_wrap=True
         )
@@ -735,15 +751,31 @@ def _run_ros1(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------- main
+#: every sub-command's ``_add_`` function, in the order ``--help`` lists them
+COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_benchmark,
+    _add_demo,
+    _add_evaluate,
+    _add_extend,
+    _add_ingest,
+    _add_predict,
+    _add_replay,
+    _add_ros1,
+    _add_ros2,
+    _add_simulate,
+    _add_train,
+    _add_tune,
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="proprioterrain",
         description="Terrain classification for legged robots from proprioception alone.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, obj in sorted(globals().items()):
-        if name.startswith("_add_") and callable(obj):
-            obj(sub)
+    for add in COMMANDS:
+        add(sub)
     return parser
 
 

@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from proprioterrain.evaluation import classification_metrics, plot_confusion, plot_timeline
+from proprioterrain.evaluation import classification_metrics
 from proprioterrain.io import save_model, write_json
 from proprioterrain.model import PAPER, TerrainModel, train
+from proprioterrain.plots import cluster_figure, plot_confusion, plot_timeline, save_figure
 from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
@@ -61,24 +62,8 @@ def simulate_with_mujoco(jobs: Sequence[dict[str, Any]], workers: int) -> list[R
 
 
 def plot_clusters(model: TerrainModel, recordings: Sequence[Recording], path: Path) -> Path:
-    """The training windows in the first two principal components, one colour per terrain."""
-    import matplotlib.pyplot as plt
-
-    win = model.windows(recordings).training()
-    Z = model.project(win.columns(model.features))
-    fig, ax = plt.subplots(figsize=(5.5, 4.5), dpi=120)
-    for lab in model.classes:
-        m = win.labels == lab
-        ax.scatter(Z[m, 0], Z[m, 1] if Z.shape[1] > 1 else np.zeros(m.sum()), s=10, alpha=0.7, label=lab)
-    ax.set_xlabel("PC 1")
-    ax.set_ylabel("PC 2" if Z.shape[1] > 1 else "(one component kept)")
-    ax.set_title(f"training windows in PCA space (SIMULATED)\n{model.n_components} components kept")
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    """The training windows in the first two principal components, one colour per terrain (SIMULATED)."""
+    return save_figure(cluster_figure(model, recordings, note="SIMULATED"), path)
 
 
 def _validation_accuracy(train_recs: Sequence[Recording], held_out_seed: int) -> float:

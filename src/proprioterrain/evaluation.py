@@ -1,21 +1,14 @@
-"""How well a classifier did: metrics, confusion matrices, mixed-terrain timelines and transition lag.
+"""How well a classifier did: metrics, confusion matrices and the transition lag of mixed-terrain runs.
 
-The figures follow the paper's: row-normalised confusion matrices (true terrain on rows, predicted on columns,
-percentages in the cells), and a timeline of predicted against true terrain along a mixed course.
+The figures of these numbers are drawn by :mod:`proprioterrain.plots`.
 """
 
 from __future__ import annotations
 
 import itertools
-import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import ArrayLike
 from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
@@ -25,8 +18,6 @@ from proprioterrain.signals import UNLABELLED
 __all__ = [
     "classification_metrics",
     "mean_lag",
-    "plot_confusion",
-    "plot_timeline",
     "transition_lags",
 ]
 
@@ -63,69 +54,6 @@ def classification_metrics(y_true: ArrayLike, y_pred: ArrayLike, labels: Sequenc
             for i, lab in enumerate(order)
         },
     }
-
-
-def plot_confusion(metrics: dict[str, Any], path: str | os.PathLike[str], *, title: str = "") -> Path:
-    """A row-normalised confusion matrix PNG in the paper's layout (percent per true terrain)."""
-    labels = metrics["labels"]
-    norm = np.asarray(metrics["confusion_matrix_normalized"], dtype=float)
-    fig, ax = plt.subplots(figsize=(1.2 * len(labels) + 2.2, 1.1 * len(labels) + 1.6), dpi=120)
-    im = ax.imshow(norm * 100, cmap="Blues", vmin=0, vmax=100)
-    ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right")
-    ax.set_yticks(range(len(labels)), labels)
-    ax.set_xlabel("Predicted terrain")
-    ax.set_ylabel("True terrain")
-    for i in range(len(labels)):
-        for j in range(len(labels)):
-            v = norm[i, j] * 100
-            ax.text(j, i, f"{v:.0f}%", ha="center", va="center", color="white" if v > 55 else "black")
-    acc = metrics.get("accuracy", float("nan"))
-    ax.set_title(f"{title}\naccuracy {acc:.1%}" if title else f"accuracy {acc:.1%}")
-    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="% of true terrain")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
-
-
-def plot_timeline(
-    time: ArrayLike,
-    y_true: ArrayLike,
-    y_pred: ArrayLike,
-    path: str | os.PathLike[str],
-    *,
-    labels: Sequence[str] | None = None,
-    title: str = "",
-) -> Path:
-    """Predicted against true terrain over time, as the paper's mixed-terrain figure (steps on a class axis)."""
-    t = np.asarray(time, dtype=float)
-    yt = np.asarray(y_true).astype(str)
-    yp = np.asarray(y_pred).astype(str)
-    order = list(labels) if labels else sorted((set(yt.tolist()) | set(yp.tolist())) - {UNLABELLED})
-    order += sorted((set(yp.tolist()) - set(order)) - {UNLABELLED})
-    pos = {lab: i for i, lab in enumerate(order)}
-    t0 = t[0] if t.size else 0.0
-    true_y = np.array([pos.get(v, np.nan) for v in yt], dtype=float)
-    pred_y = np.array([pos.get(v, np.nan) for v in yp], dtype=float)
-    fig, ax = plt.subplots(figsize=(9, 3.2), dpi=120)
-    ax.step(t - t0, true_y, where="post", color="black", lw=2.5, label="true terrain")
-    ax.plot(t - t0, pred_y, ".", color="tab:orange", ms=4, label="predicted")
-    ax.set_yticks(range(len(order)), order)
-    ax.set_ylim(-0.5, len(order) - 0.5)
-    ax.set_xlabel("time (s)")
-    keep = yt != UNLABELLED
-    acc = float(np.mean(yt[keep] == yp[keep])) if keep.any() else float("nan")
-    ax.set_title(f"{title} — accuracy {acc:.1%}" if title else f"accuracy {acc:.1%}")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
 
 
 def transition_lags(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3) -> list[dict[str, Any]]:

@@ -226,20 +226,22 @@ def window_features(
     stride = window if stride is None else stride
     if window < 2 or stride < 1:
         raise InputError(f"window must be ≥ 2 and stride ≥ 1 (got {window}, {stride})")
-    energy_idx_names, mean_idx_names = list(spec.energy), list(spec.mean)
+    # both statistics come out of one pass over the signals either feature kind needs
+    signals = list(dict.fromkeys([*spec.energy, *spec.mean]))
+    pos = {name: i for i, name in enumerate(signals)}
+    take_e, take_m = [pos[x] for x in spec.energy], [pos[x] for x in spec.mean]
     parts: list[Windows] = []
     names = tuple(spec.names)
     for g, rec in enumerate(recs):
-        idx_e = rec.index_of(energy_idx_names)
-        idx_m = rec.index_of(mean_idx_names)
+        idx = rec.index_of(signals)
         labels = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
         runs = _label_runs(labels)
         for a, b in rec.segments(max_gap_periods):
             if b - a < window:
                 continue
             seg = rec.values[a:b]
-            e, _ = energy_and_mean(seg[:, idx_e], window, stride)
-            _, mu = energy_and_mean(seg[:, idx_m], window, stride)
+            energy, mean = energy_and_mean(seg[:, idx], window, stride)
+            e, mu = energy[:, take_e], mean[:, take_m]
             starts = a + np.arange(e.shape[0]) * stride
             ends = starts + window - 1
             lab = labels[ends]

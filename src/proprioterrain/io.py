@@ -2,7 +2,7 @@
 
 On disk a recording is a table: column ``time`` (seconds), optional column ``terrain`` (the label; empty =
 unlabelled) and every other column a numeric signal. Metadata lives in the Parquet schema metadata under the
-key ``proprioterrain``, or for CSV in a side-car ``<file>.json``.
+key ``proprioterrain``, or for CSV in a side-car ``<file>.csv.json``.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def _table(rec: Recording) -> pa.Table:
 
 
 def write_recording(rec: Recording, path: str | os.PathLike[str]) -> Path:
-    """Write ``rec`` to ``.parquet`` or ``.csv`` (with a side-car ``.json`` of metadata), atomically."""
+    """Write ``rec`` to ``.parquet`` or ``.csv`` (a CSV with a side-car ``<file>.csv.json`` of metadata), atomically."""
     target = Path(path)
     table = _table(rec)
     meta = json.dumps(rec.meta.to_dict()).encode()

@@ -24,8 +24,10 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, default_spec, resolve_window, window_features
+from proprioterrain.paper import PAPER
 from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
 
@@ -42,7 +44,6 @@ __all__ = [
     "train",
 ]
 
-PAPER: Mapping[str, Any] = {"window": 9, "n_features": 22, "variance": 0.65, "n_neighbors": 5}
 RATE_TOLERANCE = 0.05
 NOVELTY_QUANTILE = 0.99
 
@@ -91,6 +92,12 @@ class TerrainModel:
     def __post_init__(self) -> None:
         object.__setattr__(self, "_tree", cKDTree(self.train_points))
 
+    @property
+    def tree(self) -> cKDTree:
+        """The k-d tree over ``train_points``: every neighbour search of this model, batch or streaming, uses it."""
+        tree: cKDTree = self._tree  # type: ignore[attr-defined]
+        return tree
+
     # ------------------------------------------------------------------ what it needs
     @property
     def spec(self) -> FeatureSpec:
@@ -135,18 +142,14 @@ class TerrainModel:
     def kneighbors(self, Z: ArrayLike, k: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
         """Euclidean distances and indices of the ``k`` nearest training windows, nearest first."""
         k = self.n_neighbors if k is None else k
-        tree: cKDTree = self._tree  # type: ignore[attr-defined]
-        dist, idx = tree.query(np.atleast_2d(np.asarray(Z, dtype=np.float64)), k=k)
+        dist, idx = self.tree.query(np.atleast_2d(np.asarray(Z, dtype=np.float64)), k=k)
         dist = np.asarray(dist, dtype=np.float64).reshape(-1, k)
         idx = np.asarray(idx, dtype=np.intp).reshape(-1, k)
         return dist, idx
 
     def vote_fractions(self, idx: NDArray[np.intp]) -> NDArray[np.float64]:
         """Share of the neighbours voting for each class (rows sum to 1)."""
-        votes = self.train_labels[idx]
-        counts = np.zeros((votes.shape[0], len(self.classes)))
-        np.add.at(counts, (np.arange(votes.shape[0])[:, None], votes), 1.0)
-        return counts / votes.shape[1]
+        return vote.vote_fractions(self.train_labels[idx], len(self.classes))
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
         """Vote fractions of the ``n_neighbors`` nearest training windows for each row of selected features."""
@@ -155,7 +158,7 @@ class TerrainModel:
 
     def predict_index(self, X: ArrayLike) -> NDArray[np.intp]:
         """Majority class index (ties → the class listed first, as scikit-learn's KNN)."""
-        return np.asarray(np.argmax(self.predict_proba(X), axis=1), dtype=np.intp)
+        return vote.majority(self.predict_proba(X))
 
     def predict(self, X: ArrayLike) -> NDArray[np.str_]:
         return np.asarray(self.classes)[self.predict_index(X)]
@@ -164,7 +167,7 @@ class TerrainModel:
         """Labels and vote fractions for feature windows (any column order; the model picks its own)."""
         X = windows.columns(self.features)
         proba = self.predict_proba(X)
-        return np.asarray(self.classes)[np.argmax(proba, axis=1)], proba
+        return np.asarray(self.classes)[vote.majority(proba)], proba
 
     def windows(self, recordings: Recording | Sequence[Recording], stride: int | None = None) -> Windows:
         """The model's feature windows of ``recordings`` (stride defaults to the window, as in training)."""
@@ -175,7 +178,7 @@ class TerrainModel:
 
     def novelty(self, dist: NDArray[np.float64]) -> NDArray[np.float64]:
         """Mean neighbour distance relative to the training set's 99th percentile: above 1 is unusual."""
-        return np.asarray(dist.mean(axis=1) / self.novelty_threshold)
+        return vote.novelty(dist, self.novelty_threshold)
 
 
 def _novelty_threshold(points: NDArray[np.float64], k: int) -> float:
@@ -255,7 +258,14 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
         the largest-unit signals (BorealTC: 0.87 with, 0.49–0.68 without).
     """
 
-    def __init__(self, *, n_features: int = 22, variance: float = 0.65, n_neighbors: int = 5, scale: bool = True):
+    def __init__(
+        self,
+        *,
+        n_features: int = PAPER["n_features"],
+        variance: float = PAPER["variance"],
+        n_neighbors: int = PAPER["n_neighbors"],
+        scale: bool = True,
+    ):
         self.n_features = n_features
         self.variance = variance
         self.n_neighbors = n_neighbors
@@ -332,9 +342,6 @@ def candidate_spec(recordings: Sequence[Recording]) -> FeatureSpec:
     if not spec.names:
         raise InputError("the recordings share no feature signals")
     return spec
-
-
-Task = tuple[int, NDArray[np.float64], NDArray[np.str_], NDArray[np.float64], NDArray[np.str_]]
 
 
 def train(

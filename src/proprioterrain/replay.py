@@ -23,8 +23,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.evaluation import classification_metrics, mean_lag, plot_timeline, transition_lags
+from proprioterrain.evaluation import classification_metrics, mean_lag, transition_lags
 from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
+from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
@@ -190,12 +191,6 @@ def write_outputs(tl: Timeline, out: str | os.PathLike[str], *, title: str = "")
     folder = Path(out)
     csv_path = write_timeline_csv(tl, folder / "timeline.csv")
     png = folder / "timeline.png"
-    with atomic_path(png) as tmp:
-        staged = tmp.with_suffix(".png")  # matplotlib picks the format from the suffix
-        try:
-            got = tl.predicted  # as the printed accuracy: over the samples that got a prediction
-            plot_timeline(tl.time[got], tl.truth[got], tl.label[got], staged, labels=tl.classes, title=title)
-            staged.replace(tmp)
-        finally:
-            staged.unlink(missing_ok=True)
+    got = tl.predicted  # as the printed accuracy: over the samples that got a prediction
+    plot_timeline(tl.time[got], tl.truth[got], tl.label[got], png, labels=tl.classes, title=title)
     return {"timeline_csv": str(csv_path), "timeline_png": str(png)}

@@ -42,14 +42,13 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, check_X_y, validate_data
 from threadpoolctl import ThreadpoolController
 
+from proprioterrain._parallel import available_cpus
 from proprioterrain.errors import InputError
 
 __all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking"]
 
 REDUNDANCY_FLOOR = 0.001
 """Smallest redundancy of a pair of columns (``mrmr_selection``'s ``FLOOR``): keeps the quotient finite."""
-
-_BLAS_THREADS = 2  # the Gram product is compute-bound: both cores of the target machine help
 
 FCQResult = tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]
 
@@ -137,11 +136,11 @@ def _check_k(k: object, name: str) -> None:
 
 
 def _fcq_ranking(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQResult:
-    """FCQ on validated arrays, with BLAS limited to the two threads the Gram product can use.
+    """FCQ on validated arrays, with BLAS on every core the process may use.
 
-    The Gram matrix of the centred columns is one compute-bound matrix product, which both cores share.
+    The Gram matrix of the centred columns is one compute-bound matrix product, which all the cores share.
     """
-    with _threadpools().limit(limits=_BLAS_THREADS, user_api="blas"):
+    with _threadpools().limit(limits=available_cpus(), user_api="blas"):
         return _fcq_steps(X, y, k)
 
 

@@ -30,8 +30,8 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
+from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import parse_feature_name
 from proprioterrain.model import TerrainModel
@@ -349,8 +349,7 @@ class StreamingClassifier:
         self._centre = model.scale_mean + model.pca_mean * model.scale_std
         self._scale_std = model.scale_std
         self._components_t = np.ascontiguousarray(model.components.T)
-        # the same tree as TerrainModel.kneighbors (cKDTree builds deterministically), queried with one point
-        self._tree = cKDTree(model.train_points)
+        self._tree = model.tree  # the model's own neighbour index, queried with one point
         self._k = int(model.n_neighbors)
         self._train_labels = model.train_labels
         self._novelty_threshold = float(model.novelty_threshold)
@@ -468,9 +467,9 @@ class StreamingClassifier:
         except (TypeError, ValueError):
             return math.nan
 
-    def learn_one(self, t: float, sample: Mapping[str, float]) -> str:
-        """Feed one sample without classifying; returns "" when it was taken cleanly, else why not (or why the
-        buffer was reset). Pair with :meth:`predict_one` to classify at a lower rate than samples arrive."""
+    def push(self, t: float, sample: Mapping[str, float]) -> str:
+        """Buffer one sample without classifying; returns "" when it was taken cleanly, else why not (or why the
+        buffer was reset). Pair with :meth:`classify` to classify at a lower rate than samples arrive."""
         x = self._from_mapping(sample)
         if isinstance(x, str):
             self._reason = x
@@ -478,7 +477,7 @@ class StreamingClassifier:
         self._push(self._stamp(t), x)
         return self._reason
 
-    def predict_one(self) -> Prediction | None:
+    def classify(self) -> Prediction | None:
         """Classify the current window (None until the buffer is full)."""
         if not self._rolling.full or self._last_t is None:
             return None
@@ -523,31 +522,22 @@ class StreamingClassifier:
     def _classify(self, t: float) -> Prediction:
         row = self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
-        k = self._k
         try:
-            found_dist, found_idx = self._tree.query(z, k=k)
+            found_dist, found_idx = self._tree.query(z, k=self._k)
         except ValueError:  # z overflowed to inf/nan
             return self._out_of_range(t)
-        # k is small: plain Python over the k neighbours costs less than numpy's per-call overhead
-        dist = [float(found_dist)] if k == 1 else found_dist.tolist()
+        dist = np.atleast_1d(found_dist)
         if dist[-1] == math.inf:  # the distances overflowed: the tree reports no neighbour
             return self._out_of_range(t)
-        votes = [int(self._train_labels[found_idx])] if k == 1 else self._train_labels[found_idx].tolist()
-        counts = [0] * self._n_classes
-        for v in votes:
-            counts[v] += 1
-        # as scikit-learn's weights="distance": exact matches (the nearest comes first) take all the weight
-        weights = [1.0 if d == 0.0 else 0.0 for d in dist] if dist[0] == 0.0 else [1.0 / d for d in dist]
-        weighted = [0.0] * self._n_classes
-        for v, w in zip(votes, weights, strict=True):
-            weighted[v] += w
-        total = sum(weights)
-        proba = [c / k for c in counts]
-        best = counts.index(max(counts))  # ties → the class listed first, as argmax
+        votes = self._train_labels[found_idx]
+        fractions = vote.vote_fractions(np.atleast_1d(votes), self._n_classes)
+        weighted = vote.distance_fractions(np.atleast_1d(votes), dist, self._n_classes).tolist()
+        proba = fractions.tolist()
+        best = int(vote.majority(fractions))
         if self.smoothing is not None:
-            smoothed = self.smoothing(np.array(proba), best)
+            smoothed = self.smoothing(fractions, best)
             proba, best = smoothed.tolist(), int(smoothed.argmax())
-        novelty = sum(dist) / k / self._novelty_threshold
+        novelty = float(vote.novelty(dist, self._novelty_threshold))
         knn_label = self.classes[best]
         if novelty > self.unknown_threshold:
             label, cost = UNKNOWN, self._unknown_cost
@@ -557,7 +547,7 @@ class StreamingClassifier:
             t,
             label,
             dict(zip(self.classes, proba, strict=True)),
-            dict(zip(self.classes, [w / total for w in weighted], strict=True)),
+            dict(zip(self.classes, weighted, strict=True)),
             novelty,
             cost,
             "",

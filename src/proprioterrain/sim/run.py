@@ -28,9 +28,7 @@ from __future__ import annotations
 
 import itertools
 import math
-import multiprocessing as mp
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -38,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain import _parallel
 from proprioterrain.errors import InputError
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.sim.controller import GaitParams, TrotController
@@ -614,20 +613,9 @@ def _windows_without_rock(
 
 
 # ---------------------------------------------------------------------------------------------- many runs
-_QUEUE: Any = None
-
-
-def _init_worker(queue: Any) -> None:
-    global _QUEUE
-    _QUEUE = queue
-
-
 def _worker(index: int, job: SimJob) -> Recording:
-    queue = _QUEUE
-
     def report(done: float) -> None:
-        if queue is not None:
-            queue.put((index, done))
+        _parallel.report((index, done))
 
     return simulate(job.what, job.speed, job.duration, job.seed, options=job.options, progress=report)
 
@@ -647,28 +635,20 @@ def simulate_many(
     total = sum(job.duration for job in jobs)
     done = [0.0] * len(jobs)
     results: list[Recording | None] = [None] * len(jobs)
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    with (
-        progress_bar(enabled=progress) as bar,
-        ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool,
-    ):
+    with progress_bar(enabled=progress) as bar:
         task = bar.add_task(f"{description} ({len(jobs)} runs, {workers} processes, sim s)", total=round(total))
-        futures = {pool.submit(_worker, i, job): i for i, job in enumerate(jobs)}
-        pending = set(futures)
-        try:
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    index, sim_s = queue.get_nowait()
-                    done[index] = max(done[index], sim_s)
-                for fut in finished:
-                    i = futures[fut]
-                    results[i] = fut.result()
-                    done[i] = jobs[i].duration
-                bar.update(task, completed=round(sum(done)))
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+
+        def heard(messages: list[tuple[int, float]]) -> None:
+            for index, sim_s in messages:
+                done[index] = max(done[index], sim_s)
+            bar.update(task, completed=round(sum(done)))
+
+        def finished(i: int, rec: Recording) -> None:
+            results[i] = rec
+            done[i] = jobs[i].duration
+            bar.update(task, completed=round(sum(done)))
+
+        _parallel.run_processes(
+            _worker, list(enumerate(jobs)), workers=workers, on_result=finished, on_message=heard, start_method="spawn"
+        )
     return [r for r in results if r is not None]
