@@ -9,7 +9,14 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the simulator needs the 'sim' extra (mujoco)")
 
-from proprioterrain.demo import DemoPlan, run_demo
+from typing import Any
+
+import numpy as np
+
+from proprioterrain.demo import DemoPlan, run_demo, simulate_with_mujoco
+from proprioterrain.io import load_model
+from proprioterrain.signals import Recording
+from proprioterrain.streaming import StreamingClassifier
 
 
 def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
@@ -22,7 +29,15 @@ def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
         operator_seconds=8.0,
         extra_train_speeds=(),
     )
-    res = run_demo(tmp_path, plan=plan, log=lambda _: None)
+    seen: dict[str, list[Recording]] = {}
+
+    def simulate(jobs: Any, workers: int) -> list[Recording]:
+        recs = simulate_with_mujoco(jobs, workers)
+        for job, rec in zip(jobs, recs, strict=True):
+            seen.setdefault(job["role"], []).append(rec)
+        return recs
+
+    res = run_demo(tmp_path, simulate=simulate, plan=plan, log=lambda _: None)
     assert res["simulated"] is True and "SIMULATED" in res["note"]
     for key in ("validation_accuracy", "accuracy_1.0", "accuracy_0.5", "mixed_accuracy", "operator_accuracy"):
         assert 0.0 <= res[key] <= 1.0
@@ -32,3 +47,24 @@ def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
         assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
     assert json.loads((tmp_path / "results.json").read_text())["mixed_accuracy"] == res["mixed_accuracy"]
     assert (tmp_path / "model.npz").is_file()
+
+    # the reported numbers, recomputed here from the written model and the simulated recordings
+    model = load_model(tmp_path / "model.npz")
+    for speed in plan.test_speeds:
+        win = model.windows(seen[f"test-{speed}"]).labelled()
+        pred, _ = model.predict_windows(win)
+        assert res[f"accuracy_{speed}"] == float(np.mean(pred == win.labels))
+        cm = np.array(res[f"metrics_{speed}"]["confusion_matrix"])
+        assert cm.sum() == len(win) and np.trace(cm) == int(np.sum(pred == win.labels))
+    mixed = seen["mixed"][0]
+    clf = StreamingClassifier(model, unknown_threshold=None)
+    got = [(t, p.label) for t, v in zip(mixed.time.tolist(), mixed.values[:, mixed.index_of(clf.signals)], strict=True)
+           if (p := clf.update_array(t, v)) is not None and p.ok]  # fmt: skip
+    truth = dict(zip(mixed.time.tolist(), mixed.labels.tolist(), strict=True))
+    scored = [(truth[t], label) for t, label in got if truth[t]]
+    assert res["mixed_accuracy"] == pytest.approx(np.mean([a == b for a, b in scored]), abs=1e-12)
+    changes = [float(mixed.time[i]) for i in range(1, len(mixed)) if mixed.labels[i] != mixed.labels[i - 1]]
+    assert [t["time"] for t in res["mixed_transitions"]] == changes
+    lags = [t["lag_s"] for t in res["mixed_transitions"] if t["lag_s"] is not None]
+    assert res["mixed_lag_s"] == (pytest.approx(np.mean(lags)) if lags else None)
+    assert all(0.0 <= lag <= plan.mixed_seconds for lag in lags)

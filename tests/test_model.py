@@ -15,7 +15,7 @@ from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.errors import ModelError
 from proprioterrain.io import load_model, save_model
-from proprioterrain.model import TerrainClassifier, n_components_for, train
+from proprioterrain.model import TerrainClassifier, TerrainModel, n_components_for, train
 from proprioterrain.signals import Recording
 
 from conftest import synthetic_recording
@@ -42,14 +42,11 @@ def test_matches_an_sklearn_pipeline_on_the_selected_features() -> None:
 
 
 @pytest.fixture
-def trained(training_set: list[Recording]) -> object:
+def trained(training_set: list[Recording]) -> TerrainModel:
     return train(training_set, window=9, n_features=6, variance=0.9, n_neighbors=5)
 
 
-def test_train_records_what_it_needs(trained: object, training_set: list[Recording]) -> None:
-    from proprioterrain.model import TerrainModel
-
-    assert isinstance(trained, TerrainModel)
+def test_train_records_what_it_needs(trained: TerrainModel, training_set: list[Recording]) -> None:
     assert trained.window == 9 and trained.rate_hz == pytest.approx(16.7)
     assert trained.classes == ("concrete", "grass", "rocks")
     assert len(trained.features) == 6
@@ -57,20 +54,14 @@ def test_train_records_what_it_needs(trained: object, training_set: list[Recordi
     assert set(trained.signals) <= set(training_set[0].names)
 
 
-def test_accurate_on_unseen_synthetic_runs(trained: object) -> None:
-    from proprioterrain.model import TerrainModel
-
-    assert isinstance(trained, TerrainModel)
+def test_accurate_on_unseen_synthetic_runs(trained: TerrainModel) -> None:
     test = synthetic_recording(["concrete", "grass", "rocks"], seed=99)
     win = trained.windows(test).training()
     pred, _ = trained.predict_windows(win)
     assert np.mean(pred == win.labels) > 0.9
 
 
-def test_save_load_round_trip_predicts_identically(trained: object, tmp_path: Path) -> None:
-    from proprioterrain.model import TerrainModel
-
-    assert isinstance(trained, TerrainModel)
+def test_save_load_round_trip_predicts_identically(trained: TerrainModel, tmp_path: Path) -> None:
     test = synthetic_recording(["rocks", "grass", "concrete"], seed=7)
     path = save_model(trained, tmp_path / "m.npz")
     loaded = load_model(path)
@@ -107,10 +98,7 @@ def _rewrite(path: Path, edit: str) -> None:
 
 
 @pytest.mark.parametrize("damage", ["truncated", "manifest", "array", "garbage", "pickle"])
-def test_damaged_model_is_refused(trained: object, tmp_path: Path, damage: str) -> None:
-    from proprioterrain.model import TerrainModel
-
-    assert isinstance(trained, TerrainModel)
+def test_damaged_model_is_refused(trained: TerrainModel, tmp_path: Path, damage: str) -> None:
     path = save_model(trained, tmp_path / "m.npz")
     if damage == "truncated":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
@@ -125,10 +113,7 @@ def test_damaged_model_is_refused(trained: object, tmp_path: Path, damage: str) 
     assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
-def test_model_refuses_other_signals_or_rate(trained: object) -> None:
-    from proprioterrain.model import TerrainModel
-
-    assert isinstance(trained, TerrainModel)
+def test_model_refuses_other_signals_or_rate(trained: TerrainModel) -> None:
     rec = synthetic_recording(["grass"], seed=3)
     other = rec.select([n for n in rec.names if n != trained.signals[0]])
     with pytest.raises(ModelError, match="lacks signals the model uses"):
