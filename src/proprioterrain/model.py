@@ -69,7 +69,9 @@ class TerrainModel:
     ``features`` are the selected feature names in mRMR order; ``train_features`` the training windows' values of
     those features (kept so a model can be extended with new data, see :func:`extend`), ``train_points`` their
     projection and ``train_labels`` their class indices into ``classes``. ``window`` (samples) and ``rate_hz`` are 0/NaN
-    for a bare estimator fit on a feature matrix.
+    for a bare estimator fit on a feature matrix. ``params`` holds the hyperparameters as asked for;
+    ``n_neighbors`` is the k the model votes with: the asked-for ``params["n_neighbors"]`` clamped to the number of
+    training windows (:func:`extend` refits from the asked-for k, so a model that grows gets it back).
     """
 
     features: tuple[str, ...]
