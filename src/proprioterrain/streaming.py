@@ -526,18 +526,15 @@ class StreamingClassifier:
             found_dist, found_idx = self._tree.query(z, k=self._k)
         except ValueError:  # z overflowed to inf/nan
             return self._out_of_range(t)
-        dist = np.atleast_1d(found_dist)
+        # k is small: plain Python over the k neighbours costs less than numpy's per-call overhead
+        dist = [float(found_dist)] if self._k == 1 else found_dist.tolist()
         if dist[-1] == math.inf:  # the distances overflowed: the tree reports no neighbour
             return self._out_of_range(t)
-        votes = self._train_labels[found_idx]
-        fractions = vote.vote_fractions(np.atleast_1d(votes), self._n_classes)
-        weighted = vote.distance_fractions(np.atleast_1d(votes), dist, self._n_classes).tolist()
-        proba = fractions.tolist()
-        best = int(vote.majority(fractions))
+        votes = [int(self._train_labels[found_idx])] if self._k == 1 else self._train_labels[found_idx].tolist()
+        proba, weighted, best, novelty = vote.vote_one(votes, dist, self._n_classes, self._novelty_threshold)
         if self.smoothing is not None:
-            smoothed = self.smoothing(fractions, best)
+            smoothed = self.smoothing(np.array(proba), best)
             proba, best = smoothed.tolist(), int(smoothed.argmax())
-        novelty = float(vote.novelty(dist, self._novelty_threshold))
         knn_label = self.classes[best]
         if novelty > self.unknown_threshold:
             label, cost = UNKNOWN, self._unknown_cost

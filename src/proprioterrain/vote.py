@@ -1,8 +1,11 @@
 """The neighbour vote, in one place: the batch model, the streaming classifier and the tuning search count it here.
 
-Neighbour class labels arrive as ``(..., k)`` arrays, nearest first (one query is a ``(k,)`` row). The rules are
-scikit-learn's ``KNeighborsClassifier``: plain vote fractions, inverse-distance weights as ``weights="distance"``
-(a query on a training point gives the exact matches all the weight) and ties going to the class listed first.
+Neighbour class labels arrive as ``(..., k)`` arrays, nearest first. The rules are scikit-learn's
+``KNeighborsClassifier``: plain vote fractions, inverse-distance weights as ``weights="distance"`` (a query on a
+training point gives the exact matches all the weight) and ties going to the class listed first; novelty is the
+mean neighbour distance over a threshold. :func:`vote_one` applies the same rules to a single query in plain
+Python, for the streaming hot path (numpy's per-call overhead costs more than the arithmetic for k ≈ 5); the tests
+hold it equal to the array functions.
 """
 
 from __future__ import annotations
@@ -12,7 +15,15 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["class_sums", "distance_fractions", "distance_weights", "majority", "novelty", "vote_fractions"]
+__all__ = [
+    "class_sums",
+    "distance_fractions",
+    "distance_weights",
+    "majority",
+    "novelty",
+    "vote_fractions",
+    "vote_one",
+]
 
 
 def class_sums(neigh_labels: ArrayLike, n_classes: int, weights: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -56,3 +67,20 @@ def majority(scores: ArrayLike) -> NDArray[np.intp]:
 def novelty(dist: ArrayLike, threshold: float) -> NDArray[np.float64]:
     """Mean neighbour distance relative to the training set's ``threshold``: above 1 is unusual."""
     return np.asarray(np.asarray(dist, dtype=np.float64).mean(axis=-1) / threshold)
+
+
+def vote_one(
+    neigh_labels: list[int], dist: list[float], n_classes: int, threshold: float
+) -> tuple[list[float], list[float], int, float]:
+    """One query's vote fractions, distance-weighted fractions, winning class and novelty (nearest first)."""
+    k = len(neigh_labels)
+    counts = [0] * n_classes
+    for v in neigh_labels:
+        counts[v] += 1
+    weights = [1.0 if d == 0.0 else 0.0 for d in dist] if dist[0] == 0.0 else [1.0 / d for d in dist]
+    weighted = [0.0] * n_classes
+    for v, w in zip(neigh_labels, weights, strict=True):
+        weighted[v] += w
+    total = sum(weights)
+    best = counts.index(max(counts))  # ties → the class listed first, as argmax
+    return [c / k for c in counts], [w / total for w in weighted], best, sum(dist) / k / threshold
