@@ -18,7 +18,8 @@ done
 # (/opt/python/cp311-cp311/...); point them at this interpreter's, or CMake refuses the non-existent paths.
 read -r PY_INCLUDE NUMPY_INCLUDE < <("$PY" -c \
     'import sysconfig, numpy; print(sysconfig.get_paths()["include"], numpy.get_include())')
-grep -rlZ --include='*.cmake' '/opt/python/cp311-cp311' "$VENV/share" | xargs -0 -r sed -i \
+# (A re-run finds nothing left to rewrite: grep then exits 1, which is no failure here.)
+{ grep -rlZ --include='*.cmake' '/opt/python/cp311-cp311' "$VENV/share" || true; } | xargs -0 -r sed -i \
     -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$NUMPY_INCLUDE#g" \
     -e "s#/opt/python/cp311-cp311/include/python3.11#$PY_INCLUDE#g"
 
