@@ -60,7 +60,7 @@ from proprioterrain.sim.sensors import (
 from proprioterrain.sim.terrain import (
     ROCKS,
     TERRAINS,
-    Layout,
+    TerrainLayout,
     Patchwork,
     TerrainPool,
     TerrainWorld,
@@ -147,7 +147,7 @@ def _ou(n: int, dt: float, sigma: NDArray[np.float64], tau: float, rng: np.rando
     return out
 
 
-def _layout(what: str, speed: float, duration: float, options: SimOptions, seed: int) -> Layout:
+def _layout(what: str, speed: float, duration: float, options: SimOptions, seed: int) -> TerrainLayout:
     if what in TERRAINS:
         return straight_layout(what)
     if what == "mixed":
@@ -220,7 +220,7 @@ def simulate(
 class _Run:
     """The state of one simulation (kept in one object so the hot loop reads locals, not globals)."""
 
-    def __init__(self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: Layout) -> None:
+    def __init__(self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: TerrainLayout) -> None:
         self.mujoco = mujoco = import_mujoco()
         self.what, self.speed, self.duration, self.seed, self.opt = what, speed, duration, seed, opt
         ss = np.random.SeedSequence([seed, 0x5107])

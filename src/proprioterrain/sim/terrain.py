@@ -67,9 +67,10 @@ __all__ = [
     "ROCKS",
     "ROCKS_PER_CELL",
     "TERRAINS",
-    "Layout",
+    "VARIETIES",
     "Patchwork",
     "Strips",
+    "TerrainLayout",
     "TerrainParams",
     "TerrainPool",
     "TerrainWorld",
@@ -109,7 +110,7 @@ PARAMS: dict[str, TerrainParams] = {
 
 
 # ---------------------------------------------------------------------------------------------- layouts
-class Layout(Protocol):
+class TerrainLayout(Protocol):
     """Which terrain (index into :data:`TERRAINS`) each cell is."""
 
     def cells(self, ix: NDArray[np.int64], iy: NDArray[np.int64]) -> NDArray[np.int64]: ...
@@ -208,7 +209,7 @@ class Cell:
 class TerrainWorld:
     """Everything a seed fixes about the ground: layout, per-run parameter draws and the per-cell generator."""
 
-    layout: Layout
+    layout: TerrainLayout
     seed: int
     friction_shift: NDArray[np.float64] = field(init=False)  # per terrain
     roughness_scale: float = field(init=False)
