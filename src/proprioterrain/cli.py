@@ -76,6 +76,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jitter", type=float, default=0.0, help="acquisition-time jitter σ in s (default 0)")
     p.add_argument("--drop", type=float, default=0.0, help="probability of a dropped sample (default 0)")
     p.add_argument("--json", type=Path, help="write a JSON summary of the runs (speed, falls, rock contact)")
+    p.add_argument("--variety", choices=("wide", "narrow"), default="wide", help="narrow: the first sim's terrains")
     p.set_defaults(run=_run_simulate)
 
 
@@ -116,7 +117,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         what, terrain = "mixed", None
     else:
         what, terrain = "operator", args.terrain
-    opt = SimOptions(noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain)
+    opt = SimOptions(noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain, variety=args.variety)
     jobs = [SimJob(what, args.speed, args.duration, s, opt) for s in seeds]
     recs = simulate_many(jobs, workers=args.workers, progress=True, description=f"simulating {what}")
 
@@ -286,6 +287,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("report"), help="report folder (default: report)")
     p.add_argument("--workers", type=_positive_int, default=2, help="simulation processes (default: 2)")
     p.add_argument("--json", type=Path, help="also write the results JSON here")
+    p.add_argument("--seed", type=int, default=0, help="draw every run from this seed (default 0: the standard runs)")
     p.set_defaults(run=_run_demo)
 
 
@@ -298,7 +300,9 @@ def _run_demo(args: argparse.Namespace) -> int:
     def pct(v: float | None) -> str:
         return "—" if v is None else f"{v:.0%}"
 
-    res = run_demo(args.out, plan=DemoPlan(workers=args.workers), log=lambda m: console.print(m, highlight=False))
+    res = run_demo(
+        args.out, plan=DemoPlan(workers=args.workers, seed=args.seed), log=lambda m: console.print(m, highlight=False)
+    )
     paper = res["paper"]
     table = Table(title="SIMULATED results (MuJoCo Spot, not a real robot) beside the paper's real-Spot figures")
     table.add_column("experiment")

@@ -47,6 +47,8 @@ class DemoPlan:
     #: beyond the paper: the same training seeds also walked at these speeds, for a multi-speed model
     extra_train_speeds: tuple[float, ...] = (0.5,)
     workers: int = 2
+    #: every run's seed is offset by 1000 × this (0: the standard runs)
+    seed: int = 0
 
 
 Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
@@ -126,6 +128,8 @@ def run_demo(
                  "seed": plan.mixed_seed})  # fmt: skip
     jobs.append({"role": "operator", "terrain": "operator", "speed": 1.0, "duration": plan.operator_seconds,
                  "seed": plan.operator_seed})  # fmt: skip
+    for job in jobs:
+        job["seed"] += 1000 * plan.seed
     log(
         f"simulating {len(jobs)} runs, {sum(j['duration'] for j in jobs):.0f} s of walking, on {plan.workers} "
         "process(es) (MuJoCo Spot)"
@@ -138,7 +142,7 @@ def run_demo(
     sim_seconds = time.perf_counter() - started
 
     train_recs = by_role["train"]
-    val_acc = float(np.mean([_validation_accuracy(train_recs, s) for s in plan.train_seeds]))
+    val_acc = float(np.mean([_validation_accuracy(train_recs, s + 1000 * plan.seed) for s in plan.train_seeds]))
     model = train(train_recs, **_paper_kwargs())
     save_model(model, out / "model.npz")
     plot_clusters(model, train_recs, out / "pca_clusters.png")

@@ -41,11 +41,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from proprioterrain.sim.model import LegGeometry
 
-__all__ = ["GaitParams", "TrotController", "leg_fk", "leg_ik"]
+__all__ = ["WIDE_GAIT", "GaitParams", "TrotController", "leg_fk", "leg_ik"]
 
 JOINT_LOW = (-0.785398, -0.898845, -2.7929)
 JOINT_HIGH = (0.785398, 2.24363, -0.255648)
 PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
+MIN_GAIT_SPEED = 0.3  # m/s: below it (standing up, ramping in) the cadence stays that of 0.3 m/s
+WIDE_GAIT = {"cadence_exponent": 0.3, "duty_slope": 0.08}
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,16 @@ class GaitParams:
     yaw_ki: float = 0.5
     integral_limit: float = 0.6
     level_gain: float = 0.3
+    #: cadence and stride with speed (0 and 0: the narrow variety's fixed trot): period ∝ (1 m/s ÷ v)^exponent
+    #: and duty + slope·(1 m/s − v), v the commanded speed (≥ MIN_GAIT_SPEED)
+    cadence_exponent: float = 0.0
+    duty_slope: float = 0.0
+
+    def at_speed(self, v: float) -> tuple[float, float]:
+        """(period, duty) at commanded speed ``v`` (m/s)."""
+        v = max(v, MIN_GAIT_SPEED)
+        duty = min(max(self.duty + self.duty_slope * (1.0 - v), 0.5), 0.7)
+        return self.period * v**-self.cadence_exponent, duty
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
         return replace(
@@ -161,6 +173,7 @@ class TrotController:
         self.yaw_ref = yaw
         self.yaw_integral = 0.0
         self.t0 = t + stand
+        self.phase = 0.0
         self.q_prev: list[float] | None = None
 
     def step(
@@ -198,9 +211,15 @@ class TrotController:
         # centripetal feed-forward: footholds outward by (h/g)·a, a = ω × v, so the feet push the trunk round
         fb_x += p.height / 9.81 * wz * vf[1]
         fb_y -= p.height / 9.81 * wz * vf[0]
-        t_stance = p.duty * p.period
-        base = (t - self.t0) / p.period
-        h, lift, duty = p.height, p.swing_height, p.duty
+        if p.cadence_exponent == 0.0 and p.duty_slope == 0.0:
+            period, duty = p.period, p.duty
+            base = (t - self.t0) / period
+        else:
+            period, duty = p.at_speed(math.hypot(cx, cy))
+            self.phase += dt / period
+            base = self.phase
+        t_stance = duty * period
+        h, lift = p.height, p.swing_height
         for k in range(4):
             hx, hy = self.hip_xy[k]
             vhx, vhy = vx - wz * hy, vy + wz * hx  # the hip's velocity over the ground

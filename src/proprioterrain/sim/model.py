@@ -31,6 +31,10 @@ torque limits                     hx 45, hy 60, kn 115 N·m     hx from a Spot U
                                                                prototype, so it gets headroom; kn carries the most.
 joint damping / armature /        0.6 N·m·s/rad, 0.01 kg·m²,   kept from the file: gearbox losses and reflected
 friction loss                     0.2 N·m                      rotor inertia of geared motors, plausible values.
+payload (wide variety)            0–14 kg, a uniform box       Spot's rated payload is 14 kg, carried on the top
+                                  0.35 × 0.25 × 0.12 m, 0.17 m rails; drawn per run (uniform), ±0.1 m fore/aft.
+                                  above the trunk origin       The controller is not told (Spot's is, via its
+                                                               payload configuration): the integrators absorb it.
 IMU                               site ``imu`` at the trunk    accelerometer, gyro, velocimeter, orientation; the
                                   origin                       controller reads its attitude from the IMU's
                                                                orientation, as a real one would. The ROS 1 driver
@@ -71,6 +75,7 @@ from proprioterrain.spot_msgs import DOFS, LEGS
 __all__ = [
     "FOOT_RADIUS",
     "JOINTS",
+    "MAX_PAYLOAD",
     "MUJOCO_VERSION",
     "SPOT_XML_SHA256",
     "TORQUE_LIMITS",
@@ -94,6 +99,9 @@ TOTAL_MASS = 32.5
 TRUNK_INERTIA = (0.14, 1.03, 1.06)
 TORQUE_LIMITS = {"hx": 45.0, "hy": 60.0, "kn": 115.0}
 FOOT_RADIUS = 0.036
+MAX_PAYLOAD = 14.0  # kg, Spot's rated payload
+PAYLOAD_BOX = (0.35, 0.25, 0.12)  # m, a uniform box on the rails
+PAYLOAD_Z = 0.17  # m, its centre above the trunk origin (on the top rails)
 
 # Menagerie names → ours.
 _LEG_PREFIX = {"FL": "fl", "FR": "fr", "RL": "hl", "RR": "hr"}
@@ -161,10 +169,17 @@ def _rename(name: str, table: dict[str, str]) -> str:
     return f"{_LEG_PREFIX[prefix]}_{table[rest]}"
 
 
-def robot_spec(gains: ServoGains = ServoGains(), *, kp_scale: NDArray[np.float64] | None = None) -> Any:
+def robot_spec(
+    gains: ServoGains = ServoGains(),
+    *,
+    kp_scale: NDArray[np.float64] | None = None,
+    payload: float = 0.0,
+    payload_x: float = 0.0,
+) -> Any:
     """The rebuilt Spot as an ``MjSpec`` (no terrain yet), parameters as in the module doc.
 
-    ``kp_scale`` (12,) scales each joint's servo gains (the per-run perturbation).
+    ``kp_scale`` (12,) scales each joint's servo gains (the per-run perturbation); ``payload`` kg (at most
+    :data:`MAX_PAYLOAD`) rides on the back, ``payload_x`` m ahead of the trunk centre.
     """
     mujoco = import_mujoco()
     spec = mujoco.MjSpec.from_file(str(spot_xml_path()))
@@ -222,6 +237,11 @@ def robot_spec(gains: ServoGains = ServoGains(), *, kp_scale: NDArray[np.float64
         act.forcerange = [-limit, limit]
 
     trunk = spec.body("trunk")
+    if payload > 0.0:
+        a, b, c = PAYLOAD_BOX
+        box = [b * b + c * c, a * a + c * c, a * a + b * b]
+        trunk.add_body(name="payload", pos=[payload_x, 0.0, PAYLOAD_Z], mass=payload,
+                       inertia=[payload / 12.0 * v for v in box])  # fmt: skip
     trunk.add_site(name="imu", pos=[0, 0, 0])
     for kind, name in [
         (mujoco.mjtSensor.mjSENS_ACCELEROMETER, "imu_acc"),

@@ -40,10 +40,11 @@ from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.sim.controller import GaitParams, TrotController
+from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, TrotController
 from proprioterrain.sim.model import (
     FOOT_RADIUS,
     JOINTS,
+    MAX_PAYLOAD,
     ServoGains,
     import_mujoco,
     leg_geometry,
@@ -60,8 +61,9 @@ from proprioterrain.sim.sensors import (
 from proprioterrain.sim.terrain import (
     ROCKS,
     TERRAINS,
-    TerrainLayout,
+    VARIETIES,
     Patchwork,
+    TerrainLayout,
     TerrainPool,
     TerrainWorld,
     straight_layout,
@@ -95,6 +97,10 @@ class SimOptions:
     control_hz: float = 100.0
     warmup: float = 1.5
     terrain: str | None = None  # operator course: one terrain; None = a patchwork of all three
+    #: "wide": terrain families, payload and a speed-dependent trot (the default); "narrow": the three point
+    #: terrains, no payload and the fixed-cadence trot of the first simulator (tests and comparisons)
+    variety: str = "wide"
+    family: float | None = None  # wide: pin every terrain's family position (0 mild … 1 hard) instead of drawing
 
 
 @dataclass(frozen=True)
@@ -213,6 +219,10 @@ def simulate(
         raise InputError(f"unknown terrain {opt.terrain!r} (use {', '.join(TERRAINS)})")
     if seed < 0:
         raise InputError(f"seed must be a non-negative integer, got {seed}")
+    if opt.variety not in VARIETIES:
+        raise InputError(f"unknown variety {opt.variety!r} (use {', '.join(VARIETIES)})")
+    if opt.family is not None and not 0.0 <= opt.family <= 1.0:
+        raise InputError(f"family must be in [0, 1], got {opt.family}")
     layout = _layout(what, speed, duration, opt, seed)
     return _Run(what, speed, duration, seed, opt, layout).run(progress)
 
@@ -220,25 +230,30 @@ def simulate(
 class _Run:
     """The state of one simulation (kept in one object so the hot loop reads locals, not globals)."""
 
-    def __init__(self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: TerrainLayout) -> None:
+    def __init__(
+        self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: TerrainLayout
+    ) -> None:
         self.mujoco = mujoco = import_mujoco()
         self.what, self.speed, self.duration, self.seed, self.opt = what, speed, duration, seed, opt
         ss = np.random.SeedSequence([seed, 0x5107])
-        streams = dict(zip(["init", "gait", "cmd", "noise", "servo", "timing", "wobble"], ss.spawn(7), strict=True))
-        self.rng = {k: np.random.default_rng(v) for k, v in streams.items()}
+        names = ["init", "gait", "cmd", "noise", "servo", "timing", "wobble", "payload"]
+        self.rng = {k: np.random.default_rng(v) for k, v in zip(names, ss.spawn(len(names)), strict=True)}
         self.noise = NoiseLevels() if opt.noise else NoiseLevels.off()
+        wide = opt.variety == "wide"
 
         kp_scale = self.rng["servo"].uniform(0.95, 1.05, len(JOINTS))
         gains = ServoGains()
-        spec = robot_spec(gains, kp_scale=kp_scale)
-        TerrainPool.add_to(spec)
+        self.payload = float(self.rng["payload"].uniform(0.0, MAX_PAYLOAD)) if wide else 0.0
+        payload_x = float(self.rng["payload"].uniform(-0.1, 0.1)) if wide else 0.0
+        spec = robot_spec(gains, kp_scale=kp_scale, payload=self.payload, payload_x=payload_x)
+        self.world = TerrainWorld(layout, seed, opt.variety, opt.family)
+        TerrainPool.add_to(spec, self.world.amplitude)
         self.m = m = spec.compile()
         self.d = mujoco.MjData(m)
         self.geo = leg_geometry(m)
-        self.world = TerrainWorld(layout, seed)
         self.pool = TerrainPool(self.world)
         self.pool.bind(m)
-        self.gait = GaitParams().perturbed(self.rng["gait"])
+        self.gait = GaitParams(**(WIDE_GAIT if wide else {})).perturbed(self.rng["gait"])
         self.ctrl_steps = round(1.0 / (opt.control_hz * PHYSICS_DT))
         self.dt_ctrl = self.ctrl_steps * PHYSICS_DT
         self.kp = m.actuator_gainprm[:, 0].copy()
@@ -275,7 +290,7 @@ class _Run:
             cell = self.pool.cell_at(fx, fy)
             if cell is not None:
                 ground = max(ground, self.world.ground_height(cell, fx, fy, FOOT_RADIUS))
-        ground = max(ground, 0.0)
+        ground = max(ground, 0.0) if self.opt.variety == "narrow" else ground
         d.qpos[:3] = (x, y, ground + self.gait.height + FOOT_RADIUS + float(self.rng["init"].uniform(0.005, 0.015)))
         d.qpos[3:7] = _yaw_quat(yaw)
         d.qpos[7:] = q
@@ -582,6 +597,8 @@ class _Run:
             "duration_s": self.duration,
             "options": asdict(self.opt),
             "gait": asdict(self.gait),
+            "payload_kg": round(self.payload, 2),
+            "terrain_families": self.world.describe(),
             "falls": falls,
             "mean_forward_speed": round(float(dist / span), 4) if span > 0 else None,
             "rock_contact_fraction": (
