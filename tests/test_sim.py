@@ -24,7 +24,7 @@ from proprioterrain.signals import Recording
 from proprioterrain.sim import SimJob, SimOptions, simulate, simulate_many
 from proprioterrain.sim import model as sim_model
 from proprioterrain.sim import run as sim_run
-from proprioterrain.sim.controller import leg_fk, leg_ik
+from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, leg_fk, leg_ik
 from proprioterrain.sim.terrain import TerrainWorld, Uniform
 
 pytestmark = pytest.mark.sim
@@ -48,21 +48,22 @@ ROS1_COLUMNS = {
     *(f"body.vel_{fr}.{k}.{a}" for fr in ("odom", "body") for k in ("linear", "angular") for a in "xyz"),
 }
 COMMANDS = {"cmd.linear.x", "cmd.linear.y", "cmd.angular.z"}
+NARROW = SimOptions(variety="narrow")
 
 
 @pytest.fixture(scope="module")
 def concrete() -> Recording:
-    return simulate("concrete", 1.0, 8.0, seed=3)
+    return simulate("concrete", 1.0, 8.0, seed=3, options=NARROW)
 
 
 @pytest.fixture(scope="module")
 def grass() -> Recording:
-    return simulate("grass", 1.0, 8.0, seed=3)
+    return simulate("grass", 1.0, 8.0, seed=3, options=NARROW)
 
 
 @pytest.fixture(scope="module")
 def rocks() -> Recording:
-    return simulate("rocks", 1.0, 8.0, seed=3)
+    return simulate("rocks", 1.0, 8.0, seed=3, options=NARROW)
 
 
 def feet_in_contact(rec: Recording, field: str) -> np.ndarray:
@@ -147,23 +148,92 @@ def test_walks_upright_at_the_commanded_speed(name: str, request: pytest.Fixture
 
 
 def test_slow_walk_and_its_speed() -> None:
-    rec = simulate("grass", 0.5, 6.0, seed=5)
+    rec = simulate("grass", 0.5, 6.0, seed=5, options=NARROW)
     assert rec.meta.extra["falls"] == []
     assert rec.meta.extra["mean_forward_speed"] == pytest.approx(0.5, rel=0.1)
     assert rec.meta.speed == 0.5
 
 
 def test_same_seed_same_run_other_seed_other_run(concrete: Recording) -> None:
-    again = simulate("concrete", 1.0, 8.0, seed=3)
+    again = simulate("concrete", 1.0, 8.0, seed=3, options=NARROW)
     np.testing.assert_array_equal(again.values, concrete.values)
     np.testing.assert_array_equal(again.time, concrete.time)
-    other = simulate("concrete", 1.0, 8.0, seed=4)
+    other = simulate("concrete", 1.0, 8.0, seed=4, options=NARROW)
     n = min(len(other), len(concrete))
     assert not np.allclose(other.values[:n], concrete.values[:n])
     # the concrete itself differs between seeds, not only the noise
-    a, b = TerrainWorld(Uniform(0), 3).cell(2, 0), TerrainWorld(Uniform(0), 4).cell(2, 0)
+    a, b = TerrainWorld(Uniform(0), 3, "narrow").cell(2, 0), TerrainWorld(Uniform(0), 4, "narrow").cell(2, 0)
     assert a.friction != b.friction
     assert a.heights is not None and b.heights is not None and not np.allclose(a.heights, b.heights)
+
+
+def test_narrow_terrains_are_the_first_simulators() -> None:
+    """Cell draws of the narrow variety, against values the first simulator (commit 2b12359) produced."""
+    first = {  # terrain: friction, solref, visual offset, visual level, sum of heights, sum of the rock array
+        0: (0.8477499738112458, (0.004, 1.0), -0.003413231694801743, 0.0, 0.004954860033707096, None),
+        1: (0.5283488736381072, (0.009380785902620105, 2.0), 0.0037444563657968877, 0.0, -0.007103401404034728, None),
+        2: (0.6775844422920241, (0.004, 1.0), -0.003413231694801743, 0.014268640264436796, None, 99.065749061903),
+    }
+    for terrain, (mu, solref, offset, level, heights, rocks) in first.items():
+        cell = TerrainWorld(Uniform(terrain), 3, "narrow").cell(2, -1)
+        assert (cell.friction, cell.solref, cell.visual_offset, cell.visual_level) == (mu, solref, offset, level)
+        assert (None if cell.heights is None else float(cell.heights.sum())) == pytest.approx(heights, rel=1e-12)
+        assert (None if cell.rocks is None else float(cell.rocks.sum())) == pytest.approx(rocks, rel=1e-12)
+
+
+def test_wide_families_span_mild_to_hard() -> None:
+    """Pinned family ends, averaged over cells, against the module doc's ranges."""
+
+    def cells(terrain: int, family: float) -> list[Any]:
+        world = TerrainWorld(Uniform(terrain), 5, "wide", family)
+        return [world.cell(i, j) for i in range(6) for j in range(4)]
+
+    turf, long_wet = cells(1, 0.0), cells(1, 1.0)
+    assert 0.004 <= np.mean([c.solref[0] for c in turf]) < 0.005 < 0.008 < np.mean([c.solref[0] for c in long_wet])
+    assert np.mean([c.friction for c in turf]) > 0.6 > 0.5 > np.mean([c.friction for c in long_wet])
+    assert np.mean([c.visual_offset for c in long_wet]) > 0.03 > 0.01 > np.mean([c.visual_offset for c in turf])
+    assert any(c.rocks is not None for c in long_wet)  # hidden stones
+    gravel, cobbles = cells(2, 0.0), cells(2, 1.0)
+    assert np.mean(np.concatenate([c.rocks[:, 3] for c in gravel])) < 0.03
+    assert np.mean(np.concatenate([c.rocks[:, 3] for c in cobbles])) > 0.08
+    assert 0.6 * 49 < np.mean([len(c.rocks) for c in cobbles]) < 49  # density varies per cell
+    broom_dry, smooth_wet = cells(0, 0.0), cells(0, 1.0)
+    assert np.mean([c.friction for c in broom_dry]) > 0.85 and np.mean([c.friction for c in smooth_wet]) < 0.55
+    # the ground swell is continuous across cells: neighbouring cells share their border vertices
+    world = TerrainWorld(Uniform(0), 5, "wide")
+    a, b = world.cell(0, 0), world.cell(1, 0)
+    assert a.heights is not None and b.heights is not None
+    np.testing.assert_allclose(a.heights[:, -1], b.heights[:, 0], atol=1e-12)
+    assert np.ptp([world.cell(i, 0).heights.mean() for i in range(16)]) > 0.005  # type: ignore[union-attr]
+
+
+def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
+    gait = GaitParams(**WIDE_GAIT)
+    assert gait.at_speed(1.0) == pytest.approx((0.35, 0.6))
+    assert gait.at_speed(0.5) == pytest.approx((0.35 * 2**0.3, 0.64))
+    assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.56))
+
+    def stride_hz(rec: Recording) -> float:
+        x = rec.signal("joint.fl_hy.position")[20:]
+        spectrum = np.abs(np.fft.rfft(x - x.mean()))
+        return float(np.fft.rfftfreq(x.size, 0.06)[np.argmax(spectrum)])
+
+    runs = {v: simulate("concrete", v, 8.0, seed=2) for v in (0.3, 0.5, 1.6)}
+    for v, rec in runs.items():
+        assert rec.meta.extra["falls"] == []
+        assert rec.meta.extra["mean_forward_speed"] == pytest.approx(v, rel=0.1)
+        assert 0.0 <= rec.meta.extra["payload_kg"] <= 14.0
+    assert stride_hz(runs[0.5]) == pytest.approx(2**-0.3 / 0.35, abs=0.25)  # 2.32 Hz
+    assert stride_hz(runs[1.6]) == pytest.approx(1.6**0.3 / 0.35, abs=0.25)  # 3.29 Hz
+    narrow = [stride_hz(simulate("concrete", v, 8.0, seed=2, options=NARROW)) for v in (0.5, 1.6)]
+    assert narrow[0] == pytest.approx(narrow[1], abs=0.2)  # the first simulator's fixed cadence
+
+
+def test_payload_rides_on_the_trunk() -> None:
+    model = sim_model.robot_spec(payload=10.0, payload_x=0.05).compile()
+    assert model.body_mass.sum() == pytest.approx(42.5, abs=0.01)
+    with pytest.raises(InputError, match="unknown variety 'huge'"):
+        simulate("concrete", 1.0, 1.0, seed=0, options=SimOptions(variety="huge"))
 
 
 def test_noise_is_on_by_default_and_can_be_switched_off() -> None:
@@ -299,6 +369,10 @@ def test_cli_writes_recordings_and_bags_for_several_seeds(tmp_path: Path, capsys
     assert [r.meta.extra["seed"] for r in recs] == [3, 4]
     runs = json.loads(summary.read_text())["runs"]
     assert [r["seed"] for r in runs] == [3, 4] and all(r["falls"] == [] for r in runs)
+    assert [r.meta.extra["options"]["variety"] for r in recs] == ["wide", "wide"]
+    narrow = tmp_path / "narrow.parquet"
+    assert main(["simulate", "--variety", "narrow", "--duration", "1", "--out", str(narrow)]) == 0
+    assert read_recording(narrow).meta.extra["terrain_families"] == {"variety": "narrow"}
     assert main(["simulate", "--course", "mixed", "--duration", "2", "--out", str(tmp_path / "m.bag")]) == 0
     assert (tmp_path / "m.bag").stat().st_size > 0
     assert main(["simulate", "--seeds", "0-1", "--duration", "1", "--out", str(tmp_path / "x.parquet")]) == 2

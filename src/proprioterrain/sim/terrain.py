@@ -332,7 +332,7 @@ class TerrainWorld:
                 float(wide.uniform(0, 2 * math.pi)),
             )  # fmt: skip
             wet = float(wide.uniform(0.3, 1.0)) if wide.random() < WET_SHARE else 0.0
-            self.wet = 1.0 if self.family is not None else wet  # the pinned extreme: wet smooth concrete
+            self.wet = self.family if self.family is not None else wet  # pinned: 0 dry broom-finished … 1 wet smooth
             self.joint_spacing = float(wide.uniform(3.0, 6.0))
 
     def describe(self) -> dict[str, Any]:
