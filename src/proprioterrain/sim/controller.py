@@ -6,6 +6,13 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
 
 - **Gait.** Trot: diagonal pairs (fl+hr, fr+hl) half a period apart, period 0.35 s, duty factor 0.6, swing
   height 12 cm, hip-to-foot height 0.42 m. (Duty 0.55, the prototype's, fell more often on rocks and grass.)
+- **Cadence with speed** (the wide variety; the narrow one keeps the fixed trot above). A quadruped trots faster
+  mostly by lengthening its stride, its stride frequency rising only slowly with speed, and its duty factor falls
+  (Heglund & Taylor 1988, J. Exp. Biol. 138: within a gait, frequency rises little, stride length most). Here the
+  period is 0.35 s × (1 m/s ÷ v)^0.3 and the duty 0.6 + 0.08 × (1 m/s − v), v the commanded speed (at least
+  0.3 m/s): at 0.5 / 1.0 / 1.5 m/s, 2.32 / 2.86 / 3.22 strides/s, strides of 0.22 / 0.35 / 0.47 m, duty
+  0.64 / 0.60 / 0.56. The 1 m/s trot is the one tuned above; the gait clock integrates the phase, so the cadence
+  follows speed changes on the operator course without a jump.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk

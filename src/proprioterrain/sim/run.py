@@ -18,7 +18,9 @@ either (the recording has a gap there, which :meth:`Recording.segments` sees).
 Seeds: one integer fixes everything, through independent streams for the terrain (layout, texture, contact
 parameters), the initial state, the gait perturbation, the command wobble (an Ornstein–Uhlenbeck perturbation
 of the command the controller sees, σ 2 cm/s and 0.03 rad of heading, τ 2 s: an operator's thumb), the sensor
-noise, the servo gains and the sample timing. Same seed, same build, same CPU → bit-identical output.
+noise, the servo gains, the sample timing and (wide variety) the payload. Same seed, same build, same CPU →
+bit-identical output. ``SimOptions.variety="narrow"`` reproduces the first simulator bit for bit (its terrains, no
+payload, the fixed-cadence trot).
 
 Speed: the Python per tick (contacts, estimator, controller) is plain float arithmetic, ~0.1 ms; physics is
 ~30–60 µs per step. One core simulates 25–35 s per second (``benchmarks/bench_sim.py``).

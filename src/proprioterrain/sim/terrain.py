@@ -12,7 +12,7 @@ course length (static geoms cost ~0.07 µs each per step; a 90 m rock corridor w
 Two *varieties*. **narrow** (``SimOptions(variety="narrow")``, ``--variety narrow``) is the first simulator's three
 point terrains, kept exactly for tests and comparisons. **wide** (the default) draws each terrain from a *family*:
 every run draws one position f ∈ [0, 1] per terrain (0 the mild end, 1 the hard end; ``SimOptions.family`` pins
-it), every cell moves it by N(0, 0.1) (clipped), and every family parameter is interpolated linearly between its
+it), every cell moves it by N(0, 0.2) (clipped: a field is patchy, its cells span much of the family), and every family parameter is interpolated linearly between its
 two ends at the cell's f, so stiffness, damping, canopy, friction and stone size vary *together*, as they do in a
 real field. The families overlap on purpose: short dry turf is nearly as hard as concrete, a fine gravel bed
 nearly as flat.
@@ -53,8 +53,9 @@ Wide families, mild end (f = 0) → hard end (f = 1), and where each range comes
   radius 1.2–2.5 cm → 7–12.5 cm, tops 0.6–1.2 cm → 2.5–5 cm above the base (the hard end is the narrow rock
   field, the largest stones this trot walks reliably). The pool holds at most 49 stones per m², far fewer than a
   real fine gravel's thousands, so the fine end's texture comes mostly from its bed: the base yields like a loose
-  gravel bed (solref 7 → 4 ms, solimp width 6 → 2 mm: a few mm of sinkage to rigid). Friction 0.80 → 0.60 (fine
-  loose gravel rolls under a foot), ±0.08 per stone. Stones do not move (loose stones would need free bodies in
+  gravel bed (solref 9 → 4 ms, solimp width 15 → 2 mm: ~1 cm of sinkage, as a foot sinks into loose pea gravel,
+  to rigid ground under rubble). Friction 0.55 → 0.75 (fine loose gravel rolls under a foot; angular rubble
+  interlocks), ±0.08 per stone. Stones do not move (loose stones would need free bodies in
   the pool: not within the speed budget).
 - **concrete**, broom-finished → smooth troweled, dry or wet. Friction 0.95 → 0.65 dry, × (1 − 0.3 × wetness) on
   the 35 % of runs that are wet (wetness 0.3–1): down to ~0.45 (pedestrian slip-resistance surveys: rubber on
@@ -130,11 +131,12 @@ _PARK = -50.0  # z of unused pool geoms (they are also collision-disabled)
 _OFFSET = 1 << 31  # cell indices → non-negative seed words
 RIGID_FRICTION = (0.004, 1.0)  # solref of the friction directions on height fields (see the module doc)
 VARIETIES = ("wide", "narrow")
+CELL_FAMILY_SD = 0.2  # per-cell spread of the family position around the run's: a field is patchy
 
 # The wide families (module doc): (mild, hard) ends of each parameter, interpolated at the cell's family position.
 HF_AMPLITUDE_WIDE = 0.06  # a cell's heights live in ±this around the cell's mean height
 MAX_GRADE = 0.03  # steepest grade of the swell under every terrain
-FRICTION = {"concrete": (0.95, 0.65), "grass": (0.70, 0.40), "rocks": (0.80, 0.60)}
+FRICTION = {"concrete": (0.95, 0.65), "grass": (0.70, 0.40), "rocks": (0.55, 0.75)}
 WET_SHARE = 0.35  # share of runs on wet concrete
 WET_FRICTION_LOSS = 0.3  # friction × (1 − this × wetness)
 SLAB_STEP = 0.003  # concrete slabs sit up to ± this off their neighbours at the joints
@@ -146,8 +148,8 @@ GRASS_CANOPY = (0.02, 0.15)  # canopy height (m)
 CANOPY_SEEN = (0.2, 0.5)  # share of the canopy above the visually estimated ground
 GRASS_UNDULATION = (0.006, 0.03)  # amplitude of the ground under the sward (m)
 HIDDEN_STONES = (0.1, 0.6)  # stones per m² hidden in the sward
-GRAVEL_TIMECONST = (0.007, 0.004)  # rock-field base: a loose gravel bed yields a few mm, rubble on rigid ground
-GRAVEL_WIDTH = (0.006, 0.002)
+GRAVEL_TIMECONST = (0.009, 0.004)  # rock-field base: a loose gravel bed yields ~1 cm, rubble lies on rigid ground
+GRAVEL_WIDTH = (0.015, 0.002)
 ROCK_RADIUS_LO = (0.012, 0.07)
 ROCK_RADIUS_HI = (0.025, 0.125)
 ROCK_CAP_LO = (0.006, 0.025)  # height of a stone's top above the base (m)
@@ -386,8 +388,8 @@ class TerrainWorld:
         return np.asarray(amp * (0.5 * fine + 0.5 * swell) + self.swell.height(gx, gy))
 
     def _family(self, terrain: int, rng: np.random.Generator) -> float:
-        """The cell's family position: the run's, moved by a per-cell draw (σ 0.1), within [0, 1]."""
-        return float(np.clip(self.position[terrain] + rng.normal(0.0, 0.1), 0.0, 1.0))
+        """The cell's family position: the run's, moved by a per-cell draw, within [0, 1]."""
+        return float(np.clip(self.position[terrain] + rng.normal(0.0, CELL_FAMILY_SD), 0.0, 1.0))
 
     def cell(self, ix: int, iy: int) -> Cell:
         """Draw cell (ix, iy)."""
