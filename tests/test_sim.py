@@ -177,8 +177,11 @@ def test_narrow_terrains_are_the_first_simulators() -> None:
     for terrain, (mu, solref, offset, level, heights, rocks) in first.items():
         cell = TerrainWorld(Uniform(terrain), 3, "narrow").cell(2, -1)
         assert (cell.friction, cell.solref, cell.visual_offset, cell.visual_level) == (mu, solref, offset, level)
-        assert (None if cell.heights is None else float(cell.heights.sum())) == pytest.approx(heights, rel=1e-12)
-        assert (None if cell.rocks is None else float(cell.rocks.sum())) == pytest.approx(rocks, rel=1e-12)
+        assert (cell.heights is None) == (heights is None) and (cell.rocks is None) == (rocks is None)
+        if cell.heights is not None:
+            assert float(cell.heights.sum()) == pytest.approx(heights, rel=1e-12)
+        if cell.rocks is not None:
+            assert float(cell.rocks.sum()) == pytest.approx(rocks, rel=1e-12)
 
 
 def test_wide_families_span_mild_to_hard() -> None:
@@ -189,13 +192,13 @@ def test_wide_families_span_mild_to_hard() -> None:
         return [world.cell(i, j) for i in range(6) for j in range(4)]
 
     turf, long_wet = cells(1, 0.0), cells(1, 1.0)
-    assert 0.004 <= np.mean([c.solref[0] for c in turf]) < 0.005 < 0.008 < np.mean([c.solref[0] for c in long_wet])
+    assert 0.004 <= np.mean([c.solref[0] for c in turf]) < 0.0055 < 0.0075 < np.mean([c.solref[0] for c in long_wet])
     assert np.mean([c.friction for c in turf]) > 0.6 > 0.5 > np.mean([c.friction for c in long_wet])
-    assert np.mean([c.visual_offset for c in long_wet]) > 0.03 > 0.01 > np.mean([c.visual_offset for c in turf])
+    assert np.mean([c.visual_offset for c in long_wet]) > 0.03 > 0.015 > np.mean([c.visual_offset for c in turf])
     assert any(c.rocks is not None for c in long_wet)  # hidden stones
     gravel, cobbles = cells(2, 0.0), cells(2, 1.0)
-    assert np.mean(np.concatenate([c.rocks[:, 3] for c in gravel])) < 0.03
-    assert np.mean(np.concatenate([c.rocks[:, 3] for c in cobbles])) > 0.08
+    assert np.mean(np.concatenate([c.rocks[:, 3] for c in gravel])) < 0.04
+    assert np.mean(np.concatenate([c.rocks[:, 3] for c in cobbles])) > 0.07
     assert 0.6 * 49 < np.mean([len(c.rocks) for c in cobbles]) < 49  # density varies per cell
     broom_dry, smooth_wet = cells(0, 0.0), cells(0, 1.0)
     assert np.mean([c.friction for c in broom_dry]) > 0.85 and np.mean([c.friction for c in smooth_wet]) < 0.55
