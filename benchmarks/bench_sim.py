@@ -12,6 +12,7 @@ CPU time of this process is the headline (the machine's cores are shared, so wal
 work); wall time is recorded too.
 
     .venv/bin/python benchmarks/bench_sim.py                                  # 30 s per terrain
+    .venv/bin/python benchmarks/bench_sim.py --variety narrow                 # the first simulator's terrains
     .venv/bin/python benchmarks/bench_sim.py --duration 1 --terrains concrete --json /tmp/sim.json   # smoke
 
 Exit status 0 when every run reached 10× real time in CPU time, 1 otherwise.
@@ -37,11 +38,11 @@ DEFAULT_JSON = Path(__file__).parent / "results" / "sim.json"
 GOAL = 10.0
 
 
-def one_run(what: str, duration: float, seed: int) -> dict[str, Any]:
+def one_run(what: str, duration: float, seed: int, variety: str = "wide") -> dict[str, Any]:
     """Time one simulation in this process (model build included)."""
     import mujoco
 
-    opt = sim_run.SimOptions()
+    opt = sim_run.SimOptions(variety=variety)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     run = sim_run._Run(what, 1.0, duration, seed, opt, sim_run._layout(what, 1.0, duration, opt, seed))
     rec = run.run(None)
@@ -68,11 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=30.0, help="recorded seconds per run (default 30)")
     parser.add_argument("--terrains", nargs="+", default=[*TERRAINS, "mixed", "operator"])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--variety", choices=("wide", "narrow"), default="wide")
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)
     console = Console()
-    runs = [one_run(what, args.duration, args.seed) for what in args.terrains]
-    table = Table(title=f"simulation loop, {args.duration:g} s per run, one process")
+    runs = [one_run(what, args.duration, args.seed, args.variety) for what in args.terrains]
+    table = Table(title=f"simulation loop ({args.variety} variety), {args.duration:g} s per run, one process")
     for col in ("run", "× real time (CPU)", "× real time (wall)", "physics alone ×", "Python share", "falls"):
         table.add_column(col, justify="right")
     for r in runs:
@@ -90,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "benchmark": "sim",
         "goal_realtime_factor": GOAL,
+        "variety": args.variety,
         "slowest_realtime_factor_cpu": slowest,
         "runs": runs,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load": os.getloadavg()},
