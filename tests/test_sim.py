@@ -382,6 +382,28 @@ def test_cli_writes_recordings_and_bags_for_several_seeds(tmp_path: Path, capsys
     assert "{seed}" in capsys.readouterr().err
 
 
+def test_demo_seed_draws_every_run_from_it(tmp_path: Path) -> None:
+    from proprioterrain.demo import DemoPlan, run_demo
+
+    seen: dict[int, list[int]] = {}
+
+    class DrawnError(Exception):
+        pass
+
+    def capture(plan_seed: int) -> Any:
+        def simulate_jobs(jobs: Any, workers: int) -> Any:
+            seen[plan_seed] = [j["seed"] for j in jobs]
+            raise DrawnError
+
+        return simulate_jobs
+
+    for s in (0, 3):
+        with pytest.raises(DrawnError):
+            run_demo(tmp_path, simulate=capture(s), plan=DemoPlan(seed=s), log=lambda _: None)
+    assert seen[0][:3] == [1, 2, 3] and seen[0][-2:] == [201, 301]  # the standard runs
+    assert seen[3] == [s + 3000 for s in seen[0]]
+
+
 def test_simulate_many_matches_in_process_runs() -> None:
     jobs = [SimJob("concrete", 1.0, 2.0, 7), SimJob("rocks", 0.5, 2.0, 8, SimOptions(noise=False))]
     recs = simulate_many(jobs, workers=2, progress=False)
