@@ -81,7 +81,8 @@ Why these choices, beyond the prototype's values:
 - **The rock field is dense.** A sparse one (6 rocks/m², the prototype's) left ~90 % of stance contacts on the
   flat base, so "rocks" was mostly concrete. Here about 80 % of stance contacts on a rock cell touch a rock; each
   run measures and reports it (``meta.extra["rock_contact_fraction"]``, and the fraction of 9-sample windows
-  that touched no rock, ``rock_windows_without_rock``).
+  that touched no rock, ``rock_windows_without_rock``). In the wide families it runs from ~20 % (fine gravel:
+  small stones, the foot mostly on the bed) to ~70 % (the largest rocks, with gaps).
 
 The *visual* ground (what Spot's cameras would estimate, the reference of the penetration signals) is modelled per
 cell: on height fields it is the surface plus, on grass, part of the canopy (narrow: 0–1 cm; the camera sees into
