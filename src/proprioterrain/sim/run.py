@@ -207,7 +207,8 @@ def simulate(
 
     ``what`` is a terrain (``concrete``, ``grass``, ``rocks``: straight ahead at ``speed``) or a course:
     ``mixed`` (concrete → grass → rocks, a third of the distance each) or ``operator`` (speed changes and turns
-    around ``speed``, on ``options.terrain`` or a patchwork of all three). ``progress`` is called with the
+    around ``speed``, on ``options.terrain`` or a patchwork of all three). ``options.variety`` picks the terrain
+    families (``"wide"``) or the first simulator's point terrains (``"narrow"``). ``progress`` is called with the
     simulated seconds done (about once per simulated second).
     """
     opt = options or SimOptions()

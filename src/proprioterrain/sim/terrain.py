@@ -12,10 +12,10 @@ course length (static geoms cost ~0.07 µs each per step; a 90 m rock corridor w
 Two *varieties*. **narrow** (``SimOptions(variety="narrow")``, ``--variety narrow``) is the first simulator's three
 point terrains, kept exactly for tests and comparisons. **wide** (the default) draws each terrain from a *family*:
 every run draws one position f ∈ [0, 1] per terrain (0 the mild end, 1 the hard end; ``SimOptions.family`` pins
-it), every cell moves it by N(0, 0.2) (clipped: a field is patchy, its cells span much of the family), and every family parameter is interpolated linearly between its
-two ends at the cell's f, so stiffness, damping, canopy, friction and stone size vary *together*, as they do in a
-real field. The families overlap on purpose: short dry turf is nearly as hard as concrete, a fine gravel bed
-nearly as flat.
+it), every cell moves it by N(0, 0.2) (clipped: a field is patchy, its cells span much of the family), and every
+family parameter is interpolated linearly between its two ends at the cell's f, so stiffness, damping, canopy,
+friction and stone size vary *together*, as they do in a real field. The families overlap on purpose: short dry
+turf is nearly as hard as concrete, a fine gravel bed nearly as flat.
 
 Narrow terrain parameters (friction = MuJoCo sliding coefficient; solref/solimp = MuJoCo contact softness):
 
@@ -87,7 +87,8 @@ Why these choices, beyond the prototype's values:
 The *visual* ground (what Spot's cameras would estimate, the reference of the penetration signals) is modelled per
 cell: on height fields it is the surface plus, on grass, part of the canopy (narrow: 0–1 cm; the camera sees into
 the sward); on a rock field it is the cell's mean rock-envelope height above its base (a stereo map cannot resolve
-10 cm stones) with the envelope's spread as its uncertainty. Each run adds a bias (σ 5 mm) and each cell another (σ 3 mm).
+10 cm stones) with the envelope's spread as its uncertainty. Each run adds a bias (σ 5 mm) and each cell another
+(σ 3 mm).
 """
 
 from __future__ import annotations
