@@ -251,6 +251,9 @@ class Recorder:
     def require(self, available: Any, *, source: str = "") -> None:
         pass
 
+    def reset(self) -> None:
+        self.samples.clear()
+
 
 NEEDS_ALL = ("joint.fl_hx.load", "foot.fl.contact", "body.vel_odom.linear.x")
 

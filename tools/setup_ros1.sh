@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 
 PACKAGES=(
     ros-core python3-rospy python3-rosbag python3-genpy python3-rostopic rosbash
-    python3-std-msgs python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-venv
+    python3-std-msgs python3-std-srvs python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-venv
 )
 # What the node imports (cli → rich, spot_msgs → rosbags, streaming/model → numpy, scipy, scikit-learn,
 # io.load_model → pyarrow); the version ranges are taken from pyproject.toml, the one place that pins them.

@@ -12,11 +12,21 @@ Messages are read by attribute, so the same code reads rospy (genpy), rclpy and 
 Problems (a missing joint, NaN, a feet message without four feet, ...) are reported once per kind through the
 ``warn`` callback and never raise: a message that cannot be used is skipped, and for every ``joint_states``
 received the node publishes one output, ``"unknown"`` with the reason when there is no prediction.
+
+Faults of the driver (issue 15) are recognised here too and said once per occurrence (:attr:`NodeCore.events`):
+``joint_states`` silent for a while then back (driver restart: the pairing state and the stale twist are
+dropped), a stamp that jumps back (bag played in a loop, a restarted ``use_sim_time`` clock: the window is
+reset, where the streaming classifier alone would skip every sample until the old time is reached again),
+repeated stamps or more than one publisher on a topic, a burst of queued messages delivered at once, and a
+model file replaced on disk or a reload request (:meth:`NodeCore.reload`: the new model is loaded completely
+before it replaces the old one, under the lock; a file that does not load is refused and the old model keeps
+running).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -24,6 +34,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
+from proprioterrain.errors import first_line
 from proprioterrain.schema import (
     AXES,
     DRIVER_JOINTS,
@@ -38,8 +49,12 @@ from proprioterrain.schema import (
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
 
 __all__ = [
+    "BURST_LENGTH",
     "DEFAULT_BURST_WINDOW",
+    "DEFAULT_JUMP_BACK",
     "DEFAULT_NAMESPACE",
+    "DEFAULT_SILENCE",
+    "MODEL_CHECK_PERIOD",
     "OUTPUT_TOPICS",
     "UNKNOWN",
     "WARMING_UP",
@@ -68,6 +83,18 @@ WARMING_UP = "buffer filling"
 DEFAULT_BURST_WINDOW = 0.01
 """Seconds after a ``joint_states`` within which the feet and twist of the same driver callback arrive; at most
 half the driver's period (60 ms for ``spot_ros``, 20 ms for ``spot_ros2`` at 50 Hz)."""
+
+DEFAULT_SILENCE = 1.0
+"""Seconds without ``joint_states`` after which the next one is taken as the driver coming back (restart)."""
+DEFAULT_JUMP_BACK = 0.5
+"""A ``joint_states`` stamp this many seconds or more before the last one is a clock that jumped back (bag loop,
+restarted ``use_sim_time`` clock): the window is reset. A smaller step back or a repeated stamp is skipped as a
+second publisher's message."""
+BURST_LENGTH = 10
+"""This many ``joint_states`` in a row arriving much faster than their stamps advance are a burst of queued
+messages."""
+MODEL_CHECK_PERIOD = 1.0
+"""Seconds between two looks at the model file for a replacement."""
 
 DEFAULT_NAMESPACE: dict[Driver, str] = {"ros1": "/spot", "ros2": ""}
 """``spot_ros`` publishes under ``/spot`` (``joint_states`` at the root); ``spot_ros2`` under ``/<spot_name>``,
@@ -111,6 +138,7 @@ class ClassifierLike(Protocol):
     def status(self) -> str: ...
     def update(self, t: float, sample: Mapping[str, float]) -> PredictionLike | None: ...
     def require(self, available: Iterable[str], *, source: str = ...) -> None: ...
+    def reset(self) -> None: ...
 
 
 # ---------------------------------------------------------------------------------------------------- topics
@@ -343,24 +371,52 @@ class NodeCore:
     """The node without ROS: fed messages with their receive time (s, monotonic), returns what to publish.
 
     Thread-safe (rospy calls each subscription's callback from its own thread). ``counts`` counts the problems
-    seen, by kind.
+    seen, by kind; ``events`` the driver faults and model reloads, by kind.
+
+    ``model`` and ``loader`` (path → classifier, refusing with an exception) enable :meth:`reload` and the
+    watch of ``model`` for a replacement (from :meth:`poll`).
     """
 
     def __init__(
-        self, classifier: ClassifierLike, warn: Callable[[str], object], burst_window: float = DEFAULT_BURST_WINDOW
+        self,
+        classifier: ClassifierLike,
+        warn: Callable[[str], object],
+        burst_window: float = DEFAULT_BURST_WINDOW,
+        *,
+        model: Path | None = None,
+        loader: Callable[[Path], ClassifierLike] | None = None,
+        silence: float = DEFAULT_SILENCE,
+        jump_back: float = DEFAULT_JUMP_BACK,
     ) -> None:
-        self.classifier = classifier
         self.warn = warn
         self.burst_window = burst_window
+        self.silence = silence
+        self.jump_back = jump_back
+        self.model = model
+        self.loader = loader
         self.counts: Counter[str] = Counter()
-        needed = list(classifier.signals)
-        self._needs_feet = any(s.startswith("foot.") for s in needed)
-        self._needs_twist = any(s.startswith("body.vel_") for s in needed)
+        self.events: Counter[str] = Counter()
+        self._use(classifier)
         self._pending: _Pending | None = None
         self._early_feet: tuple[float, dict[str, float]] | None = None
         self._twist: dict[str, float] | None = None
         self._twist_received = -math.inf
+        self._last_stamp: float | None = None
+        self._last_received: float | None = None
+        self._fast = 0
+        self._in_burst = False
+        self._publishers: dict[str, int] = {}
+        self._model_signature = _signature(model)
+        self._next_model_check = -math.inf
+        self._reload_requested = threading.Event()
         self._lock = threading.Lock()
+        self._reload_lock = threading.Lock()
+
+    def _use(self, classifier: ClassifierLike) -> None:
+        self.classifier = classifier
+        needed = list(classifier.signals)
+        self._needs_feet = any(s.startswith("foot.") for s in needed)
+        self._needs_twist = any(s.startswith("body.vel_") for s in needed)
 
     # ------------------------------------------------------------------ problems
     def problem(self, problem: Problem) -> None:
@@ -390,6 +446,109 @@ class NodeCore:
         for p in problems:
             self.problem(p)
 
+    def event(self, kind: str, detail: str) -> None:
+        """Count a driver fault or model change and say it (one line per occurrence, not per message)."""
+        self.events[kind] += 1
+        self.warn(detail)
+
+    # ------------------------------------------------------------------ driver faults
+    def publishers(self, topic: str, count: int) -> None:
+        """The middleware's count of publishers on ``topic`` changed: more than one is said (once per rise)."""
+        with self._lock:
+            before = self._publishers.get(topic, 0)
+            self._publishers[topic] = count
+            if count > 1 and before <= 1:
+                self.event(
+                    "publishers",
+                    f"{topic} has {count} publishers: messages with a repeated or earlier stamp will be skipped",
+                )
+
+    def _driver_faults(self, stamp: float, received: float) -> None:
+        """Recognise a restart after silence, a clock jumping back and a burst, from one ``joint_states``."""
+        last_stamp, last_received = self._last_stamp, self._last_received
+        self._last_received = received
+        if last_received is not None and received - last_received > self.silence:
+            self.event(
+                "restart",
+                f"joint_states back after {received - last_received:.1f} s of silence (driver restart?): "
+                "pairing state and the old odometry twist dropped",
+            )
+            self._early_feet = None
+            self._twist, self._twist_received = None, -math.inf
+        if last_stamp is None or not math.isfinite(stamp):
+            self._last_stamp = stamp if math.isfinite(stamp) else last_stamp
+            return
+        if stamp <= last_stamp - self.jump_back:
+            self.event(
+                "clock_jump",
+                f"joint_states clock jumped back from t={last_stamp:.3f} s to t={stamp:.3f} s "
+                "(bag played in a loop or clock restarted): buffer reset",
+            )
+            self.classifier.reset()
+            self._last_stamp, self._fast, self._in_burst = stamp, 0, False
+            return
+        if stamp <= last_stamp:
+            self.problem(
+                Problem(
+                    "joint_states.repeated",
+                    f"joint_states stamp t={stamp:.3f} s repeats or precedes the last one (t={last_stamp:.3f} s): "
+                    "two publishers on one topic? Such messages are skipped",
+                )
+            )
+            return
+        # a burst: stamps advance at the driver's pace but the messages arrive (almost) at once
+        fast = last_received is not None and received - last_received < 0.1 * (stamp - last_stamp)
+        self._fast = self._fast + 1 if fast else 0
+        if self._fast >= BURST_LENGTH and not self._in_burst:
+            self._in_burst = True
+            self.event(
+                "burst",
+                f"burst of queued joint_states (≥ {BURST_LENGTH} arrived at once, from t={stamp:.3f} s): "
+                "messages the middleware dropped reset the window; normal pace restores the pairing",
+            )
+        elif not fast:
+            self._in_burst = False
+        self._last_stamp = stamp
+
+    # ------------------------------------------------------------------ model
+    def request_reload(self) -> None:
+        """Ask for a reload at the next :meth:`poll` (safe from a signal handler: only sets a flag)."""
+        self._reload_requested.set()
+
+    def reload(self, why: str = "on request") -> tuple[bool, str]:
+        """Load ``model`` again and swap it in atomically; a file that fails to load is refused (the old model
+        keeps running). Returns (success, the one line said)."""
+        if self.model is None or self.loader is None:
+            return False, "this node cannot reload its model (no model path)"
+        with self._reload_lock:
+            signature = _signature(self.model)
+            try:
+                classifier = self.loader(self.model)
+            except Exception as err:
+                self._model_signature = signature  # do not retry the same bad file every check
+                message = f"refused the new model {self.model} ({why}): {first_line(err)}; the old model keeps running"
+                self.event("reload_refused", message)
+                return False, message
+            with self._lock:
+                self._pending = None
+                self._use(classifier)
+                self._model_signature = signature
+                self._last_stamp = None
+            message = f"loaded the model {self.model} ({why}; {len(classifier.signals)} signals): buffer refilling"
+            self.event("reload", message)
+            return True, message
+
+    def _maintain(self, now: float) -> None:
+        if self._reload_requested.is_set():
+            self._reload_requested.clear()
+            self.reload("SIGHUP")
+        if self.model is None or now < self._next_model_check:
+            return
+        self._next_model_check = now + MODEL_CHECK_PERIOD
+        signature = _signature(self.model)
+        if signature != self._model_signature and signature is not None:
+            self.reload("model file replaced on disk")
+
     # ------------------------------------------------------------------ messages in
     def on_joint_states(self, msg: Any, received: float) -> list[Output]:
         with self._lock:
@@ -403,6 +562,7 @@ class NodeCore:
                 self.problem(Problem("joint_states.unreadable", f"unreadable joint_states: {err!r}"))
                 return [*out, Output(math.nan, UNKNOWN, f"skipped: unreadable joint_states ({err})")]
             self._problems(problems)
+            self._driver_faults(stamp, received)
             pending = _Pending(stamp, received, joints)
             if self._early_feet is not None and received - self._early_feet[0] <= self.burst_window:
                 pending.feet, pending.feet_done = self._early_feet[1], True
@@ -456,7 +616,9 @@ class NodeCore:
             return []
 
     def poll(self, now: float) -> list[Output]:
-        """Send the pending sample once its burst window has closed (call this from a timer)."""
+        """Send the pending sample once its burst window has closed (call this from a timer); also carry out a
+        requested reload and look at the model file for a replacement."""
+        self._maintain(now)
         with self._lock:
             if self._pending is not None and now - self._pending.received > self.burst_window:
                 return self._flush()
@@ -509,6 +671,17 @@ class NodeCore:
             dict(prediction.probabilities),
             float(prediction.cost),
         )
+
+
+def _signature(path: Path | None) -> tuple[int, int, int] | None:
+    """What changes when a file is replaced or rewritten: inode, size, modification time (None: unreadable)."""
+    if path is None:
+        return None
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def with_overrides(config: NodeConfig, overrides: Mapping[str, Any]) -> NodeConfig:

@@ -5,6 +5,8 @@ Subscribes to ``/joint_states`` (``sensor_msgs/JointState``, at the root as ``sp
 (``geometry_msgs/TwistWithCovarianceStamped``), ``<ns>`` = ``/spot`` by default; publishes the same four topics
 as the ROS 2 node (:mod:`proprioterrain.spot.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
 ``<ns>/terrain/cost``, ``<ns>/terrain/reason``. Topic names and the namespace are command-line options.
+The service ``~reload_model`` (``std_srvs/Trigger``) and SIGHUP load the model file again; a replaced file is
+loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
 
 The ``spot_msgs`` classes are generated at run time with ``genpy`` from the project's definitions
 (:mod:`proprioterrain.spot.msgs`), in both driver layouts: with the terrain block (since 2022) and without
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import signal
 import sys
 import threading
 import time
@@ -138,12 +141,19 @@ class _Node:
         from geometry_msgs.msg import TwistWithCovarianceStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
+        from std_srvs.srv import Trigger, TriggerResponse
 
         self._rospy = rospy
         self._types = (Float32, Float32MultiArray, MultiArrayDimension, String)
         self.config = config
         self.topics = t = config.topics("ros1")
-        self.core = NodeCore(classifier, rospy.logwarn, config.burst_window)
+        self.core = NodeCore(
+            classifier,
+            rospy.logwarn,
+            config.burst_window,
+            model=config.model,
+            loader=lambda path: load_classifier(path, "ros1"),
+        )
         self._feet_classes = feet_classes()
         self._label = rospy.Publisher(t.label, String, queue_size=10)
         self._reason = rospy.Publisher(t.reason, String, queue_size=10)
@@ -151,12 +161,20 @@ class _Node:
         self._cost = rospy.Publisher(t.cost, Float32, queue_size=10)
         # tcp_nodelay: without it Nagle's algorithm can hold a burst's small messages past the burst window
         guard = self.core.guard
-        for topic, kind, callback in (
-            (t.joint_states, JointState, self._on_joint_states),
-            (t.feet, rospy.AnyMsg, self._on_feet),
-            (t.twist, TwistWithCovarianceStamped, self._on_twist),
-        ):
+        self._subs = [
             rospy.Subscriber(topic, kind, guard(topic, callback), queue_size=20, tcp_nodelay=True)
+            for topic, kind, callback in (
+                (t.joint_states, JointState, self._on_joint_states),
+                (t.feet, rospy.AnyMsg, self._on_feet),
+                (t.twist, TwistWithCovarianceStamped, self._on_twist),
+            )
+        ]
+
+        def reload(_request: Any) -> Any:
+            return TriggerResponse(*self.core.reload("on request"))
+
+        self._service = rospy.Service("~reload_model", Trigger, reload)
+        signal.signal(signal.SIGHUP, lambda *_: self.core.request_reload())
         self._poller = threading.Thread(target=self._poll, name="burst-window", daemon=True)
         self._poller.start()
         rospy.loginfo(
@@ -183,9 +201,18 @@ class _Node:
     def _poll(self) -> None:
         period = max(self.config.burst_window / 2, 0.002)
         poll = self.core.guard("timer", lambda: self._publish(self.core.poll(time.monotonic())))
+        count = self.core.guard("timer", self._count_publishers)
+        next_count = 0.0
         while not self._rospy.is_shutdown():
             poll()
+            if time.monotonic() >= next_count:
+                count()
+                next_count = time.monotonic() + 1.0
             time.sleep(period)
+
+    def _count_publishers(self) -> None:
+        for sub in self._subs:
+            self.core.publishers(sub.resolved_name, sub.get_num_connections())
 
     def _publish(self, outputs: Sequence[Output]) -> None:
         Float32, Float32MultiArray, MultiArrayDimension, String = self._types

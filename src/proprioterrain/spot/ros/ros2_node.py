@@ -11,11 +11,15 @@ ROS parameters (initialised from the command line, overridable with ``--ros-args
 ``namespace``, ``joint_states_topic``, ``feet_topic``, ``twist_topic``, ``label_topic``, ``probabilities_topic``,
 ``cost_topic``, ``reason_topic`` (empty = the default under the namespace) and ``burst_window`` (s).
 
+The service ``~/reload_model`` (``std_srvs/srv/Trigger``) and SIGHUP load the model file again; a replaced file
+is loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
+
 Needs the ROS 2 wheels and the ``spot_msgs`` interface package in the interpreter's environment (``make ros2``).
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -58,6 +62,7 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
     from sensor_msgs.msg import JointState
     from spot_msgs.msg import FootStateArray
     from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
+    from std_srvs.srv import Trigger
 
     class TerrainNode(Node):
         """Streams the driver's messages through the classifier and publishes label, probabilities, cost."""
@@ -73,7 +78,13 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             self.topics = self.config.topics("ros2")
             self.classifier = load_classifier(self.config.model, "ros2")
             log = self.get_logger()
-            self.core = NodeCore(self.classifier, log.warning, self.config.burst_window)
+            self.core = NodeCore(
+                self.classifier,
+                log.warning,
+                self.config.burst_window,
+                model=self.config.model,
+                loader=lambda path: load_classifier(path, "ros2"),
+            )
             t = self.topics
 
             def publisher(kind: Any, topic: str) -> Any:
@@ -81,7 +92,7 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
                 return self.create_publisher(kind, topic, 10, event_callbacks=events)
 
             def subscribe(kind: Any, topic: str, callback: Any) -> None:
-                events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher"))
+                events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher", self.core.publishers))
                 guarded = self.core.guard(topic, callback)
                 self.create_subscription(kind, topic, guarded, qos_profile_sensor_data, event_callbacks=events)
 
@@ -93,18 +104,21 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             subscribe(FootStateArray, t.feet, self._on_feet)
             subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
             self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
+            self.create_service(Trigger, "~/reload_model", self._on_reload)
             log.info(
                 f"model {self.config.model} ({len(self.classifier.signals)} signals); "
                 f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
                 f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
             )
 
-        def _matched(self, topic: str, peer: str) -> Any:
+        def _matched(self, topic: str, peer: str, count: Any = None) -> Any:
             """A matched-event callback logging how many peers ``topic`` has: is the driver (or a user) there?"""
 
             def callback(info: Any) -> None:
                 if info.current_count_change:
                     self.get_logger().info(f"{topic}: {info.current_count} {peer}(s) matched")
+                    if count is not None:
+                        count(topic, info.current_count)
 
             return callback
 
@@ -119,6 +133,10 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
 
         def _on_timer(self) -> None:
             self._publish(self.core.poll(time.monotonic()))
+
+        def _on_reload(self, _request: Any, response: Any) -> Any:
+            response.success, response.message = self.core.reload("on request")
+            return response
 
         def _publish(self, outputs: Sequence[Output]) -> None:
             for out in outputs:
@@ -150,6 +168,7 @@ def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
     node = None
     try:
         node = _make_node(rclpy, config)
+        signal.signal(signal.SIGHUP, lambda *_: node.core.request_reload())
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
