@@ -1,11 +1,15 @@
 """Play a Spot driver bag into ROS 2 as the driver would: its stored CDR bytes on the driver's topics, with the
 driver's message types, at the recorded pace (sensor-data QoS). Run by tests/test_ros2.py in its own process:
 
-    python tests/ros2_player.py BAG [--wait S]
+    python tests/ros2_player.py BAG [--wait S] [--repeat N] [--pause S] [--burst]
 
 Once every topic has a matched subscription (bounded by ``--wait``; exit status 3 if that never happens) it
 prints ``READY`` and starts publishing when a line arrives on its standard input: matching is not symmetric in
 time, and the test first waits for the subscriber's side to report its match too.
+
+Faults of a driver (tests/test_ros2.py): ``--repeat`` plays the bag again with the same stamps (a bag played in a
+loop: the clock jumps back) after ``--pause`` s of silence (a driver restart); ``--burst`` publishes the first
+play without pacing (a queue released at once).
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("bag", type=Path)
     parser.add_argument("--wait", type=float, default=20.0, help="seconds to wait for subscribers")
+    parser.add_argument("--repeat", type=int, default=1, help="plays of the bag")
+    parser.add_argument("--pause", type=float, default=0.0, help="seconds of silence between plays")
+    parser.add_argument("--burst", action="store_true", help="first play without pacing")
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("bag_player")
@@ -49,15 +56,18 @@ def main() -> int:
                 time.sleep(0.02)
             print("READY", flush=True)
             sys.stdin.readline()
-            start, first = time.monotonic(), None
             count = 0
-            for conn, stamp, raw in reader.messages(connections=conns):
-                first = stamp if first is None else first
-                delay = start + (stamp - first) * 1e-9 - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                pubs[conn.topic].publish(bytes(raw))
-                count += 1
+            for play in range(args.repeat):
+                if play:
+                    time.sleep(args.pause)
+                start, first = time.monotonic(), None
+                for conn, stamp, raw in reader.messages(connections=conns):
+                    first = stamp if first is None else first
+                    delay = start + (stamp - first) * 1e-9 - time.monotonic()
+                    if delay > 0 and not (args.burst and play == 0):
+                        time.sleep(delay)
+                    pubs[conn.topic].publish(bytes(raw))
+                    count += 1
             print(f"played {count} messages", flush=True)
             time.sleep(0.5)  # let best-effort writers flush before the participant goes away
     finally:

@@ -9,6 +9,8 @@ Skips locally when the ROS 2 wheels are not installed; fails instead in CI.
 from __future__ import annotations
 
 import os
+import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -18,12 +20,14 @@ from typing import Any
 
 import pytest
 
+from proprioterrain.signals import Recording
 from ros_testing import (
     LOGGED_ONCE,
     defective_bag,
     expected_outputs,
     replay_recording,
     stop_process,
+    terrain_recording,
     trained_model,
 )
 
@@ -205,3 +209,174 @@ def test_mismatching_model_is_refused_at_start_up(tmp_path: Path, ros_env: dict[
     )
     assert run.returncode == 2
     assert "ros1-model.npz" in run.stderr.decode() and "absent" not in run.stderr.decode()
+
+
+# ---------------------------------------------------------------------------------------------------- driver faults
+def _short_bag(tmp_path: Path) -> tuple[Recording, Path]:
+    """2.4 s of driver data (concrete then grass, with the defects of ros_testing up to sample 39)."""
+    rec = terrain_recording(("concrete", "grass"), 20, seed=3, terrain_block=False)
+    return rec, defective_bag(rec, tmp_path / "short-bag", "ros2")
+
+
+def _start_node(tmp_path: Path, model: Path, env: dict[str, str], listener: Listener) -> tuple[Any, Path]:
+    log = tmp_path / "node.log"
+    argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
+    with log.open("wb") as fh:
+        node = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in ("label", "reason", "probabilities", "cost")]
+    listener.spin_until(
+        lambda: all(s.get_publisher_count() > 0 for s in listener.subs) and _logged(log, outputs),
+        30,
+        "the node and the listener to match",
+        node,
+    )
+    return node, log
+
+
+def _play(
+    bag: Path, env: dict[str, str], log: Path, listener: Listener, node: Any, *args: str, players: int = 1
+) -> None:
+    """Play ``bag`` with ``players`` concurrent players (``args``: ros2_player.py options) to the end, once every
+    player and the node have matched each other."""
+    inputs = [f"/spot/{t}: {players} publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
+    before = [log.read_text().count(n) for n in inputs]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(HERE / "ros2_player.py"), str(bag), *args],
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        for _ in range(players)
+    ]
+    try:
+        for proc in procs:
+            assert proc.stdin is not None and proc.stdout is not None
+            assert proc.stdout.readline().strip() == b"READY", proc.communicate()[0].decode()
+
+        def matched() -> bool:
+            text = log.read_text()
+            return all(text.count(n) > b for n, b in zip(inputs, before, strict=True))
+
+        listener.spin_until(matched, 30, "the node to match the players", node)
+        for proc in procs:
+            assert proc.stdin is not None
+            proc.stdin.write(b"go\n")
+            proc.stdin.flush()
+        listener.spin_until(lambda: all(p.poll() is not None for p in procs), 40, "the bag to play", node)
+        for proc in procs:
+            assert proc.returncode == 0, proc.communicate()[0].decode()
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+
+
+def _wait_labels(listener: Listener, n: int, node: Any) -> None:
+    listener.spin_until(lambda: min(len(listener.labels), len(listener.reasons)) >= n, 5, f"{n} labels", node)
+
+
+def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(
+    tmp_path: Path, ros_env: dict[str, str], listener: Listener
+) -> None:
+    """The bag twice with 1.5 s of silence between: the same stamps again (the clock jumps back). Each play's
+    outputs are a fresh classifier's; each fault is said once."""
+    model = trained_model("ros2", tmp_path / "model.npz")
+    rec, bag = _short_bag(tmp_path)
+    expected = expected_outputs(rec, model)
+    assert {"concrete", "grass"} <= set(expected.labels)
+    node, log = _start_node(tmp_path, model, ros_env, listener)
+    try:
+        _play(bag, ros_env, log, listener, node, "--repeat", "2", "--pause", "1.5")
+        _wait_labels(listener, 2 * len(expected.labels), node)
+        assert node.poll() is None, "the node died"
+    finally:
+        status = stop_process(node)
+    text = log.read_text()
+    assert status == 0, text
+    assert listener.labels == expected.labels * 2
+    assert listener.reasons == expected.reasons * 2
+    assert text.count("clock jumped back") == 1, text
+    assert text.count("of silence (driver restart?)") == 1, text
+
+
+def _reload(listener: Listener, node: Any) -> tuple[bool, str]:
+    from std_srvs.srv import Trigger
+
+    client = listener.node.create_client(Trigger, "/proprioterrain_terrain/reload_model")
+    listener.spin_until(client.service_is_ready, 20, "the reload service", node)
+    future = client.call_async(Trigger.Request())
+    listener.spin_until(future.done, 20, "the reload answer", node)
+    response = future.result()
+    listener.node.destroy_client(client)
+    return bool(response.success), str(response.message)
+
+
+def test_node_after_a_burst_two_publishers_and_model_reloads(
+    tmp_path: Path, ros_env: dict[str, str], listener: Listener
+) -> None:
+    """A burst (the whole bag at once), two publishers on each topic, a bad model file refused by
+    ``~/reload_model`` while the old model keeps running, a good one loaded by the service and by SIGHUP: after
+    each, one normal play of the bag gives a fresh classifier's outputs."""
+    model = trained_model("ros2", tmp_path / "model.npz")
+    live = tmp_path / "live.npz"
+    shutil.copyfile(model, live)
+    rec, bag = _short_bag(tmp_path)
+    expected = expected_outputs(rec, model)
+    n = len(expected.labels)
+    node, log = _start_node(tmp_path, live, ros_env, listener)
+    try:
+        # a thousand queued messages at once (250 bursts), then (after the silence of starting a player) the
+        # short bag at its pace: the clock jumps back
+        burst = terrain_recording(("concrete", "grass"), 125, seed=4, terrain_block=False)
+        _play(defective_bag(burst, tmp_path / "burst-bag", "ros2"), ros_env, log, listener, node, "--burst")
+        listener.spin_until(lambda: "burst of queued joint_states" in log.read_text(), 5, "the burst to be said", node)
+        mark = len(listener.labels)
+        _play(bag, ros_env, log, listener, node)
+        _wait_labels(listener, mark + n, node)
+        assert listener.labels[mark:] == expected.labels
+        # two drivers publish the same bursts
+        _play(bag, ros_env, log, listener, node, players=2)
+        assert "/spot/joint_states has 2 publishers" in log.read_text()
+        # a bad file is refused and the old model keeps running
+        live.write_bytes(b"not a model")
+        ok, message = _reload(listener, node)
+        assert not ok and "refused the new model" in message and "the old model keeps running" in message
+        mark = len(listener.labels)
+        _play(bag, ros_env, log, listener, node)
+        _wait_labels(listener, mark + n, node)
+        assert listener.labels[mark:] == expected.labels
+        # another model (window 7): loaded by the service, then by SIGHUP
+        other = _window_7_model(tmp_path / "other.npz")
+        tmp = live.with_name("live.new")
+        shutil.copyfile(other, tmp)
+        os.replace(tmp, live)
+        ok, message = _reload(listener, node)
+        assert ok and message.startswith(f"loaded the model {live}"), message
+        node.send_signal(signal.SIGHUP)
+        listener.spin_until(lambda: "(SIGHUP;" in log.read_text(), 10, "the SIGHUP reload", node)
+        fresh = expected_outputs(rec, other)
+        mark = len(listener.labels)
+        _play(bag, ros_env, log, listener, node)
+        _wait_labels(listener, mark + n, node)
+        assert listener.labels[mark:] == fresh.labels and listener.reasons[mark:] == fresh.reasons
+        assert node.poll() is None, "the node died"
+    finally:
+        status = stop_process(node)
+    text = log.read_text()
+    assert status == 0, text
+    for topic in ("joint_states", "status/feet", "odometry/twist"):
+        assert text.count(f"/spot/{topic} has 2 publishers") == 1, text
+    assert text.count("burst of queued joint_states") == 1, text
+    assert text.count("refused the new model") >= 1  # by the service, and maybe first by the file watch
+
+
+def _window_7_model(path: Path) -> Path:
+    from proprioterrain.io import save_model
+    from proprioterrain.model import train
+    from ros_testing import FEATURES, STYLE
+
+    recs = [terrain_recording((t,), 200, seed=10 + i, terrain_block=False) for i, t in enumerate(STYLE)]
+    spec = FEATURES["ros2"]
+    return save_model(train(recs, window=7, n_features=len(spec.names), spec=spec), path)

@@ -90,9 +90,9 @@ DEFAULT_JUMP_BACK = 0.5
 """A ``joint_states`` stamp this many seconds or more before the last one is a clock that jumped back (bag loop,
 restarted ``use_sim_time`` clock): the window is reset. A smaller step back or a repeated stamp is skipped as a
 second publisher's message."""
-BURST_LENGTH = 10
+BURST_LENGTH = 5
 """This many ``joint_states`` in a row arriving much faster than their stamps advance are a burst of queued
-messages."""
+messages (the middleware keeps only a few of a large burst: ROS 2 sensor-data QoS keeps 5)."""
 MODEL_CHECK_PERIOD = 1.0
 """Seconds between two looks at the model file for a replacement."""
 
