@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from typing import Any
 
 import pytest
 
+from proprioterrain.signals import Recording
 from proprioterrain.spot.ros.ros1_node import find_ros1_python, ros1_environment
 from ros_testing import (
     LOGGED_ONCE,
@@ -27,6 +29,7 @@ from ros_testing import (
     expected_outputs,
     replay_recording,
     stop_process,
+    terrain_recording,
     trained_model,
 )
 
@@ -254,3 +257,145 @@ def test_both_spot_ros_feet_layouts_decode_and_others_are_refused() -> None:
     assert terrain["foot.fl.penetration_std"] == 0.125 and terrain["foot.fr.contact_normal.z"] == 1.0
     assert len(legacy) == 16 and legacy["foot.hr.position_rt_body.x"] == 3.0 and "foot.fl.ground_mu_est" not in legacy
     assert "not a known spot_msgs/FootStateArray layout" in unknown
+
+
+# ---------------------------------------------------------------------------------------------------- driver faults
+def _short_bag(tmp_path: Path, name: str = "short.bag", n_each: int = 20) -> tuple[Recording, Path]:
+    """``2 n_each`` samples of driver data (concrete then grass, with the defects of ros_testing that fall in)."""
+    rec = terrain_recording(("concrete", "grass"), n_each, seed=3 if n_each == 20 else 4)
+    return rec, defective_bag(rec, tmp_path / name, "ros1")
+
+
+class _Run:
+    """The node and a listener on a running master; ``labels``/``reasons`` heard so far."""
+
+    def __init__(self, tmp_path: Path, model: Path, env: dict[str, str]) -> None:
+        self.python = _ros1_python()
+        self.env = env
+        self.log, self.heard = tmp_path / "node.log", tmp_path / "heard.jsonl"
+        argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03"]
+        with self.log.open("wb") as fh:
+            self.node = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        self.listener = subprocess.Popen(
+            [str(self.python), str(HERE / "ros1_listener.py"), str(self.heard), "/spot"],
+            env=env,
+            stdout=subprocess.PIPE,
+        )
+        assert self.listener.stdout is not None
+        assert self.listener.stdout.readline().strip() == b"READY", "the listener never connected to the node"
+
+    def heard_(self, key: str) -> list[Any]:
+        return _messages(self.heard)[key]
+
+    def play(self, bag: Path, *options: str, players: int = 1) -> None:
+        argv = ["rosbag", "play", "-q", "--wait-for-subscribers", *options, str(bag), "--topics", *TOPICS]
+        procs = [subprocess.Popen(argv, env=self.env, stderr=subprocess.PIPE) for _ in range(players)]
+        for proc in procs:
+            _, err = proc.communicate(timeout=60)
+            assert proc.returncode == 0, err.decode()
+
+    def wait_labels(self, n: int) -> None:
+        _wait(lambda: min(len(self.heard_("label")), len(self.heard_("reason"))) >= n, 5, f"{n} labels", self.node)
+
+    def reload(self) -> tuple[bool, str]:
+        script = (
+            "import json, rospy; from std_srvs.srv import Trigger; "
+            "rospy.wait_for_service('/proprioterrain_terrain/reload_model', 20); "
+            "r = rospy.ServiceProxy('/proprioterrain_terrain/reload_model', Trigger)(); "
+            "print(json.dumps([r.success, r.message]))"
+        )
+        run = subprocess.run([str(self.python), "-c", script], env=self.env, capture_output=True, timeout=60)
+        assert run.returncode == 0, run.stderr.decode()
+        ok, message = json.loads(run.stdout)
+        return bool(ok), str(message)
+
+    def stop(self) -> str:
+        stop_process(self.listener)
+        status = stop_process(self.node)
+        text = self.log.read_text()
+        assert status == 0, text
+        return text
+
+
+def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(tmp_path: Path, roscore: dict[str, str]) -> None:
+    """The bag twice, the second play ~1.5 s after the first (the same stamps again: the clock jumps back). Each
+    play's outputs are a fresh classifier's; each fault is said once."""
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec, bag = _short_bag(tmp_path)
+    expected = expected_outputs(rec, model)
+    assert {"concrete", "grass"} <= set(expected.labels)
+    run = _Run(tmp_path, model, roscore)
+    try:
+        run.play(bag)
+        time.sleep(1.5)  # the driver is down
+        run.play(bag)
+        run.wait_labels(2 * len(expected.labels))
+        assert run.node.poll() is None, "the node died"
+    finally:
+        text = run.stop()
+    assert run.heard_("label") == expected.labels * 2
+    assert run.heard_("reason") == expected.reasons * 2
+    assert text.count("clock jumped back") == 1, text
+    assert text.count("of silence (driver restart?)") == 1, text
+
+
+def test_node_after_a_burst_two_publishers_and_model_reloads(tmp_path: Path, roscore: dict[str, str]) -> None:
+    """A thousand queued messages at once, two publishers on each topic, a bad model file refused by
+    ``~reload_model`` while the old model keeps running, a good one loaded by the service and by SIGHUP: after
+    each, one normal play of the bag gives a fresh classifier's outputs."""
+    model = trained_model("ros1", tmp_path / "model.npz")
+    live = tmp_path / "live.npz"
+    shutil.copyfile(model, live)
+    rec, bag = _short_bag(tmp_path)
+    _, burst = _short_bag(tmp_path, "burst.bag", 125)  # 250 bursts, 1000 messages
+    expected = expected_outputs(rec, model)
+    n = len(expected.labels)
+    run = _Run(tmp_path, live, roscore)
+    try:
+        run.play(burst, "--immediate")
+        _wait(lambda: "burst of queued joint_states" in run.log.read_text(), 5, "the burst to be said", run.node)
+        time.sleep(1.2)  # the queue's last messages are handled
+        mark = len(run.heard_("label"))
+        run.play(bag)
+        run.wait_labels(mark + n)
+        assert run.heard_("label")[mark:] == expected.labels
+        run.play(bag, players=2)
+        _wait(lambda: "/joint_states has 2 publishers" in run.log.read_text(), 5, "two publishers said", run.node)
+        live.write_bytes(b"not a model")
+        ok, message = run.reload()
+        assert not ok and "refused the new model" in message and "the old model keeps running" in message
+        time.sleep(1.2)
+        mark = len(run.heard_("label"))
+        run.play(bag)
+        run.wait_labels(mark + n)
+        assert run.heard_("label")[mark:] == expected.labels
+        other = _window_7_model(tmp_path / "other.npz")
+        tmp = live.with_name("live.new")
+        shutil.copyfile(other, tmp)
+        os.replace(tmp, live)
+        ok, message = run.reload()
+        assert ok and message.startswith(f"loaded the model {live}"), message
+        run.node.send_signal(signal.SIGHUP)
+        _wait(lambda: "(SIGHUP;" in run.log.read_text(), 10, "the SIGHUP reload", run.node)
+        fresh = expected_outputs(rec, other)
+        time.sleep(1.2)
+        mark = len(run.heard_("label"))
+        run.play(bag)
+        run.wait_labels(mark + n)
+        assert run.heard_("label")[mark:] == fresh.labels and run.heard_("reason")[mark:] == fresh.reasons
+        assert run.node.poll() is None, "the node died"
+    finally:
+        text = run.stop()
+    for topic in TOPICS:
+        assert text.count(f"{topic} has 2 publishers") == 1, text
+    assert text.count("burst of queued joint_states") == 1, text
+
+
+def _window_7_model(path: Path) -> Path:
+    from proprioterrain.io import save_model
+    from proprioterrain.model import train
+    from ros_testing import FEATURES, STYLE
+
+    recs = [terrain_recording((t,), 200, seed=10 + i) for i, t in enumerate(STYLE)]
+    spec = FEATURES["ros1"]
+    return save_model(train(recs, window=7, n_features=len(spec.names), spec=spec), path)
