@@ -1,0 +1,463 @@
+"""Soak (issue 15, item 3): a day's driver data, as fast as possible, through the streaming classifier and the ROS 2
+node with real middleware; does anything grow, slow down, drift or escape?
+
+The stream is ``--samples`` samples (default 10⁶ ≈ 17 h at 16.7 Hz) of the synthetic Spot-like recording of
+``bench_streaming.py`` (terrain segments of 200-800 samples, 3 terrains), with faults mixed in:
+
+- a stamp gap of 3 s every ``--gap-every`` samples (the window must reset, as offline);
+- every ``--bad-every`` samples one bad message on top of the good ones, in turn: a NaN value, a missing
+  signal, a repeated stamp, an earlier stamp, a value that is not a number, a sample that is not a mapping
+  (the node: a ``joint_states`` with mismatched array lengths instead of the last two);
+- for the node, the clock jumps back by 60 s every ``--jump-every`` samples (a bag played in a loop).
+
+Measured, each for the classifier (``update`` with a name → value mapping, the nodes' path) and the node
+(``proprioterrain ros2`` in its own process; the soak publishes ``joint_states`` with sensor-data QoS and waits for
+each label before the next, so nothing is dropped and "as fast as possible" is the round trip):
+
+- resident memory (VmRSS) after warm-up (the first 10 %) and its largest growth after it: goal ≤ 2 MB;
+- per-sample latency (classifier: the ``update`` call; node: publish → label received), p99 of the last 10 % of
+  the run over p99 of the first 10 %: goal ≤ 1.2 (wall clock; for the classifier also in CPU time of the
+  thread, which leaves out the time other processes hold the shared cores);
+- labels: every good sample's label equals the offline pipeline's (``model.windows(segment, stride=1)`` of each
+  gap-free segment, projected, k nearest neighbours, vote fractions, the novelty rule), and every bad message
+  gives ``unknown`` with a reason;
+- exceptions escaped: calls that raised (classifier) or a node that died / lost an output: goal 0.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py                          # 10⁶ samples, both
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py --samples 20000 --node-samples 2000   # smoke
+
+The JSON result goes to ``benchmarks/results/soak.json``. The ROS 1 node is not soaked yet (see the report).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import itertools
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from rich.console import Console
+
+from bench_streaming import make_recording
+from proprioterrain.io import save_model, write_json
+from proprioterrain.model import TerrainModel, train
+from proprioterrain.schema import DRIVER_JOINTS, JOINT_STATE_FIELDS
+from proprioterrain.signals import Recording
+from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+
+DEFAULT_JSON = Path(__file__).parent / "results" / "soak.json"
+GOAL_RSS_MB, GOAL_P99_RATIO = 2.0, 1.2
+BAD_KINDS = ("nan", "missing", "repeated", "earlier", "not_a_number", "not_a_mapping")
+NODE_BAD_KINDS = ("nan", "missing", "repeated", "earlier", "bad_lengths")
+GAP_S, JUMP_S = 3.0, 60.0
+
+
+def rss_bytes(pid: int | str = "self") -> int:
+    """Resident set size of a process, from /proc (VmRSS)."""
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+@dataclass
+class Stream:
+    """The good samples (signals in the model's order) with their stamps and where the window must restart."""
+
+    time: NDArray[np.float64]
+    values: NDArray[np.float64]
+    starts: list[int]  # sample indices where a gap or a jump back starts a new segment
+
+
+def make_stream(model: TerrainModel, n: int, seed: int, gap_every: int, jump_every: int | None) -> Stream:
+    rec = make_recording(n, seed).select(model.signals)
+    t = rec.time.copy()
+    starts = [0]
+    for i in range(gap_every, n, gap_every):
+        t[i:] += GAP_S
+        starts.append(i)
+    if jump_every:
+        for i in range(jump_every, n, jump_every):
+            t[i:] -= JUMP_S
+            starts.append(i)
+    return Stream(t, np.ascontiguousarray(rec.values), sorted(set(starts)))
+
+
+def offline_labels(model: TerrainModel, stream: Stream) -> tuple[list[str | None], list[str | None]]:
+    """Per good sample, the offline pipeline's (label, knn label) of the window it ends (None while it fills)."""
+    n = len(stream.time)
+    labels: list[str | None] = [None] * n
+    knn: list[str | None] = [None] * n
+    classes = np.asarray(model.classes)
+    bounds = [*stream.starts, n]
+    for a, b in itertools.pairwise(bounds):
+        if b - a < model.window:
+            continue
+        seg = Recording.from_arrays(stream.time[a:b] - stream.time[a], values=stream.values[a:b], names=model.signals)
+        seg = seg.with_meta(rate_hz=model.rate_hz)
+        X = model.windows(seg, stride=1).columns(model.features)
+        dist, idx = model.kneighbors(model.project(X))
+        best = classes[np.argmax(model.vote_fractions(idx), axis=1)]
+        novel = model.novelty(dist) > 1.0
+        for j in range(len(best)):
+            i = a + model.window - 1 + j
+            knn[i] = str(best[j])
+            labels[i] = UNKNOWN if novel[j] else str(best[j])
+    return labels, knn
+
+
+def bad_items(kind: str, t: float, last_t: float, names: tuple[str, ...], row: NDArray[np.float64]) -> Any:
+    """A bad sample of ``kind`` (stamp, sample) to feed the classifier between good samples."""
+    sample: Any = dict(zip(names, row.tolist(), strict=True))
+    if kind == "nan":
+        sample[names[0]] = math.nan
+        return t + 1e-4, sample
+    if kind == "missing":
+        del sample[names[-1]]
+        return t + 1e-4, sample
+    if kind == "repeated":
+        return last_t, sample
+    if kind == "earlier":
+        return last_t - 0.2, sample
+    if kind == "not_a_number":
+        sample[names[0]] = "x"
+        return t + 1e-4, sample
+    return t + 1e-4, row.tolist()
+
+
+def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
+    us = ns / 1000.0
+    return {
+        "n": int(us.size),
+        "p50_us": float(np.percentile(us, 50)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+    }
+
+
+def verdict(
+    name: str,
+    latency: NDArray[np.int64],
+    rss: NDArray[np.int64],
+    rss_at: NDArray[np.int64],
+    n: int,
+    mismatches: int,
+    bad_not_unknown: int,
+    escaped: int,
+    checked: int,
+) -> dict[str, Any]:
+    tenth = max(len(latency) // 10, 1)
+    first, last = summary(latency[:tenth]), summary(latency[-tenth:])
+    after = rss[rss_at >= n // 10]
+    growth = float(after.max() - after[0]) / 2**20 if after.size else math.nan
+    ratio = last["p99_us"] / first["p99_us"]
+    goals: dict[str, bool] = {
+        f"resident memory grows ≤ {GOAL_RSS_MB:g} MB after warm-up": growth <= GOAL_RSS_MB,
+        f"p99 latency of the last 10 % ≤ {GOAL_P99_RATIO:g}× the first 10 %": ratio <= GOAL_P99_RATIO,
+        "labels identical to the offline pipeline's": mismatches == 0 and checked > 0,
+        "every bad message gives unknown": bad_not_unknown == 0,
+        "zero exceptions escaped": escaped == 0,
+    }
+    return {
+        "name": name,
+        "samples": n,
+        "labels_checked": int(checked),
+        "label_mismatches": int(mismatches),
+        "bad_not_unknown": int(bad_not_unknown),
+        "exceptions_escaped": int(escaped),
+        "latency_first_10pct": first,
+        "latency_last_10pct": last,
+        "p99_ratio_last_over_first": float(ratio),
+        "rss_after_warmup_mb": float(after[0]) / 2**20 if after.size else math.nan,
+        "rss_growth_after_warmup_mb": growth,
+        "rss_samples_mb": [round(float(x) / 2**20, 3) for x in rss],
+        "goals": goals,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------- classifier
+def soak_classifier(model: TerrainModel, args: argparse.Namespace, console: Console) -> dict[str, Any]:
+    n = args.samples
+    stream = make_stream(model, n, args.seed + 1, args.gap_every, None)
+    want, want_knn = offline_labels(model, stream)
+    clf = StreamingClassifier(model)
+    names = clf.signals
+    classes = [*clf.classes, UNKNOWN]
+    code = {c: i for i, c in enumerate(classes)}
+    got = np.full(n, -1, dtype=np.int8)  # -1: no prediction (buffer filling)
+    got_knn = np.full(n, -1, dtype=np.int8)
+    latency = np.empty(n, dtype=np.int64)
+    cpu = np.empty(n, dtype=np.int64)
+    every = max(n // 200, 1)
+    rss = np.zeros(n // every + 1, dtype=np.int64)
+    rss_at = np.zeros_like(rss)
+    escaped = bad_not_unknown = bad_count = 0
+    times, values = stream.time.tolist(), stream.values
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
+    gc.collect()
+    start = time.perf_counter()
+    for i in range(n):
+        row = dict(zip(names, values[i].tolist(), strict=True))
+        c0 = cpu_clock()
+        t0 = clock()
+        try:
+            pred = clf.update(times[i], row)
+        except Exception:
+            escaped += 1
+            pred = None
+        latency[i] = clock() - t0
+        cpu[i] = cpu_clock() - c0
+        if pred is not None:
+            got[i], got_knn[i] = code.get(pred.label, -2), code.get(pred.knn_label, -2)
+        if i % args.bad_every == args.bad_every - 1:
+            kind = BAD_KINDS[bad_count % len(BAD_KINDS)]
+            bad_count += 1
+            bt, sample = bad_items(kind, times[i], times[i], names, values[i])
+            try:
+                bad = clf.update(bt, sample)
+                if bad is None or bad.label != UNKNOWN or not bad.reason:
+                    bad_not_unknown += 1
+            except Exception:
+                escaped += 1
+        if i % every == 0:
+            rss[i // every], rss_at[i // every] = rss_bytes(), i
+    elapsed = time.perf_counter() - start
+    mismatches = checked = 0
+    for i in range(n):
+        if want[i] is None:  # the window fills: nothing, or unknown for the sample that reset it
+            mismatches += got[i] not in (-1, code[UNKNOWN])
+            continue
+        checked += 1
+        mismatches += got[i] != code[str(want[i])] or got_knn[i] != code[str(want_knn[i])]
+    out = verdict("streaming", latency, rss, rss_at, n, mismatches, bad_not_unknown, escaped, checked)
+    tenth = n // 10
+    out |= {
+        "bad_messages": bad_count,
+        "gaps": len(stream.starts) - 1,
+        "seconds": elapsed,
+        # CPU time of the thread: without the time other processes hold the (shared) cores
+        "cpu_latency_first_10pct": summary(cpu[:tenth]),
+        "cpu_latency_last_10pct": summary(cpu[-tenth:]),
+    }
+    console.print(f"classifier: {n} samples in {elapsed:.0f} s", highlight=False)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- ROS 2 node
+def _joint_model(args: argparse.Namespace, path: Path) -> TerrainModel:
+    """A model reading joint signals only (what ``joint_states`` carries), saved for the node."""
+    rec = make_recording(args.train_windows * args.window, args.seed)
+    rec = rec.select([s for s in rec.names if s.startswith("joint.")])
+    model = train([rec], window=args.window, n_features=args.features, variance=args.variance)
+    save_model(model, path)
+    return model
+
+
+def _joint_state(js_type: Any, names: tuple[str, ...], t: float, row: NDArray[np.float64], kind: str = "") -> Any:
+    msg = js_type()
+    ns = round(t * 1e9)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    values = dict(zip(names, row.tolist(), strict=True))
+    driver = list(DRIVER_JOINTS)
+    msg.name = driver
+    for quantity, field in JOINT_STATE_FIELDS.items():
+        setattr(msg, field, [values.get(f"joint.{DRIVER_JOINTS[j]}.{quantity}", 0.0) for j in driver])
+    if kind == "nan":
+        msg.velocity[0] = math.nan
+        msg.position = [math.nan] * len(driver)
+    elif kind == "missing":
+        msg.name, msg.position, msg.velocity, msg.effort = (
+            driver[1:],
+            msg.position[1:],
+            msg.velocity[1:],
+            msg.effort[1:],
+        )
+    elif kind == "bad_lengths":
+        msg.velocity = msg.velocity[:-1]
+    return msg
+
+
+def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    model_path = tmp / "soak-joint-model.npz"
+    model = _joint_model(args, model_path)
+    n = args.node_samples
+    stream = make_stream(model, n, args.seed + 2, args.gap_every, args.jump_every)
+    want, _ = offline_labels(model, stream)
+    names = tuple(model.signals)
+    log = tmp / "soak-node.log"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(20 + os.getpid() % 80), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    exe = Path(sys.executable).with_name("proprioterrain")
+    with log.open("wb") as fh:
+        node = subprocess.Popen(
+            [str(exe), "ros2", "--model", str(model_path), "--namespace", "/soak"],
+            env=env,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+        )
+    rclpy.init()
+    me = rclpy.create_node("soak_driver")
+    executor = SingleThreadedExecutor()
+    executor.add_node(me)
+    heard: list[tuple[int, str, str]] = []
+    reasons: list[str] = []
+    pub = me.create_publisher(JointState, "/soak/joint_states", qos_profile_sensor_data)
+    me.create_subscription(
+        String,
+        "/soak/terrain/label",
+        lambda m: heard.append((time.perf_counter_ns(), m.data, "")),
+        QoSProfile(depth=50),
+    )
+    me.create_subscription(String, "/soak/terrain/reason", lambda m: reasons.append(m.data), QoSProfile(depth=50))
+
+    def spin_until(done: Any, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > deadline or node.poll() is not None:
+                return False
+            executor.spin_once(timeout_sec=0.001)
+        return True
+
+    code = {c: i for i, c in enumerate([*model.classes, UNKNOWN])}
+    got = np.full(n, -1, dtype=np.int8)
+    latency = np.zeros(n, dtype=np.int64)
+    every = max(n // 200, 1)
+    rss = np.zeros(n // every + 1, dtype=np.int64)
+    rss_at = np.zeros_like(rss)
+    lost = bad_not_unknown = bad_count = 0
+    try:
+        if not spin_until(lambda: pub.get_subscription_count() > 0 and me.count_publishers("/soak/terrain/label"), 60):
+            raise RuntimeError(f"the node never matched: {log.read_text()}")
+        spin_until(lambda: False, 1.0)  # let the reverse matches settle (matching is not symmetric in time)
+        start = time.perf_counter()
+        times, values = stream.time.tolist(), stream.values
+
+        def send(msg: Any) -> tuple[str, int] | None:
+            before = len(heard)
+            t0 = time.perf_counter_ns()
+            pub.publish(msg)
+            if not spin_until(lambda: len(heard) > before and len(reasons) >= len(heard), 2.0):
+                return None
+            return heard[-1][1], heard[-1][0] - t0
+
+        for i in range(n):
+            answer = send(_joint_state(JointState, names, times[i], values[i]))
+            if answer is None:
+                lost += 1
+                if node.poll() is not None:
+                    break
+            else:
+                got[i], latency[i] = code.get(answer[0], -2), answer[1]
+                if want[i] is None and answer[0] == UNKNOWN:
+                    got[i] = -1
+            if i % args.bad_every == args.bad_every - 1:
+                kind = NODE_BAD_KINDS[bad_count % len(NODE_BAD_KINDS)]
+                bad_count += 1
+                bt = {"repeated": times[i], "earlier": times[i] - 0.2}.get(kind, times[i] + 1e-4)
+                answer = send(_joint_state(JointState, names, bt, values[i], kind))
+                if answer is None:
+                    lost += 1
+                elif answer[0] != UNKNOWN or not reasons[-1]:
+                    bad_not_unknown += 1
+            if i % every == 0:
+                rss[i // every], rss_at[i // every] = rss_bytes(node.pid), i
+        elapsed = time.perf_counter() - start
+    finally:
+        me.destroy_node()
+        rclpy.try_shutdown()
+        node.send_signal(2)
+        try:
+            node.wait(20)
+        except subprocess.TimeoutExpired:
+            node.kill()
+    died = node.returncode not in (0, None)
+    mismatches = checked = 0
+    for i in range(n):
+        if want[i] is None:
+            continue
+        checked += 1
+        mismatches += got[i] != code[str(want[i])]
+    escaped = lost + int(died)
+    out = verdict("ros2_node", latency[latency > 0], rss, rss_at, n, mismatches, bad_not_unknown, escaped, checked)
+    text = log.read_text()
+    out |= {
+        "bad_messages": bad_count,
+        "segments": len(stream.starts),
+        "outputs_lost": lost,
+        "node_exit_status": node.returncode,
+        "seconds": elapsed,
+        "node_said": [line for line in text.splitlines() if "WARN" in line or "problems seen" in line][:40],
+    }
+    console.print(f"ROS 2 node: {n} samples in {elapsed:.0f} s", highlight=False)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--samples", type=int, default=1_000_000, help="samples through the classifier (10⁶)")
+    parser.add_argument("--node-samples", type=int, default=1_000_000, help="samples through the node (10⁶; 0: off)")
+    parser.add_argument("--gap-every", type=int, default=50_000)
+    parser.add_argument("--jump-every", type=int, default=120_000)
+    parser.add_argument("--bad-every", type=int, default=997)
+    parser.add_argument("--train-windows", type=int, default=20_000)
+    parser.add_argument("--features", type=int, default=22)
+    parser.add_argument("--variance", type=float, default=0.65)
+    parser.add_argument("--window", type=int, default=9)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
+    parser.add_argument("--tmp", type=Path, default=Path("/tmp"))
+    args = parser.parse_args(argv)
+    console = Console(soft_wrap=True)
+    load_before = os.getloadavg()
+    model = train(
+        [make_recording(args.train_windows * args.window, args.seed)],
+        window=args.window,
+        n_features=args.features,
+        variance=args.variance,
+    )
+    runs = [soak_classifier(model, args, console)] if args.samples else []
+    if args.node_samples:
+        runs.append(soak_ros2_node(args, console, args.tmp))
+    ok = True
+    for run in runs:
+        for goal, met in run["goals"].items():
+            ok = ok and bool(met)
+            console.print(f"{run['name']}: goal {goal}: {'[green]met[/]' if met else '[red]not met[/]'}")
+        console.print(
+            f"{run['name']}: rss growth {run['rss_growth_after_warmup_mb']:.3f} MB, p99 first "
+            f"{run['latency_first_10pct']['p99_us']:.1f} µs last {run['latency_last_10pct']['p99_us']:.1f} µs "
+            f"({run['p99_ratio_last_over_first']:.2f}×), {run['label_mismatches']} label mismatches of "
+            f"{run['labels_checked']}, {run['exceptions_escaped']} escaped",
+            highlight=False,
+        )
+    result = {
+        "benchmark": "soak",
+        "config": vars(args) | {"json": str(args.json), "tmp": str(args.tmp)},
+        "runs": runs,
+        "load_average": {"before": load_before[0], "after": os.getloadavg()[0]},
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
+    }
+    write_json(result, args.json)
+    console.print(f"results written to {args.json}", highlight=False)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
