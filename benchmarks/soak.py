@@ -1,5 +1,5 @@
-"""Soak (issue 15, item 3): a day's driver data, as fast as possible, through the streaming classifier and the ROS 2
-node with real middleware; does anything grow, slow down, drift or escape?
+"""Soak (issue 15, item 3): a day's driver data, as fast as possible, through the streaming classifier and each node
+(ROS 2, ROS 1) with real middleware; does anything grow, slow down, drift or escape?
 
 The stream is ``--samples`` samples (default 10⁶ ≈ 17 h at 16.7 Hz) of the synthetic Spot-like recording of
 ``bench_streaming.py`` (terrain segments of 200-800 samples, 3 terrains), with faults mixed in:
@@ -11,8 +11,8 @@ The stream is ``--samples`` samples (default 10⁶ ≈ 17 h at 16.7 Hz) of the s
 - for the node, the clock jumps back by 60 s every ``--jump-every`` samples (a bag played in a loop).
 
 Measured, each for the classifier (``update`` with a name → value mapping, the nodes' path) and the node
-(``proprioterrain ros2`` in its own process; the soak publishes ``joint_states`` with sensor-data QoS and waits for
-each label before the next, so nothing is dropped and "as fast as possible" is the round trip):
+(``proprioterrain ros2`` / ``ros1`` in its own process; the soak publishes ``joint_states`` and waits for each
+label before the next, so nothing is dropped and "as fast as possible" is the round trip):
 
 - resident memory (VmRSS) after warm-up (the first 10 %) and its largest growth after it: goal ≤ 2 MB;
 - per-sample latency (classifier: the ``update`` call; node: publish → label received), p99 of the last 10 % of
@@ -26,7 +26,8 @@ each label before the next, so nothing is dropped and "as fast as possible" is t
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py                          # 10⁶ samples, both
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py --samples 20000 --node-samples 2000   # smoke
 
-The JSON result goes to ``benchmarks/results/soak.json``. The ROS 1 node is not soaked yet (see the report).
+The JSON result goes to ``benchmarks/results/soak.json``. The ROS 1 node is driven from this script run again
+under the ROS 1 interpreter (``--ros1-driver``), against its own ``roscore``.
 """
 
 from __future__ import annotations
@@ -37,9 +38,13 @@ import itertools
 import math
 import os
 import platform
+import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,27 +270,141 @@ def _joint_model(args: argparse.Namespace, path: Path) -> TerrainModel:
 
 
 def _joint_state(js_type: Any, names: tuple[str, ...], t: float, row: NDArray[np.float64], kind: str = "") -> Any:
+    """A ``sensor_msgs/JointState`` (rclpy's or rospy's class) carrying ``row``, or the bad message ``kind``."""
     msg = js_type()
     ns = round(t * 1e9)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    stamp = msg.header.stamp
+    if hasattr(stamp, "nanosec"):
+        stamp.sec, stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    else:
+        stamp.secs, stamp.nsecs = ns // 1_000_000_000, ns % 1_000_000_000
     values = dict(zip(names, row.tolist(), strict=True))
     driver = list(DRIVER_JOINTS)
     msg.name = driver
     for quantity, field in JOINT_STATE_FIELDS.items():
         setattr(msg, field, [values.get(f"joint.{DRIVER_JOINTS[j]}.{quantity}", 0.0) for j in driver])
     if kind == "nan":
-        msg.velocity[0] = math.nan
         msg.position = [math.nan] * len(driver)
     elif kind == "missing":
-        msg.name, msg.position, msg.velocity, msg.effort = (
-            driver[1:],
-            msg.position[1:],
-            msg.velocity[1:],
-            msg.effort[1:],
-        )
+        msg.name = driver[1:]
+        msg.position, msg.velocity, msg.effort = msg.position[1:], msg.velocity[1:], msg.effort[1:]
     elif kind == "bad_lengths":
         msg.velocity = msg.velocity[:-1]
     return msg
+
+
+Send = Callable[[Any], "tuple[str, str, int] | None"]
+
+
+def lockstep(
+    times: list[float],
+    values: NDArray[np.float64],
+    names: tuple[str, ...],
+    classes: list[str],
+    bad_every: int,
+    js_type: Any,
+    send: Send,
+    node_pid: int,
+) -> dict[str, Any]:
+    """Publish each sample's ``joint_states`` and wait for its label (``send``: → label, reason, latency ns, or
+    None when none came within its timeout); a bad message after every ``bad_every`` samples."""
+    n = len(times)
+    code = {c: i for i, c in enumerate([*classes, UNKNOWN])}
+    got = np.full(n, -1, dtype=np.int8)
+    latency = np.zeros(n, dtype=np.int64)
+    every = max(n // 200, 1)
+    rss = np.zeros(n // every + 1, dtype=np.int64)
+    rss_at = np.zeros_like(rss)
+    lost = bad_not_unknown = bad_count = 0
+    start = time.perf_counter()
+    for i in range(n):
+        answer = send(_joint_state(js_type, names, times[i], values[i]))
+        if answer is None:
+            lost += 1
+            if not Path(f"/proc/{node_pid}").exists():
+                break
+        else:
+            got[i], latency[i] = code.get(answer[0], -2), answer[2]
+        if i % bad_every == bad_every - 1:
+            kind = NODE_BAD_KINDS[bad_count % len(NODE_BAD_KINDS)]
+            bad_count += 1
+            bt = {"repeated": times[i], "earlier": times[i] - 0.2}.get(kind, times[i] + 1e-4)
+            answer = send(_joint_state(js_type, names, bt, values[i], kind))
+            if answer is None:
+                lost += 1
+            elif answer[0] != UNKNOWN or not answer[1]:
+                bad_not_unknown += 1
+        if i % every == 0:
+            rss[i // every], rss_at[i // every] = rss_bytes(node_pid), i
+    return {
+        "got": got,
+        "latency": latency,
+        "rss": rss,
+        "rss_at": rss_at,
+        "lost": lost,
+        "bad_not_unknown": bad_not_unknown,
+        "bad_count": bad_count,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+class _Answers:
+    """Labels and reasons as they arrive (any thread); ``wait`` for the next pair."""
+
+    def __init__(self) -> None:
+        self.labels: list[tuple[int, str]] = []
+        self.reasons: list[str] = []
+        self.cond = threading.Condition()
+
+    def label(self, data: str) -> None:
+        with self.cond:
+            self.labels.append((time.perf_counter_ns(), data))
+            self.cond.notify_all()
+
+    def reason(self, data: str) -> None:
+        with self.cond:
+            self.reasons.append(data)
+            self.cond.notify_all()
+
+    def ready(self, before: int) -> bool:
+        return len(self.labels) > before and len(self.reasons) > before
+
+
+def node_verdict(
+    name: str, model: TerrainModel, stream: Stream, res: dict[str, Any], exit_status: int | None, log: Path
+) -> dict[str, Any]:
+    want, _ = offline_labels(model, stream)
+    code = {c: i for i, c in enumerate([*model.classes, UNKNOWN])}
+    got, n = res["got"], len(stream.time)
+    mismatches = checked = 0
+    for i in range(n):
+        if want[i] is None:
+            mismatches += got[i] not in (-1, code[UNKNOWN])
+            continue
+        checked += 1
+        mismatches += got[i] != code[str(want[i])]
+    escaped = res["lost"] + int(exit_status not in (0, None))
+    latency = res["latency"][res["latency"] > 0]
+    out = verdict(name, latency, res["rss"], res["rss_at"], n, mismatches, res["bad_not_unknown"], escaped, checked)
+    text = log.read_text()
+    return out | {
+        "bad_messages": res["bad_count"],
+        "segments": len(stream.starts),
+        "outputs_lost": res["lost"],
+        "node_exit_status": exit_status,
+        "seconds": res["seconds"],
+        "node_said": [line for line in text.splitlines() if "WARN" in line or "problems seen" in line][:40],
+    }
+
+
+def _stop(node: subprocess.Popen[bytes]) -> int | None:
+    node.send_signal(signal.SIGINT)
+    try:
+        return node.wait(30)
+    except subprocess.TimeoutExpired:
+        node.kill()
+        node.wait()
+        return None
 
 
 def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
@@ -297,35 +416,22 @@ def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
 
     model_path = tmp / "soak-joint-model.npz"
     model = _joint_model(args, model_path)
-    n = args.node_samples
-    stream = make_stream(model, n, args.seed + 2, args.gap_every, args.jump_every)
-    want, _ = offline_labels(model, stream)
-    names = tuple(model.signals)
-    log = tmp / "soak-node.log"
-    env = {**os.environ, "ROS_DOMAIN_ID": str(20 + os.getpid() % 80), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+    stream = make_stream(model, args.node_samples, args.seed + 2, args.gap_every, args.jump_every)
+    log = tmp / "soak-ros2-node.log"
+    domain = {"ROS_DOMAIN_ID": str(20 + os.getpid() % 80), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    os.environ.update(domain)
     exe = Path(sys.executable).with_name("proprioterrain")
     with log.open("wb") as fh:
-        node = subprocess.Popen(
-            [str(exe), "ros2", "--model", str(model_path), "--namespace", "/soak"],
-            env=env,
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-        )
+        argv = [str(exe), "ros2", "--model", str(model_path), "--namespace", "/soak"]
+        node = subprocess.Popen(argv, env=dict(os.environ), stdout=fh, stderr=subprocess.STDOUT)
     rclpy.init()
     me = rclpy.create_node("soak_driver")
     executor = SingleThreadedExecutor()
     executor.add_node(me)
-    heard: list[tuple[int, str, str]] = []
-    reasons: list[str] = []
+    answers = _Answers()
     pub = me.create_publisher(JointState, "/soak/joint_states", qos_profile_sensor_data)
-    me.create_subscription(
-        String,
-        "/soak/terrain/label",
-        lambda m: heard.append((time.perf_counter_ns(), m.data, "")),
-        QoSProfile(depth=50),
-    )
-    me.create_subscription(String, "/soak/terrain/reason", lambda m: reasons.append(m.data), QoSProfile(depth=50))
+    me.create_subscription(String, "/soak/terrain/label", lambda m: answers.label(m.data), QoSProfile(depth=50))
+    me.create_subscription(String, "/soak/terrain/reason", lambda m: answers.reason(m.data), QoSProfile(depth=50))
 
     def spin_until(done: Any, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -335,78 +441,125 @@ def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
             executor.spin_once(timeout_sec=0.001)
         return True
 
-    code = {c: i for i, c in enumerate([*model.classes, UNKNOWN])}
-    got = np.full(n, -1, dtype=np.int8)
-    latency = np.zeros(n, dtype=np.int64)
-    every = max(n // 200, 1)
-    rss = np.zeros(n // every + 1, dtype=np.int64)
-    rss_at = np.zeros_like(rss)
-    lost = bad_not_unknown = bad_count = 0
+    def send(msg: Any) -> tuple[str, str, int] | None:
+        before = len(answers.labels)
+        t0 = time.perf_counter_ns()
+        pub.publish(msg)
+        if not spin_until(lambda: answers.ready(before), 2.0):
+            return None
+        received, label = answers.labels[before]
+        return label, answers.reasons[before], received - t0
+
     try:
         if not spin_until(lambda: pub.get_subscription_count() > 0 and me.count_publishers("/soak/terrain/label"), 60):
-            raise RuntimeError(f"the node never matched: {log.read_text()}")
+            raise RuntimeError(f"the ROS 2 node never matched: {log.read_text()}")
         spin_until(lambda: False, 1.0)  # let the reverse matches settle (matching is not symmetric in time)
-        start = time.perf_counter()
-        times, values = stream.time.tolist(), stream.values
-
-        def send(msg: Any) -> tuple[str, int] | None:
-            before = len(heard)
-            t0 = time.perf_counter_ns()
-            pub.publish(msg)
-            if not spin_until(lambda: len(heard) > before and len(reasons) >= len(heard), 2.0):
-                return None
-            return heard[-1][1], heard[-1][0] - t0
-
-        for i in range(n):
-            answer = send(_joint_state(JointState, names, times[i], values[i]))
-            if answer is None:
-                lost += 1
-                if node.poll() is not None:
-                    break
-            else:
-                got[i], latency[i] = code.get(answer[0], -2), answer[1]
-                if want[i] is None and answer[0] == UNKNOWN:
-                    got[i] = -1
-            if i % args.bad_every == args.bad_every - 1:
-                kind = NODE_BAD_KINDS[bad_count % len(NODE_BAD_KINDS)]
-                bad_count += 1
-                bt = {"repeated": times[i], "earlier": times[i] - 0.2}.get(kind, times[i] + 1e-4)
-                answer = send(_joint_state(JointState, names, bt, values[i], kind))
-                if answer is None:
-                    lost += 1
-                elif answer[0] != UNKNOWN or not reasons[-1]:
-                    bad_not_unknown += 1
-            if i % every == 0:
-                rss[i // every], rss_at[i // every] = rss_bytes(node.pid), i
-        elapsed = time.perf_counter() - start
+        res = lockstep(
+            stream.time.tolist(), stream.values, tuple(model.signals), list(model.classes), args.bad_every,
+            JointState, send, node.pid,
+        )  # fmt: skip
     finally:
         me.destroy_node()
         rclpy.try_shutdown()
-        node.send_signal(2)
-        try:
-            node.wait(20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-    died = node.returncode not in (0, None)
-    mismatches = checked = 0
-    for i in range(n):
-        if want[i] is None:
-            continue
-        checked += 1
-        mismatches += got[i] != code[str(want[i])]
-    escaped = lost + int(died)
-    out = verdict("ros2_node", latency[latency > 0], rss, rss_at, n, mismatches, bad_not_unknown, escaped, checked)
-    text = log.read_text()
-    out |= {
-        "bad_messages": bad_count,
-        "segments": len(stream.starts),
-        "outputs_lost": lost,
-        "node_exit_status": node.returncode,
-        "seconds": elapsed,
-        "node_said": [line for line in text.splitlines() if "WARN" in line or "problems seen" in line][:40],
-    }
-    console.print(f"ROS 2 node: {n} samples in {elapsed:.0f} s", highlight=False)
-    return out
+        status = _stop(node)
+    console.print(f"ROS 2 node: {args.node_samples} samples in {res['seconds']:.0f} s", highlight=False)
+    return node_verdict("ros2_node", model, stream, res, status, log)
+
+
+# ---------------------------------------------------------------------------------------------------- ROS 1 node
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def soak_ros1_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
+    """roscore on a free port, ``proprioterrain ros1``, and this script again under the ROS 1 interpreter as the
+    driver (``--ros1-driver``: rospy imports only there), the stream and its results passed as ``.npz``."""
+    from proprioterrain.spot.ros.ros1_node import find_ros1_python, ros1_environment
+
+    python = find_ros1_python()
+    if python is None:
+        raise RuntimeError("no ROS 1 interpreter (make ros1)")
+    model_path = tmp / "soak-joint-model.npz"
+    model = _joint_model(args, model_path)
+    stream = make_stream(model, args.node_samples, args.seed + 2, args.gap_every, args.jump_every)
+    stream_file, result_file = tmp / "soak-ros1-stream.npz", tmp / "soak-ros1-result.npz"
+    np.savez(stream_file, time=stream.time, values=stream.values, names=np.array(model.signals),
+             classes=np.array(model.classes))  # fmt: skip
+    port = _free_port()
+    env = ros1_environment(os.environ)
+    env.update(ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_HOSTNAME="127.0.0.1", ROS_HOME=str(tmp / "ros"))
+    log = tmp / "soak-ros1-node.log"
+    with (tmp / "soak-roscore.log").open("wb") as fh:
+        core = subprocess.Popen(["roscore", "-p", str(port)], env=env, stdout=fh, stderr=subprocess.STDOUT)
+    node = None
+    try:
+        time.sleep(3.0)  # the master comes up (the driver below waits for the node's topics anyway)
+        exe = Path(sys.executable).with_name("proprioterrain")
+        with log.open("wb") as fh:
+            node = subprocess.Popen(
+                [str(exe), "ros1", "--model", str(model_path)],
+                env={**os.environ, **{k: env[k] for k in ("ROS_MASTER_URI", "ROS_HOSTNAME", "ROS_HOME")}},
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+            )
+        driver = [str(python), __file__, "--ros1-driver", str(stream_file), str(result_file), str(node.pid)]
+        run = subprocess.run([*driver, "--bad-every", str(args.bad_every)], env=env, capture_output=True, text=True)
+        if run.returncode != 0:
+            raise RuntimeError(f"the ROS 1 driver failed: {run.stderr.strip()}\n{log.read_text()}")
+        with np.load(result_file) as data:
+            res = {k: data[k] for k in data.files}
+        for key in ("lost", "bad_not_unknown", "bad_count"):
+            res[key] = int(res[key])
+        res["seconds"] = float(res["seconds"])
+    finally:
+        status = _stop(node) if node is not None else None
+        _stop(core)
+    console.print(f"ROS 1 node: {args.node_samples} samples in {res['seconds']:.0f} s", highlight=False)
+    return node_verdict("ros1_node", model, stream, res, status, log)
+
+
+def ros1_driver(stream_file: Path, result_file: Path, node_pid: int, bad_every: int) -> int:
+    """Under the ROS 1 interpreter: lockstep publishing on ``/joint_states``, labels from ``/spot/terrain/*``."""
+    import rospy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    with np.load(stream_file) as data:
+        times, values = data["time"].tolist(), data["values"]
+        names, classes = tuple(str(x) for x in data["names"]), [str(x) for x in data["classes"]]
+    rospy.init_node("soak_driver", disable_signals=True)
+    answers = _Answers()
+    pub = rospy.Publisher("/joint_states", JointState, queue_size=100, tcp_nodelay=True)
+    subs = [
+        rospy.Subscriber("/spot/terrain/label", String, lambda m: answers.label(m.data), queue_size=100,
+                         tcp_nodelay=True),
+        rospy.Subscriber("/spot/terrain/reason", String, lambda m: answers.reason(m.data), queue_size=100,
+                         tcp_nodelay=True),
+    ]  # fmt: skip
+    deadline = time.monotonic() + 60
+    while pub.get_num_connections() == 0 or not all(s.get_num_connections() for s in subs):
+        if time.monotonic() > deadline:
+            print("the ROS 1 node never connected", file=sys.stderr)
+            return 3
+        time.sleep(0.05)
+    time.sleep(1.0)
+
+    def send(msg: Any) -> tuple[str, str, int] | None:
+        with answers.cond:
+            before = len(answers.labels)
+            t0 = time.perf_counter_ns()
+            pub.publish(msg)
+            if not answers.cond.wait_for(lambda: answers.ready(before), 2.0):
+                return None
+            received, label = answers.labels[before]
+            return label, answers.reasons[before], received - t0
+
+    res = lockstep(times, values, names, classes, bad_every, JointState, send, node_pid)
+    np.savez(result_file, **res)
+    rospy.signal_shutdown("done")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -423,7 +576,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     parser.add_argument("--tmp", type=Path, default=Path("/tmp"))
+    parser.add_argument("--nodes", default="ros2,ros1", help="which nodes to soak (comma-separated)")
+    parser.add_argument("--ros1-driver", nargs=3, metavar=("STREAM", "RESULT", "PID"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.ros1_driver:
+        stream_file, result_file, pid = args.ros1_driver
+        return ros1_driver(Path(stream_file), Path(result_file), int(pid), args.bad_every)
     console = Console(soft_wrap=True)
     load_before = os.getloadavg()
     model = train(
@@ -433,8 +591,9 @@ def main(argv: list[str] | None = None) -> int:
         variance=args.variance,
     )
     runs = [soak_classifier(model, args, console)] if args.samples else []
-    if args.node_samples:
-        runs.append(soak_ros2_node(args, console, args.tmp))
+    nodes = {"ros2": soak_ros2_node, "ros1": soak_ros1_node}
+    for name in args.nodes.split(",") if args.node_samples else []:
+        runs.append(nodes[name](args, console, args.tmp))
     ok = True
     for run in runs:
         for goal, met in run["goals"].items():

@@ -57,6 +57,6 @@ def test_soak_smoke_through_the_ros2_node(tmp_path: Path) -> None:
         if IN_CI:
             pytest.fail(f"CI=true but ROS 2 is not installed in this venv ({err})")
         pytest.skip(f"ROS 2 wheels not installed in this venv ({err}); `make ros2` installs them")
-    (run,) = _soak(tmp_path, "--samples", "0", "--node-samples", "1200")
+    (run,) = _soak(tmp_path, "--samples", "0", "--node-samples", "1200", "--nodes", "ros2")
     assert run["name"] == "ros2_node" and int(str(run["labels_checked"])) > 1000
     _check(run)
