@@ -202,10 +202,11 @@ def soak_classifier(model: TerrainModel, args: argparse.Namespace, console: Cons
     code = {c: i for i, c in enumerate(classes)}
     got = np.full(n, -1, dtype=np.int8)  # -1: no prediction (buffer filling)
     got_knn = np.full(n, -1, dtype=np.int8)
-    latency = np.empty(n, dtype=np.int64)
-    cpu = np.empty(n, dtype=np.int64)
+    # written now: pages of np.empty would be mapped as the loop reaches them and count as growth
+    latency = np.full(n, -1, dtype=np.int64)
+    cpu = np.full(n, -1, dtype=np.int64)
     every = max(n // 200, 1)
-    rss = np.zeros(n // every + 1, dtype=np.int64)
+    rss = np.zeros((n - 1) // every + 1, dtype=np.int64)
     rss_at = np.zeros_like(rss)
     escaped = bad_not_unknown = bad_count = 0
     times, values = stream.time.tolist(), stream.values
@@ -313,7 +314,7 @@ def lockstep(
     got = np.full(n, -1, dtype=np.int8)
     latency = np.zeros(n, dtype=np.int64)
     every = max(n // 200, 1)
-    rss = np.zeros(n // every + 1, dtype=np.int64)
+    rss = np.zeros((n - 1) // every + 1, dtype=np.int64)
     rss_at = np.zeros_like(rss)
     lost = bad_not_unknown = bad_count = 0
     start = time.perf_counter()
