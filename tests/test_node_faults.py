@@ -222,3 +222,24 @@ def test_loader_refusal_names_the_file(tmp_path: Path) -> None:
     core = NodeCore(_Fixed(), lambda _: None, model=bad, loader=StreamingClassifier.load)
     ok, message = core.reload()
     assert not ok and str(bad) in message and "\n" not in message
+
+
+def test_after_silence_the_old_twist_is_dropped_but_not_one_of_the_new_burst(setup: Any) -> None:
+    model, messages, _ = setup
+    warnings: list[str] = []
+    core = _core(model, warnings)
+    joints = [m for m in messages if m[0] == TOPICS[0]]
+    twists = [m for m in messages if m[0] == TOPICS[2]]
+    core.on_twist(twists[0][2], 1.0)
+    core.on_joint_states(joints[0][2], 1.001)
+    core.poll(1.1)
+    # 5 s later: the new burst's twist arrives just before its joint_states, and is used
+    core.on_twist(twists[1][2], 6.000)
+    core.on_joint_states(joints[1][2], 6.002)
+    core.poll(6.1)
+    assert _said(warnings, "of silence (driver restart?)") == 1
+    assert core.counts["twist.late"] == 0 and core.counts["twist.missing"] == 0
+    # after more silence without a new twist: the old one is not used (reported missing instead)
+    core.on_joint_states(joints[2][2], 12.0)
+    core.poll(12.1)
+    assert core.counts["twist.missing"] == 1 and core.events["restart"] == 2

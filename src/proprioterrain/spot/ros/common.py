@@ -14,9 +14,9 @@ Problems (a missing joint, NaN, a feet message without four feet, ...) are repor
 received the node publishes one output, ``"unknown"`` with the reason when there is no prediction.
 
 Faults of the driver (issue 15) are recognised here too and said once per occurrence (:attr:`NodeCore.events`):
-``joint_states`` silent for a while then back (driver restart: the pairing state and the stale twist are
-dropped), a stamp that jumps back (bag played in a loop, a restarted ``use_sim_time`` clock: the window is
-reset, where the streaming classifier alone would skip every sample until the old time is reached again),
+``joint_states`` silent for a while then back (driver restart: the stale twist is dropped), a stamp that jumps
+back (bag played in a loop, a restarted ``use_sim_time`` clock: the window is reset, where the streaming
+classifier alone would skip every sample until the old time is reached again),
 repeated stamps or more than one publisher on a topic, a burst of queued messages delivered at once, and a
 model file replaced on disk or a reload request (:meth:`NodeCore.reload`: the new model is loaded completely
 before it replaces the old one, under the lock; a file that does not load is refused and the old model keeps
@@ -471,10 +471,11 @@ class NodeCore:
             self.event(
                 "restart",
                 f"joint_states back after {received - last_received:.1f} s of silence (driver restart?): "
-                "pairing state and the old odometry twist dropped",
+                "the odometry twist from before is dropped",
             )
-            self._early_feet = None
-            self._twist, self._twist_received = None, -math.inf
+            # a twist of this very burst may have arrived just before it (topics are not ordered)
+            if received - self._twist_received > self.burst_window:
+                self._twist, self._twist_received = None, -math.inf
         if last_stamp is None or not math.isfinite(stamp):
             self._last_stamp = stamp if math.isfinite(stamp) else last_stamp
             return
