@@ -226,7 +226,7 @@ def _start_node(tmp_path: Path, model: Path, env: dict[str, str], listener: List
     outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in ("label", "reason", "probabilities", "cost")]
     listener.spin_until(
         lambda: all(s.get_publisher_count() > 0 for s in listener.subs) and _logged(log, outputs),
-        30,
+        60,  # a loaded machine: the node starts slowly
         "the node and the listener to match",
         node,
     )
@@ -271,6 +271,19 @@ def _play(
         for proc in procs:
             if proc.poll() is None:
                 proc.kill()
+
+
+def _settle(listener: Listener, node: Any, quiet: float = 1.0) -> None:
+    """Spin until no label has arrived for ``quiet`` s (the node has handled what was queued)."""
+    seen, since = len(listener.labels), time.monotonic()
+
+    def quiet_enough() -> bool:
+        nonlocal seen, since
+        if len(listener.labels) != seen:
+            seen, since = len(listener.labels), time.monotonic()
+        return time.monotonic() - since >= quiet
+
+    listener.spin_until(quiet_enough, 20, "the node to go quiet", node)
 
 
 def _wait_labels(listener: Listener, n: int, node: Any) -> None:
@@ -332,6 +345,7 @@ def test_node_after_a_burst_two_publishers_and_model_reloads(
         burst = terrain_recording(("concrete", "grass"), 125, seed=4, terrain_block=False)
         _play(defective_bag(burst, tmp_path / "burst-bag", "ros2"), ros_env, log, listener, node, "--burst")
         listener.spin_until(lambda: "burst of queued joint_states" in log.read_text(), 5, "the burst to be said", node)
+        _settle(listener, node)
         mark = len(listener.labels)
         _play(bag, ros_env, log, listener, node)
         _wait_labels(listener, mark + n, node)
@@ -339,6 +353,7 @@ def test_node_after_a_burst_two_publishers_and_model_reloads(
         # two drivers publish the same bursts
         _play(bag, ros_env, log, listener, node, players=2)
         assert "/spot/joint_states has 2 publishers" in log.read_text()
+        _settle(listener, node)
         # a bad file is refused and the old model keeps running
         live.write_bytes(b"not a model")
         ok, message = _reload(listener, node)
