@@ -403,7 +403,7 @@ class NodeCore:
         self._twist_received = -math.inf
         self._last_stamp: float | None = None
         self._last_received: float | None = None
-        self._fast = 0
+        self._fast = self._slow = 0
         self._in_burst = False
         self._publishers: dict[str, int] = {}
         self._model_signature = _signature(model)
@@ -500,6 +500,7 @@ class NodeCore:
         # a burst: stamps advance at the driver's pace but the messages arrive (almost) at once
         fast = last_received is not None and received - last_received < 0.1 * (stamp - last_stamp)
         self._fast = self._fast + 1 if fast else 0
+        self._slow = 0 if fast else self._slow + 1
         if self._fast >= BURST_LENGTH and not self._in_burst:
             self._in_burst = True
             self.event(
@@ -507,7 +508,7 @@ class NodeCore:
                 f"burst of queued joint_states (≥ {BURST_LENGTH} arrived at once, from t={stamp:.3f} s): "
                 "messages the middleware dropped reset the window; normal pace restores the pairing",
             )
-        elif not fast:
+        elif self._slow >= BURST_LENGTH:  # back at the driver's pace for a while: a next burst is said again
             self._in_burst = False
         self._last_stamp = stamp
 
