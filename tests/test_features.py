@@ -1,15 +1,20 @@
-"""Energy and moving mean (paper eq. 1 and 2), windows, gaps and labels."""
+"""Energy and moving mean (paper eq. 1 and 2), the rich families, presets, windows, gaps and labels."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from proprioterrain.errors import InputError
 from proprioterrain.features import (
+    FEATURE_KINDS,
+    RICH_KINDS,
     FeatureSpec,
     default_spec,
     energy_and_mean,
+    families_spec,
+    family_features,
     parse_feature_name,
     resolve_window,
     window_features,
@@ -109,3 +114,187 @@ def test_missing_signal_is_reported() -> None:
     rec = _rec(["g"] * 4)
     with pytest.raises(InputError, match="lacks signals b"):
         window_features(rec, FeatureSpec(energy=("b",)), window=2)
+
+
+# ---------------------------------------------------------------------------------------------- rich families
+BAND_EDGES = (0.0, 1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)
+
+
+def _expected_rich(w: np.ndarray) -> dict[str, float]:
+    """Every rich kind of one window, written out independently: scipy moments, loops, a two-sided FFT."""
+    n = w.size
+    mu = float(np.mean(w))
+    out = {
+        "std": float(np.std(w)),
+        "rms": float(np.sqrt(np.mean(w**2))),
+        "min": float(np.min(w)),
+        "max": float(np.max(w)),
+        "ptp": float(np.ptp(w)),
+        "skew": float(stats.skew(w)),
+        "kurtosis": float(stats.kurtosis(w)),
+        "mcr": sum((w[k] > mu) != (w[k + 1] > mu) for k in range(n - 1)) / (n - 1),
+        "denergy": sum((w[k + 1] - w[k]) ** 2 for k in range(n - 1)),
+    }
+    full = np.fft.fft(w - mu)  # two-sided: bin k and N-k are the same frequency
+    power = np.abs(full) ** 2 / n
+    freq = np.array([min(k, n - k) for k in range(n)]) / (n / 2)
+    total = power[1:].sum()
+    for i in range(6):
+        lo, hi = BAND_EDGES[i], BAND_EDGES[i + 1]
+        band = power[(freq > lo) & (freq <= hi)].sum()
+        out[f"band{i}"] = band
+        out[f"share{i}"] = band / total
+    out["centroid"] = float((power[1:] * freq[1:]).sum() / total)
+    one_sided = np.array([power[j] + (power[n - j] if n - j != j else 0.0) for j in range(1, n // 2 + 1)])
+    p = one_sided / total
+    p = p[p > 0]
+    out["entropy"] = float(-(p * np.log(p)).sum() / np.log(n // 2))
+    return out
+
+
+def test_rich_kinds_match_an_independent_computation() -> None:
+    rng = np.random.default_rng(3)
+    t = np.arange(96)
+    x = np.column_stack([rng.normal(size=96), np.sin(t / 3.0) + 0.1 * rng.normal(size=96), 5 + rng.exponential(size=96)])
+    window, stride = 32, 16
+    got = family_features(x, window, stride, RICH_KINDS)
+    assert set(got) == set(RICH_KINDS)
+    for m in range(5):
+        for j in range(3):
+            want = _expected_rich(x[m * stride : m * stride + window, j])
+            for kind in RICH_KINDS:
+                assert got[kind][m, j] == pytest.approx(want[kind], rel=1e-9, abs=1e-12), (kind, m, j)
+    # the six bands split the paper's energy (Parseval)
+    energy, _ = energy_and_mean(x, window, stride)
+    np.testing.assert_allclose(sum(got[f"band{i}"] for i in range(6)), energy, rtol=1e-12)
+
+
+def test_rich_kinds_by_hand() -> None:
+    # x = 0 1 0 1: mean 0.5, deviations ±0.5, all of it at the Nyquist frequency
+    got = family_features(np.array([[0.0], [1.0], [0.0], [1.0]]), 4, 4, RICH_KINDS)
+    one = {k: float(v[0, 0]) for k, v in got.items()}
+    assert one["std"] == pytest.approx(0.5)
+    assert one["rms"] == pytest.approx(np.sqrt(0.5))
+    assert (one["min"], one["max"], one["ptp"]) == (0.0, 1.0, 1.0)
+    assert one["skew"] == pytest.approx(0.0, abs=1e-12)
+    assert one["kurtosis"] == pytest.approx(-2.0)  # (0.5⁴) / (0.25²) − 3
+    assert one["mcr"] == 1.0  # 3 crossings over 3 pairs
+    assert one["denergy"] == pytest.approx(3.0)
+    assert one["band5"] == pytest.approx(1.0)  # the whole energy, 4 · 0.25
+    assert [one[f"band{i}"] for i in range(5)] == pytest.approx([0.0] * 5, abs=1e-12)
+    assert one["share5"] == pytest.approx(1.0)
+    assert one["centroid"] == pytest.approx(1.0)
+    assert one["entropy"] == pytest.approx(0.0, abs=1e-12)  # one occupied bin of two
+
+
+def test_constant_and_two_sample_windows_give_the_documented_values() -> None:
+    # a constant window, an all-zero one, and a constant far from zero
+    x = np.column_stack([np.full(8, 3.0), np.zeros(8), np.full(8, 1e6 + 0.1)])
+    got = family_features(x, 8, 8, RICH_KINDS)
+    for kind in RICH_KINDS:
+        assert np.isfinite(got[kind]).all(), kind
+    zero_kinds = ["std", "ptp", "skew", "kurtosis", "mcr", "denergy", "centroid", "entropy"]
+    zero_kinds += [f"band{i}" for i in range(6)] + [f"share{i}" for i in range(6)]
+    for kind in zero_kinds:
+        assert got[kind][0].tolist() == pytest.approx([0.0, 0.0, 0.0], abs=1e-9), kind
+    assert got["rms"][0].tolist() == pytest.approx([3.0, 0.0, 1e6 + 0.1])
+    assert got["min"][0].tolist() == got["max"][0].tolist() == [3.0, 0.0, 1e6 + 0.1]
+    # N = 2, x = 0 2: deviations ±1; the only non-DC bin is the Nyquist one
+    two = {k: float(v[0, 0]) for k, v in family_features(np.array([[0.0], [2.0]]), 2, 2, RICH_KINDS).items()}
+    assert two["std"] == pytest.approx(1.0)
+    assert two["skew"] == pytest.approx(0.0, abs=1e-12)
+    assert two["kurtosis"] == pytest.approx(-2.0)
+    assert two["mcr"] == 1.0
+    assert two["denergy"] == pytest.approx(4.0)
+    assert two["band5"] == pytest.approx(2.0)
+    assert [two[f"band{i}"] for i in range(5)] == [0.0] * 5
+    assert [two[f"share{i}"] for i in range(6)] == pytest.approx([0, 0, 0, 0, 0, 1.0])
+    assert two["centroid"] == pytest.approx(1.0)
+    assert two["entropy"] == 0.0  # a single bin
+
+
+def _multi(n: int = 40, time: np.ndarray | None = None) -> Recording:
+    rng = np.random.default_rng(5)
+    t = np.arange(n) / 10.0 if time is None else time
+    return Recording.from_arrays(
+        t,
+        {
+            "joint.fl_kn.load": rng.normal(size=n),
+            "joint.fl_kn.velocity": 100 + rng.normal(size=n).cumsum(),
+            "foot.fl.penetration_mean": rng.normal(size=n) * 0.01,
+            "cmd.linear.x": np.ones(n),
+        },
+        labels=np.array(["g"] * n),
+        meta=RecordingMeta(rate_hz=10.0),
+    )
+
+
+def test_paper_preset_windows_equal_the_old_computation_exactly() -> None:
+    rec = _multi()
+    spec = families_spec(rec.names, "paper")
+    assert spec == default_spec(rec.names)
+    win = window_features(rec, spec, window=6, stride=1)
+    e, _ = energy_and_mean(rec.values[:, rec.index_of(spec.energy)], 6, 1)
+    _, mu = energy_and_mean(rec.values[:, rec.index_of(spec.mean)], 6, 1)
+    assert np.array_equal(win.X, np.hstack([e, mu]))
+    assert win.names == ("energy:joint.fl_kn.load", "energy:joint.fl_kn.velocity", "mean:foot.fl.penetration_mean")
+
+
+def test_rich_preset_and_kind_lists() -> None:
+    rec = _multi()
+    rich = families_spec(rec.names, "rich")
+    signals = ["joint.fl_kn.load", "joint.fl_kn.velocity", "foot.fl.penetration_mean"]  # never cmd.*
+    assert rich.signals == signals
+    assert len(rich.names) == len(FEATURE_KINDS) * 3 == 75
+    assert rich.names[:3] == [f"energy:{s}" for s in signals]
+    assert rich.names[-1] == "entropy:foot.fl.penetration_mean"
+    picked = families_spec(rec.names, "skew, energy")
+    assert picked.names == [f"energy:{s}" for s in signals] + [f"skew:{s}" for s in signals]
+    assert families_spec(rec.names, "paper,std").names == [*default_spec(rec.names).names] + [
+        f"std:{s}" for s in signals
+    ]
+    for bad in ("", "variance", "paper,fft"):
+        with pytest.raises(InputError, match="feature famil"):
+            families_spec(rec.names, bad)
+
+
+def test_any_feature_names_round_trip() -> None:
+    rec = _multi()
+    rich = families_spec(rec.names, "rich")
+    assert FeatureSpec.from_names(rich.names) == rich
+    for name in rich.names:
+        kind, signal = parse_feature_name(name)
+        assert f"{kind}:{signal}" == name
+    mixed = FeatureSpec.from_names(["kurtosis:a", "energy:b", "band4:a", "mean:c"])
+    assert mixed.names == ["energy:b", "mean:c", "kurtosis:a", "band4:a"]
+    assert mixed.signals == ["b", "c", "a"]
+    win = window_features(
+        Recording.from_arrays(np.arange(12) / 10.0, {k: np.arange(12.0) ** 2 for k in "abc"}), mixed, window=4
+    )
+    assert win.names == tuple(mixed.names)
+    # window 0, 1, 4, 9: energy (2.5² + 1.5² + 0.5² + 5.5²) = 49, mean 3.5
+    assert win.X[0, :2].tolist() == pytest.approx([49.0, 3.5])
+    blocks = np.arange(12.0).reshape(3, 4) ** 2
+    np.testing.assert_allclose(win.X[:, 2], stats.kurtosis(blocks, axis=1))
+    np.testing.assert_allclose(win.X[:, 3], [_expected_rich(b)["band4"] for b in blocks], atol=1e-12)
+
+
+def test_rich_windows_never_cross_a_gap() -> None:
+    t = np.concatenate([np.arange(10) / 10.0, 5.0 + np.arange(10) / 10.0])
+    rec = _multi(20, time=t)
+    spec = families_spec(rec.names, "rich")
+    win = window_features(rec, spec, window=4, stride=1)
+    assert win.end.tolist() == [*range(3, 10), *range(13, 20)]
+    for half in (rec.slice(0, 10), rec.slice(10, 20)):
+        part = window_features(half, spec, window=4, stride=1)
+        np.testing.assert_array_equal(part.X, win.X[win.end >= 10] if half.time[0] > 1 else win.X[win.end < 10])
+
+
+def test_rich_stride_one_equals_stride_n_at_aligned_ends() -> None:
+    rec = _multi(50)
+    spec = families_spec(rec.names, "rich")
+    dense = window_features(rec, spec, window=8, stride=1)
+    sparse = window_features(rec, spec, window=8, stride=8)
+    aligned = np.isin(dense.end, sparse.end)
+    assert sparse.end.tolist() == [7, 15, 23, 31, 39, 47]
+    np.testing.assert_allclose(dense.X[aligned], sparse.X, rtol=1e-12, atol=1e-12)

@@ -5,9 +5,12 @@ features → FCQ → PCA → KNN) on data nobody on this project wrote, under th
 
 1. each run is cut into 5 s partitions on the fastest sensor's clock (complete partitions only);
 2. partitions are split by a stratified, shuffled 5-fold split (seed 21);
+   ``protocol="runs"`` instead keeps every run's partitions on one side (stratified group 5-fold over runs,
+   seed 21): neighbouring partitions of one run are no longer on both sides, so it measures a run not seen;
 3. 1.7 s windows with a 0.1 s stride are cut inside partitions; the training side gives each class its own
    stride so every class yields about the same number of windows;
-4. the reported figure is accuracy on the test windows, averaged over the folds.
+4. the reported figure is accuracy on the test windows, averaged over the folds (macro-F1 and per-class F1
+   are reported beside it).
 
 Layout: ``<CLASS>/imu_XX.csv`` (time, wx, wy, wz, ax, ay, az) and ``<CLASS>/pro_XX.csv`` (time, curL, curR,
 velL, velR), one pair per run; columns are selected by name, streams merged onto the fastest clock by holding
@@ -19,7 +22,7 @@ from __future__ import annotations
 import os
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,10 +30,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 from numpy.typing import NDArray
-from sklearn.model_selection import StratifiedKFold, StratifiedShuffleSplit
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, StratifiedShuffleSplit
 
 from proprioterrain.errors import InputError
-from proprioterrain.features import FeatureSpec, Windows, window_features
+from proprioterrain.evaluation import classification_metrics
+from proprioterrain.features import FeatureSpec, Windows, families_spec, window_features
 from proprioterrain.model import PAPER, TerrainClassifier
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid
@@ -48,6 +52,8 @@ STREAMS: dict[str, tuple[str, ...]] = {
     "pro": ("curL", "curR", "velL", "velR"),
 }
 PUBLISHED = {"CNN": 0.9396, "Mamba": 0.9368, "SVM": 0.7804}
+PROTOCOLS = ("published", "runs")
+RICH_FEATURES = (10, 20, 30, 45, 60, 90, 125, 175, 250)  # K tried by rich-knn (capped at the candidates)
 _FILE = re.compile(r"^(imu|pro)_(\d+)\.csv$")
 
 
@@ -177,6 +183,7 @@ class Pipeline:
 
     name: str
     fit_predict: Callable[[Windows, Windows, NDArray[np.str_]], tuple[NDArray[np.str_], dict[str, Any]]]
+    families: str = "paper"  # which candidate features it sees: "paper" (energy + mean) or "rich"
 
 
 def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..., Any]:
@@ -228,8 +235,10 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     return run
 
 
-def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
+def default_pipelines(n_candidates: int, seed: int = 21, n_rich: int | None = None) -> list[Pipeline]:
+    """The paper's pipelines on ``n_candidates`` energy + mean features; ``rich-knn`` too given ``n_rich``."""
     K = min(int(PAPER["n_features"]), n_candidates)
+    rich = [] if n_rich is None else [n for n in RICH_FEATURES if n < n_rich] + [n_rich]
     return [
         Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
         Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
@@ -237,6 +246,8 @@ def default_pipelines(n_candidates: int, seed: int = 21) -> list[Pipeline]:
         Pipeline("validated", _searched([K], seed)),
         # nested tuning of K, variance and k (the tune command's search)
         Pipeline("tuned", _searched(range(1, n_candidates + 1), seed)),
+        # the same nested search of K, variance and k over the rich families
+        *([Pipeline("rich-knn", _searched(rich, seed), "rich")] if rich else []),
     ]
 
 
@@ -250,35 +261,51 @@ def run_benchmark(
     window_s: float = 1.7,
     stride_s: float = 0.1,
     progress: Callable[[str], None] | None = None,
+    protocol: str = "published",
 ) -> dict[str, Any]:
-    """The published protocol; returns per-pipeline per-fold and mean test accuracy."""
+    """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1 and F1."""
+    if protocol not in PROTOCOLS:
+        raise InputError(f"unknown protocol {protocol!r} (use {' or '.join(PROTOCOLS)})")
     rate = float(np.median([r.recording.rate for r in data.runs]))
     window, stride = round(window_s * rate), max(1, round(stride_s * rate))
     signals = list(data.runs[0].recording.names)
-    spec = FeatureSpec(energy=tuple(signals), mean=tuple(signals))
+    specs = {"paper": FeatureSpec(energy=tuple(signals), mean=tuple(signals)), "rich": families_spec(signals, "rich")}
+    pipes = (
+        list(pipelines)
+        if pipelines is not None
+        else default_pipelines(len(specs["paper"].names), seed, len(specs["rich"].names))
+    )
+    unknown = sorted({p.families for p in pipes} - set(specs))
+    if unknown:
+        raise InputError(f"unknown pipeline families {unknown[0]!r} (use paper or rich)")
+    # the rich candidates hold the paper's energy + mean columns, computed the same way
+    spec = specs["rich"] if any(p.families == "rich" for p in pipes) else specs["paper"]
     parts = _partitions(data, spec, partition_s, window)
     # number the partitions so grouped validation splits never cut one
     parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
     terrain = np.array([p.terrain for p in parts])
-    pipes = list(pipelines) if pipelines is not None else default_pipelines(len(spec.names), seed)
     results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in pipes}
-    kfold = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
-    for f, (tr, te) in enumerate(kfold.split(np.zeros(len(parts)), terrain)):
+    for f, (tr, te) in enumerate(_outer_folds(terrain, np.array([p.run for p in parts]), protocol, folds, seed)):
         strides = _balanced_strides(parts, tr, stride)
-        train = _take(parts, tr, strides)
-        test = _take(parts, te, dict.fromkeys(data.terrains, stride))
+        train_all = _take(parts, tr, strides)
+        test_all = _take(parts, te, dict.fromkeys(data.terrains, stride))
         for pipe in pipes:
+            names = specs[pipe.families].names
+            train, test = _columns(train_all, names), _columns(test_all, names)
             pred, extra = pipe.fit_predict(train, test, terrain[tr])
-            acc = float(np.mean(pred == test.labels))
-            results[pipe.name]["folds"].append({"fold": f, "accuracy": acc, "test_windows": len(test), **extra})
+            scores = _scores(test.labels, pred, data.terrains)
+            results[pipe.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
             if progress:
-                progress(f"fold {f + 1}/{folds} {pipe.name}: {acc:.4f}")
+                progress(f"fold {f + 1}/{folds} {pipe.name}: {scores['accuracy']:.4f}")
     for res in results.values():
         res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
+        res["macro_f1"] = float(np.mean([x["macro_f1"] for x in res["folds"]]))
+        res["f1"] = {t: float(np.mean([x["f1"][t] for x in res["folds"]])) for t in data.terrains}
     best = max(results.values(), key=lambda r: r["accuracy"])
     return {
         "dataset": "BorealTC",
         "protocol": {
+            "name": protocol,
             "partition_s": partition_s,
             "folds": folds,
             "seed": seed,
@@ -291,12 +318,35 @@ def run_benchmark(
         "runs": len(data.runs),
         "partitions": len(parts),
         "skipped": data.skipped,
-        "candidate_features": len(spec.names),
+        "candidate_features": len(specs["paper"].names),
+        "candidate_features_rich": len(specs["rich"].names),
         "accuracy": best["accuracy"],
         "best": best["name"],
         "pipelines": list(results.values()),
         "published": PUBLISHED,
     }
+
+
+def _outer_folds(
+    terrain: NDArray[np.str_], run: NDArray[np.intp], protocol: str, folds: int, seed: int
+) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """Train/test partition indices of each outer fold: by partitions (published) or by whole runs."""
+    if protocol == "runs":
+        groups = StratifiedGroupKFold(n_splits=folds, shuffle=True, random_state=seed)
+        return list(groups.split(np.zeros(len(terrain)), terrain, run))
+    kfold = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
+    return list(kfold.split(np.zeros(len(terrain)), terrain))
+
+
+def _columns(win: Windows, names: Sequence[str]) -> Windows:
+    return win if tuple(names) == win.names else replace(win, X=win.columns(names), names=tuple(names))
+
+
+def _scores(truth: NDArray[np.str_], pred: NDArray[np.str_], terrains: Sequence[str]) -> dict[str, Any]:
+    """Accuracy, macro-F1 over the terrains and each terrain's F1."""
+    m = classification_metrics(truth, pred, labels=terrains)
+    f1 = {t: float(m["per_class"][t]["f1"]) for t in terrains}
+    return {"accuracy": float(m["accuracy"]), "macro_f1": float(np.mean(list(f1.values()))), "f1": f1}
 
 
 def _regroup(win: Windows, group: int) -> Windows:

@@ -216,6 +216,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--variance", type=_fraction, default=0.65, help="PCA cumulative explained variance (0.65)")
     p.add_argument("--neighbors", type=_positive_int, default=5, help="k of the KNN vote (5)")
     p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
+    p.add_argument(
+        "--families",
+        default="paper",
+        help="candidate features: a preset (paper: energy + penetration mean; rich: every kind) "
+        "or a comma list of kinds, e.g. energy,std,skew (paper)",
+    )
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
 
@@ -249,6 +255,7 @@ def _run_train(args: argparse.Namespace) -> int:
         variance=args.variance,
         n_neighbors=args.neighbors,
         scale=not args.no_scale,
+        families=args.families,
     )
     save_model(model, args.model)
     summary = _model_summary(model)
@@ -560,6 +567,12 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", choices=["borealtc"], help="which benchmark")
     p.add_argument("--data", required=True, type=Path, help="the data set's folder")
     p.add_argument("--folds", type=_positive_int, default=5)
+    p.add_argument(
+        "--protocol",
+        choices=["published", "runs"],
+        default="published",
+        help="split by 5 s partitions as published, or keep whole runs together (a run not seen) (published)",
+    )
     p.add_argument("--json", type=Path, help="write the results as JSON")
     p.add_argument(
         "--export", type=Path, help="also write each run as a labelled recording (.parquet) here, for train/tune"
@@ -591,16 +604,27 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             bar.console.print(msg, highlight=False)
             bar.advance(task)
 
-        result = run_benchmark(data, folds=args.folds, progress=step)
-    table = Table(title="BorealTC, published protocol (5 s partitions, stratified 5-fold, 1.7 s windows)")
+        result = run_benchmark(data, folds=args.folds, progress=step, protocol=args.protocol)
+    split = "stratified 5-fold" if args.protocol == "published" else "whole runs, stratified group 5-fold"
+    table = Table(title=f"BorealTC, {args.protocol} protocol (5 s partitions, {split}, 1.7 s windows)")
     table.add_column("pipeline")
     for f in range(args.folds):
         table.add_column(f"fold {f + 1}", justify="right")
     table.add_column("mean", justify="right", style="bold")
+    table.add_column("macro-F1", justify="right")
+    table.add_column("F1 per class", justify="left")
     for res in result["pipelines"]:
-        table.add_row(res["name"], *[f"{x['accuracy']:.4f}" for x in res["folds"]], f"{res['accuracy']:.4f}")
-    for name, acc in result["published"].items():
-        table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}")
+        f1 = " ".join(f"{t} {v:.3f}" for t, v in res["f1"].items())
+        table.add_row(
+            res["name"],
+            *[f"{x['accuracy']:.4f}" for x in res["folds"]],
+            f"{res['accuracy']:.4f}",
+            f"{res['macro_f1']:.4f}",
+            f1,
+        )
+    if args.protocol == "published":
+        for name, acc in result["published"].items():
+            table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}", "", "")
     out.print(table)
     if args.json:
         write_json(result, args.json)

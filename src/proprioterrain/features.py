@@ -1,4 +1,4 @@
-"""Windowed signal energy and moving mean: the paper's features (eq. 1 and 2).
+"""Windowed features: the paper's energy and moving mean (eq. 1 and 2) and richer per-signal families.
 
 For window ``m`` of ``N`` samples starting at ``(m-1)·S``::
 
@@ -7,13 +7,32 @@ For window ``m`` of ``N`` samples starting at ``(m-1)·S``::
 
 Training uses ``S = N`` (non-overlapping windows); the online classifier uses ``S = 1``. Windows never span a gap
 in the recording (see :meth:`Recording.segments`). As in the paper, every signal contributes its energy and the
-ground-penetration mean/std signals contribute their moving mean; any signal may be given either kind.
+ground-penetration mean/std signals contribute their moving mean; any signal may be given any kind.
 
-Feature names are ``energy:<signal>`` and ``mean:<signal>``.
+Feature names are ``<kind>:<signal>``. Beside ``energy`` and ``mean`` (:data:`PAPER_KINDS`, computed exactly as
+before), the rich kinds (:data:`RICH_KINDS`) of a window ``x`` with deviations ``d = x − x̄`` and
+``σ² = Σ d²/N`` are:
+
+- ``std`` σ, ``rms`` √(Σ x²/N), ``min``, ``max``, ``ptp`` (max − min);
+- ``skew`` Σ d³/N / σ³ and ``kurtosis`` Σ d⁴/N / σ⁴ − 3 (population moments, excess kurtosis);
+- ``mcr`` mean-crossing rate: changes between ``d > 0`` and ``d ≤ 0`` over the ``N − 1`` sample pairs;
+- ``denergy`` Σ (x_{k+1} − x_k)², the energy of the first difference;
+- ``band0`` … ``band5``: energy of ``d`` in octave bands of the window's Nyquist frequency, relative frequency
+  ``f = k/(N/2)`` of rFFT bin ``k`` in (0, 1/32], (1/32, 1/16], … (1/2, 1] (DC excluded). One-sided power
+  ``c_k |D_k|²/N`` (``c_k = 2`` but 1 at Nyquist) makes the six bands add up to the energy (Parseval);
+- ``share0`` … ``share5``: each band's fraction of that total;
+- ``centroid``: power-weighted mean relative frequency in (0, 1]; ``entropy``: Shannon entropy of the power
+  distribution over the non-DC bins divided by its maximum, log(bins), so in [0, 1].
+
+Degenerate windows never give NaN: a constant window (σ ≤ 1e-12 · max |x|, which covers rounding) has
+``skew``, ``kurtosis``, ``mcr``, every ``share``, ``centroid`` and ``entropy`` 0 (and its energy-like kinds are
+≈ 0 by definition); a band holding no rFFT bin (a short window: N = 2 has only the Nyquist bin) has energy and
+share 0; a window with a single non-DC bin has entropy 0.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -26,51 +45,98 @@ from proprioterrain.signals import UNLABELLED, Recording, feature_signals
 
 __all__ = [
     "FEATURE_KINDS",
+    "PAPER_KINDS",
+    "PRESETS",
+    "RICH_KINDS",
     "FeatureSpec",
     "Windows",
     "default_spec",
     "energy_and_mean",
+    "family_features",
+    "families_spec",
     "parse_feature_name",
     "resolve_window",
     "window_features",
 ]
 
-FEATURE_KINDS = ("energy", "mean")
+PAPER_KINDS = ("energy", "mean")
+BAND_EDGES = (0.0, 1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)  # relative to the window's Nyquist frequency
+_BANDS = tuple(f"band{i}" for i in range(len(BAND_EDGES) - 1))
+_SHARES = tuple(f"share{i}" for i in range(len(BAND_EDGES) - 1))
+RICH_KINDS = (
+    "std",
+    "rms",
+    "min",
+    "max",
+    "ptp",
+    "skew",
+    "kurtosis",
+    "mcr",
+    "denergy",
+    *_BANDS,
+    *_SHARES,
+    "centroid",
+    "entropy",
+)
+FEATURE_KINDS = PAPER_KINDS + RICH_KINDS
+PRESETS: dict[str, tuple[str, ...]] = {"paper": PAPER_KINDS, "rich": FEATURE_KINDS}
 _CHUNK_VALUES = 4_000_000  # window×signal×N values materialised at once
+_CONSTANT = 1e-12  # σ at or below this fraction of max |x| is rounding: the window is constant
 
 
 def parse_feature_name(name: str) -> tuple[str, str]:
     """``"energy:joint.fl_hx.load"`` → ``("energy", "joint.fl_hx.load")``."""
     kind, sep, signal = name.partition(":")
     if not sep or kind not in FEATURE_KINDS or not signal:
-        raise InputError(f"bad feature name {name!r} (expected energy:<signal> or mean:<signal>)")
+        raise InputError(f"bad feature name {name!r} (expected <kind>:<signal>, kind one of {', '.join(FEATURE_KINDS)})")
     return kind, signal
 
 
 @dataclass(frozen=True)
 class FeatureSpec:
-    """Which signals contribute which feature kind; the order here is the feature-column order."""
+    """Which signals contribute which feature kind; the order here is the feature-column order.
+
+    ``energy`` and ``mean`` are the paper's kinds; ``other`` holds any further (kind, signal) pairs, after them.
+    """
 
     energy: tuple[str, ...]
     mean: tuple[str, ...] = ()
+    other: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def pairs(self) -> list[tuple[str, str]]:
+        """Every (kind, signal) in column order."""
+        return [("energy", s) for s in self.energy] + [("mean", s) for s in self.mean] + list(self.other)
 
     @property
     def names(self) -> list[str]:
-        return [f"energy:{s}" for s in self.energy] + [f"mean:{s}" for s in self.mean]
+        return [f"{k}:{s}" for k, s in self.pairs]
+
+    @property
+    def kinds(self) -> list[str]:
+        """The distinct kinds used, in :data:`FEATURE_KINDS` order."""
+        used = {k for k, _ in self.pairs}
+        return [k for k in FEATURE_KINDS if k in used]
 
     @property
     def signals(self) -> list[str]:
         """The distinct signals needed, in first-use order."""
-        return list(dict.fromkeys([*self.energy, *self.mean]))
+        return list(dict.fromkeys(s for _, s in self.pairs))
 
     @classmethod
     def from_names(cls, names: Iterable[str]) -> FeatureSpec:
         energy: list[str] = []
         mean: list[str] = []
+        other: list[tuple[str, str]] = []
         for name in names:
             kind, signal = parse_feature_name(name)
-            (energy if kind == "energy" else mean).append(signal)
-        return cls(tuple(energy), tuple(mean))
+            if kind == "energy":
+                energy.append(signal)
+            elif kind == "mean":
+                mean.append(signal)
+            else:
+                other.append((kind, signal))
+        return cls(tuple(energy), tuple(mean), tuple(other))
 
 
 def default_spec(
@@ -85,6 +151,40 @@ def default_spec(
     mean = tuple(s for s in usable if s.endswith(tuple(mean_for)))
     energy = tuple(s for s in usable if s not in mean)
     return FeatureSpec(energy=energy, mean=mean)
+
+
+def families_spec(signals: Iterable[str], families: str | Sequence[str] = "paper") -> FeatureSpec:
+    """Candidate features of ``signals`` for a preset name or kinds, e.g. ``"rich"`` or ``"paper,std,skew"``.
+
+    ``paper`` is :func:`default_spec` (unchanged); a preset other than ``paper`` or a kind puts that kind on every
+    feature signal. Items combine as a union, columns in kind order, then signal order.
+    """
+    items = [t.strip() for t in families.split(",")] if isinstance(families, str) else [str(t) for t in families]
+    items = [t for t in items if t]
+    if not items:
+        raise InputError("no feature families given (use a preset: paper, rich, or a comma list of kinds)")
+    usable = feature_signals(signals)
+    if items == ["paper"]:
+        return default_spec(usable)
+    pairs: set[tuple[str, str]] = set()
+    for item in items:
+        if item == "paper":
+            pairs.update(default_spec(usable).pairs)
+        elif item in PRESETS:
+            pairs.update((k, s) for k in PRESETS[item] for s in usable)
+        elif item in FEATURE_KINDS:
+            pairs.update((item, s) for s in usable)
+        else:
+            raise InputError(
+                f"unknown feature family {item!r} (presets: {', '.join(PRESETS)}; kinds: {', '.join(FEATURE_KINDS)})"
+            )
+    order = {s: i for i, s in enumerate(usable)}
+    ranked = sorted(pairs, key=lambda p: (FEATURE_KINDS.index(p[0]), order[p[1]]))
+    return FeatureSpec(
+        energy=tuple(s for k, s in ranked if k == "energy"),
+        mean=tuple(s for k, s in ranked if k == "mean"),
+        other=tuple((k, s) for k, s in ranked if k not in PAPER_KINDS),
+    )
 
 
 def resolve_window(window: int | float | str, rate_hz: float) -> int:
@@ -137,6 +237,86 @@ def energy_and_mean(
         energy[a : a + step] = np.einsum("msk,msk->ms", dev, dev)
         mean[a : a + step] = mu
     return energy, mean
+
+
+def _rich_block(block: NDArray[np.float64], kinds: Sequence[str]) -> dict[str, NDArray[np.float64]]:
+    """The rich ``kinds`` of windows ``block`` (windows × signals × N), each windows × signals."""
+    n = block.shape[-1]
+    mu = block.mean(axis=-1)
+    dev = block - mu[..., None]
+    dev2 = dev * dev
+    var = dev2.mean(axis=-1)
+    scale = np.abs(block).max(axis=-1)
+    const = np.sqrt(var) <= _CONSTANT * scale
+    safe = np.where(const, 1.0, var)
+    want = set(kinds)
+    out: dict[str, NDArray[np.float64]] = {}
+    if "std" in want:
+        out["std"] = np.sqrt(var)
+    if "rms" in want:
+        out["rms"] = np.sqrt(np.einsum("msk,msk->ms", block, block) / n)
+    if want & {"min", "ptp"}:
+        out["min"] = block.min(axis=-1)
+    if want & {"max", "ptp"}:
+        out["max"] = block.max(axis=-1)
+    if "ptp" in want:
+        out["ptp"] = out["max"] - out["min"]
+    if "skew" in want:
+        out["skew"] = np.where(const, 0.0, (dev2 * dev).mean(axis=-1) / safe**1.5)
+    if "kurtosis" in want:
+        out["kurtosis"] = np.where(const, 0.0, (dev2 * dev2).mean(axis=-1) / safe**2 - 3.0)
+    if "mcr" in want:
+        above = dev > 0
+        flips = np.count_nonzero(above[..., 1:] != above[..., :-1], axis=-1)
+        out["mcr"] = np.where(const, 0.0, flips / (n - 1))
+    if "denergy" in want:
+        diff = np.diff(block, axis=-1)
+        out["denergy"] = np.einsum("msk,msk->ms", diff, diff)
+    if want & {*_BANDS, *_SHARES, "centroid", "entropy"}:
+        spectrum = np.fft.rfft(dev, axis=-1)
+        weight = np.full(spectrum.shape[-1], 2.0 / n)
+        weight[0] = 0.0  # DC: the deviations have none
+        if n % 2 == 0:
+            weight[-1] = 1.0 / n
+        power = (spectrum.real**2 + spectrum.imag**2) * weight  # sums to the energy over the bins
+        rel = np.arange(spectrum.shape[-1]) / (n / 2.0)
+        total = power.sum(axis=-1)
+        flat = const | (total <= 0)
+        tsafe = np.where(flat, 1.0, total)
+        for i, (lo_f, hi_f) in enumerate(itertools.pairwise(BAND_EDGES)):
+            band = power[..., (rel > lo_f) & (rel <= hi_f)].sum(axis=-1)
+            out[_BANDS[i]] = band
+            out[_SHARES[i]] = np.where(flat, 0.0, band / tsafe)
+        share = power[..., 1:] / tsafe[..., None]
+        out["centroid"] = np.where(flat, 0.0, share @ rel[1:])
+        bins = share.shape[-1]
+        plogp = np.where(share > 0, share * np.log(np.where(share > 0, share, 1.0)), 0.0)
+        entropy = -plogp.sum(axis=-1) / np.log(bins) if bins > 1 else np.zeros_like(total)
+        out["entropy"] = np.where(flat, 0.0, entropy)
+    return {k: out[k] for k in kinds}
+
+
+def family_features(
+    values: NDArray[np.float64], window: int, stride: int, kinds: Sequence[str]
+) -> dict[str, NDArray[np.float64]]:
+    """The rich ``kinds`` (see the module docstring) of every window of ``values`` (samples × signals).
+
+    Each is windows × signals; vectorised over windows and signals, chunked like :func:`energy_and_mean`.
+    """
+    bad = [k for k in kinds if k not in RICH_KINDS]
+    if bad:
+        raise InputError(f"not a rich feature kind: {bad[0]!r}")
+    n, s = values.shape
+    if n < window:
+        return {k: np.empty((0, s)) for k in kinds}
+    view = sliding_window_view(values, window, axis=0)[::stride]  # (m, s, N)
+    m = view.shape[0]
+    out = {k: np.empty((m, s)) for k in kinds}
+    step = max(1, _CHUNK_VALUES // (8 * max(1, s * window)))  # ~8 temporaries of the block's size
+    for a in range(0, m, step):
+        for k, v in _rich_block(view[a : a + step], kinds).items():
+            out[k][a : a + step] = v
+    return out
 
 
 @dataclass(frozen=True)
@@ -227,11 +407,15 @@ def window_features(
     if window < 2 or stride < 1:
         raise InputError(f"window must be ≥ 2 and stride ≥ 1 (got {window}, {stride})")
     energy_idx_names, mean_idx_names = list(spec.energy), list(spec.mean)
+    rich_signals = list(dict.fromkeys(s for _, s in spec.other))
+    rich_kinds = [k for k in spec.kinds if k not in PAPER_KINDS]
     parts: list[Windows] = []
     names = tuple(spec.names)
     for g, rec in enumerate(recs):
         idx_e = rec.index_of(energy_idx_names)
         idx_m = rec.index_of(mean_idx_names)
+        idx_r = rec.index_of(rich_signals)
+        column = {sig: j for j, sig in enumerate(rich_signals)}
         labels = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
         runs = _label_runs(labels)
         for a, b in rec.segments(max_gap_periods):
@@ -240,13 +424,17 @@ def window_features(
             seg = rec.values[a:b]
             e, _ = energy_and_mean(seg[:, idx_e], window, stride)
             _, mu = energy_and_mean(seg[:, idx_m], window, stride)
+            blocks = [e, mu]
+            if spec.other:
+                rich = family_features(seg[:, idx_r], window, stride, rich_kinds)
+                blocks.append(np.column_stack([rich[k][:, column[sig]] for k, sig in spec.other]))
             starts = a + np.arange(e.shape[0]) * stride
             ends = starts + window - 1
             lab = labels[ends]
             pure = (runs[ends] <= starts) & (lab != UNLABELLED)
             parts.append(
                 Windows(
-                    np.hstack([e, mu]),
+                    np.hstack(blocks),
                     names,
                     rec.time[ends],
                     lab,

@@ -25,7 +25,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import FeatureSpec, Windows, default_spec, resolve_window, window_features
+from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
 
@@ -323,12 +323,12 @@ def common_rate(recordings: Sequence[Recording]) -> float:
     return rate
 
 
-def candidate_spec(recordings: Sequence[Recording]) -> FeatureSpec:
-    """The paper's candidate features over the signals every recording has."""
+def candidate_spec(recordings: Sequence[Recording], families: str | Sequence[str] = "paper") -> FeatureSpec:
+    """The candidate features of a preset (the paper's by default) or kinds over the signals every recording has."""
     if not recordings:
         raise InputError("no recordings given")
     common = [n for n in recordings[0].names if all(n in r.names for r in recordings[1:])]
-    spec = default_spec(common)
+    spec = families_spec(common, families)
     if not spec.names:
         raise InputError("the recordings share no feature signals")
     return spec
@@ -346,16 +346,18 @@ def train(
     n_neighbors: int = PAPER["n_neighbors"],
     scale: bool = True,
     spec: FeatureSpec | None = None,
+    families: str | Sequence[str] = "paper",
 ) -> TerrainModel:
     """The offline phase: labelled recordings → S = N windows → fitted :class:`TerrainModel`.
 
     Every recording must share the candidate signals and the sampling rate (within 5 %); windows straddling a
-    terrain change or holding unlabelled samples are left out of training.
+    terrain change or holding unlabelled samples are left out of training. The candidates are ``spec`` if
+    given, else the ``families`` preset (``"paper"``, ``"rich"``) or kinds over the shared signals.
     """
     if not recordings:
         raise InputError("no recordings to train on")
     rate = common_rate(recordings)
-    spec = spec or candidate_spec(recordings)
+    spec = spec or candidate_spec(recordings, families)
     n = resolve_window(window, rate)
     win = window_features(recordings, spec, n).training()
     classes = np.unique(win.labels)

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import parse_feature_name
+from proprioterrain.features import PAPER_KINDS, parse_feature_name
 from proprioterrain.model import TerrainModel
 
 __all__ = [
@@ -343,6 +343,8 @@ class StreamingClassifier:
         take = []
         for name in model.features:
             kind, signal = parse_feature_name(name)
+            if kind not in PAPER_KINDS:
+                raise ModelError(f"streaming supports only energy and mean features, not {kind!r} ({name})")
             take.append(pos[signal] + (n if kind == "mean" else 0))
         self._take = np.asarray(take, dtype=np.intp)
         # (x − μ)/σ − m = (x − (μ + m·σ))/σ: one operation less per sample (m, the PCA mean, is ~0 anyway)
