@@ -155,7 +155,9 @@ def _expected_rich(w: np.ndarray) -> dict[str, float]:
 def test_rich_kinds_match_an_independent_computation() -> None:
     rng = np.random.default_rng(3)
     t = np.arange(96)
-    x = np.column_stack([rng.normal(size=96), np.sin(t / 3.0) + 0.1 * rng.normal(size=96), 5 + rng.exponential(size=96)])
+    x = np.column_stack(
+        [rng.normal(size=96), np.sin(t / 3.0) + 0.1 * rng.normal(size=96), 5 + rng.exponential(size=96)]
+    )
     window, stride = 32, 16
     got = family_features(x, window, stride, RICH_KINDS)
     assert set(got) == set(RICH_KINDS)

@@ -52,8 +52,8 @@ __all__ = [
     "Windows",
     "default_spec",
     "energy_and_mean",
-    "family_features",
     "families_spec",
+    "family_features",
     "parse_feature_name",
     "resolve_window",
     "window_features",
@@ -88,7 +88,9 @@ def parse_feature_name(name: str) -> tuple[str, str]:
     """``"energy:joint.fl_hx.load"`` → ``("energy", "joint.fl_hx.load")``."""
     kind, sep, signal = name.partition(":")
     if not sep or kind not in FEATURE_KINDS or not signal:
-        raise InputError(f"bad feature name {name!r} (expected <kind>:<signal>, kind one of {', '.join(FEATURE_KINDS)})")
+        raise InputError(
+            f"bad feature name {name!r} (expected <kind>:<signal>, kind one of {', '.join(FEATURE_KINDS)})"
+        )
     return kind, signal
 
 
