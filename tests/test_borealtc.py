@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proprioterrain.borealtc import load_borealtc, run_benchmark
+from proprioterrain.borealtc import _outer_folds, load_borealtc, run_benchmark
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError
 
@@ -67,6 +67,40 @@ def test_protocol_on_a_small_synthetic_set(tmp_path: Path) -> None:
         assert p["accuracy"] == pytest.approx(np.mean([f["accuracy"] for f in p["folds"]]))
     assert result["accuracy"] == max(p["accuracy"] for p in result["pipelines"])
     assert result["accuracy"] > 0.9
+
+
+def test_runs_protocol_never_puts_one_run_on_both_sides() -> None:
+    run = np.repeat(np.arange(15), 4)  # 15 runs of 4 partitions, 5 runs per terrain
+    terrain = np.repeat(np.array(["A", "B", "C"]), 20)
+    tested = np.zeros(run.size, dtype=int)
+    for tr, te in _outer_folds(terrain, run, "runs", 5, 21):
+        assert not set(run[tr]) & set(run[te])
+        assert set(terrain[te]) == {"A", "B", "C"}  # stratified: every terrain in every test fold
+        tested[te] += 1
+    assert tested.tolist() == [1] * run.size
+    # the published protocol splits partitions, so some run is cut across a fold
+    assert any(set(run[tr]) & set(run[te]) for tr, te in _outer_folds(terrain, run, "published", 5, 21))
+
+
+def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:
+    for c, level in (("A", 0.1), ("B", 1.0), ("C", 3.0)):
+        for r in range(3):
+            _write_run(tmp_path / c, f"0{r}", level, seconds=11)
+    result = run_benchmark(load_borealtc(tmp_path), folds=3, protocol="runs")
+    assert result["protocol"]["name"] == "runs"
+    assert result["candidate_features"] == 20 and result["candidate_features_rich"] == 250
+    names = [p["name"] for p in result["pipelines"]]
+    assert names == ["paper", "paper-unscaled", "validated", "tuned", "rich-knn"]
+    for p in result["pipelines"]:
+        for fold in p["folds"]:
+            assert set(fold["f1"]) == {"A", "B", "C"}
+            assert fold["macro_f1"] == pytest.approx(np.mean(list(fold["f1"].values())))
+            assert 0.0 <= fold["macro_f1"] <= 1.0
+        assert p["macro_f1"] == pytest.approx(np.mean([f["macro_f1"] for f in p["folds"]]))
+    rich = result["pipelines"][-1]
+    assert all(f["features"] in (10, 20, 30, 45, 60, 90, 125, 175, 250) for f in rich["folds"])
+    with pytest.raises(InputError, match="unknown protocol"):
+        run_benchmark(load_borealtc(tmp_path), protocol="days")
 
 
 def test_real_borealtc_reaches_the_paper_pipeline_target(tmp_path: Path) -> None:

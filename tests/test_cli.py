@@ -108,3 +108,20 @@ def test_extend_adds_a_terrain_without_reselecting(tmp_path: Path) -> None:
     rocks = read_recording(write_recording(synthetic_recording(["rocks"], seed=77), tmp_path / "r2.parquet"))
     pred, _ = after.predict_windows(after.windows(rocks))
     assert np.mean(pred == "rocks") > 0.8
+
+
+def test_train_families_option(data_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from proprioterrain.io import load_model
+
+    model = data_dir / "rich.npz"
+    assert main(["train", str(data_dir / "train"), "--model", str(model), "--families", "rich"]) == 0
+    kinds = {n.partition(":")[0] for n in load_model(model).features}
+    assert kinds - {"energy", "mean"}
+    listed = data_dir / "listed.npz"
+    assert main(["train", str(data_dir / "train"), "--model", str(listed), "--families", "std,ptp"]) == 0
+    assert {n.partition(":")[0] for n in load_model(listed).features} <= {"std", "ptp"}
+    capsys.readouterr()
+    assert main(["train", str(data_dir / "train"), "--model", str(data_dir / "x.npz"), "--families", "fft"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown feature family 'fft'" in err and "\n" not in err
+    assert not (data_dir / "x.npz").exists()

@@ -136,3 +136,30 @@ def test_model_refuses_other_signals_or_rate(trained: object) -> None:
     fast = synthetic_recording(["grass"], rate=50.0, seed=3)
     with pytest.raises(ModelError, match=r"sampled at 50.00 Hz but the model was trained at 16.70 Hz"):
         trained.windows(fast)
+
+
+def test_rich_families_train_and_round_trip_through_a_model_file(
+    training_set: list[Recording], trained: object, tmp_path: Path
+) -> None:
+    from proprioterrain.features import FeatureSpec, families_spec
+    from proprioterrain.model import TerrainModel, candidate_spec
+
+    assert isinstance(trained, TerrainModel)
+    rich = train(training_set, window=9, n_features=12, variance=0.9, n_neighbors=5, families="rich")
+    candidates = families_spec(training_set[0].names, "rich")
+    assert candidate_spec(training_set, "rich") == candidates
+    assert rich.info["candidate_features"] == candidates.names
+    assert set(rich.features) <= set(candidates.names)
+    assert {n.partition(":")[0] for n in rich.features} - {"energy", "mean"}  # FCQ picked some rich kinds
+    assert FeatureSpec.from_names(rich.spec.names) == rich.spec
+    # the paper preset is the default, unchanged
+    assert train(training_set, window=9, n_features=6, variance=0.9, families="paper").features == trained.features
+    loaded = load_model(save_model(rich, tmp_path / "rich.npz"))
+    assert loaded.features == rich.features and loaded.spec == rich.spec
+    test = synthetic_recording(["rocks", "grass", "concrete"], seed=7)
+    a, pa = rich.predict_windows(rich.windows(test, stride=1))
+    b, pb = loaded.predict_windows(loaded.windows(test, stride=1))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pa, pb)
+    win = rich.windows(synthetic_recording(["concrete", "grass", "rocks"], seed=99)).training()
+    assert np.mean(rich.predict_windows(win)[0] == win.labels) > 0.9

@@ -421,3 +421,13 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     assert result["streaming"]["n"] == 300 and result["sklearn_predict"]["n"] == 50
     assert result["agreement"] == 1.0
     assert {"p50_us", "p99_us", "max_us"} <= set(result["streaming"])
+
+
+def test_model_with_rich_kinds_is_refused_in_one_line() -> None:
+    recs = [synthetic_recording([t], seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    rich = train(recs, window=9, n_features=12, variance=0.9, families="energy,skew")
+    kinds = {n.partition(":")[0] for n in rich.features}
+    assert kinds == {"energy", "skew"}
+    with pytest.raises(ModelError, match="not 'skew'") as err:
+        StreamingClassifier(rich)
+    assert "\n" not in str(err.value)
