@@ -32,6 +32,7 @@ import pyarrow.csv as pacsv
 from numpy.typing import NDArray
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, StratifiedShuffleSplit
 
+from proprioterrain._parallel import available_cpus
 from proprioterrain.errors import InputError
 from proprioterrain.evaluation import classification_metrics
 from proprioterrain.features import FeatureSpec, Windows, families_spec, window_features
@@ -42,7 +43,7 @@ from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_kn
 __all__ = [
     "BorealRun",
     "BorealTC",
-    "Pipeline",
+    "Method",
     "load_borealtc",
     "run_benchmark",
 ]
@@ -178,16 +179,16 @@ def _balanced_strides(parts: Sequence[Partition], idx: NDArray[np.intp], base: i
 
 
 @dataclass(frozen=True)
-class Pipeline:
-    """A named way of fitting on one training fold and predicting the test windows."""
+class Method:
+    """A named way of fitting on one training fold and predicting the test windows (not a scikit-learn Pipeline)."""
 
     name: str
-    fit_predict: Callable[[Windows, Windows, NDArray[np.str_]], tuple[NDArray[np.str_], dict[str, Any]]]
+    fit_predict: Callable[[Windows, Windows], tuple[NDArray[np.str_], dict[str, Any]]]
     families: str = "paper"  # which candidate features it sees: "paper" (energy + mean) or "rich"
 
 
 def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..., Any]:
-    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+    def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
         est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k, scale=scale)
         est.fit(train.X, train.labels)
         return est.predict(test.X), {"n_components": est.n_components_}
@@ -209,7 +210,7 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     fold only, then refitted on the whole training fold; the test fold is never seen. The window is fixed by the
     protocol."""
 
-    def run(train: Windows, test: Windows, train_groups: NDArray[np.str_]) -> tuple[NDArray[np.str_], dict[str, Any]]:
+    def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
         fit_m = _partition_split(train, seed)
         grid = score_grid(
             train.X[fit_m],
@@ -219,7 +220,7 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
             features=list(features),
             variances=parse_knob(DEFAULT_VARIANCES, "variances"),
             neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
-            workers=2,
+            workers=available_cpus(),
         )
         K, variance, k, val_acc = grid.best()
         est = TerrainClassifier(n_features=K, variance=variance, n_neighbors=k).fit(train.X, train.labels)
@@ -235,26 +236,26 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     return run
 
 
-def default_pipelines(n_candidates: int, seed: int = 21, n_rich: int | None = None) -> list[Pipeline]:
-    """The paper's pipelines on ``n_candidates`` energy + mean features; ``rich-knn`` too given ``n_rich``."""
+def default_methods(n_candidates: int, seed: int = 21, n_rich: int | None = None) -> list[Method]:
+    """The paper's methods on ``n_candidates`` energy + mean features; ``rich-knn`` too given ``n_rich``."""
     K = min(int(PAPER["n_features"]), n_candidates)
     rich = [] if n_rich is None else [n for n in RICH_FEATURES if n < n_rich] + [n_rich]
     return [
-        Pipeline("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
-        Pipeline("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
+        Method("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
+        Method("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
         # variance and k chosen on a validation split, K fixed at the paper's
-        Pipeline("validated", _searched([K], seed)),
+        Method("validated", _searched([K], seed)),
         # nested tuning of K, variance and k (the tune command's search)
-        Pipeline("tuned", _searched(range(1, n_candidates + 1), seed)),
+        Method("tuned", _searched(range(1, n_candidates + 1), seed)),
         # the same nested search of K, variance and k over the rich families
-        *([Pipeline("rich-knn", _searched(rich, seed), "rich")] if rich else []),
+        *([Method("rich-knn", _searched(rich, seed), "rich")] if rich else []),
     ]
 
 
 def run_benchmark(
     data: BorealTC,
     *,
-    pipelines: Sequence[Pipeline] | None = None,
+    methods: Sequence[Method] | None = None,
     folds: int = 5,
     seed: int = 21,
     partition_s: float = 5.0,
@@ -270,33 +271,33 @@ def run_benchmark(
     window, stride = round(window_s * rate), max(1, round(stride_s * rate))
     signals = list(data.runs[0].recording.names)
     specs = {"paper": FeatureSpec(energy=tuple(signals), mean=tuple(signals)), "rich": families_spec(signals, "rich")}
-    pipes = (
-        list(pipelines)
-        if pipelines is not None
-        else default_pipelines(len(specs["paper"].names), seed, len(specs["rich"].names))
+    chosen = (
+        list(methods)
+        if methods is not None
+        else default_methods(len(specs["paper"].names), seed, len(specs["rich"].names))
     )
-    unknown = sorted({p.families for p in pipes} - set(specs))
+    unknown = sorted({p.families for p in chosen} - set(specs))
     if unknown:
-        raise InputError(f"unknown pipeline families {unknown[0]!r} (use paper or rich)")
+        raise InputError(f"unknown method families {unknown[0]!r} (use paper or rich)")
     # the rich candidates hold the paper's energy + mean columns, computed the same way
-    spec = specs["rich"] if any(p.families == "rich" for p in pipes) else specs["paper"]
+    spec = specs["rich"] if any(p.families == "rich" for p in chosen) else specs["paper"]
     parts = _partitions(data, spec, partition_s, window)
     # number the partitions so grouped validation splits never cut one
     parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
     terrain = np.array([p.terrain for p in parts])
-    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in pipes}
+    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in chosen}
     for f, (tr, te) in enumerate(_outer_folds(terrain, np.array([p.run for p in parts]), protocol, folds, seed)):
         strides = _balanced_strides(parts, tr, stride)
         train_all = _take(parts, tr, strides)
         test_all = _take(parts, te, dict.fromkeys(data.terrains, stride))
-        for pipe in pipes:
-            names = specs[pipe.families].names
+        for method in chosen:
+            names = specs[method.families].names
             train, test = _columns(train_all, names), _columns(test_all, names)
-            pred, extra = pipe.fit_predict(train, test, terrain[tr])
+            pred, extra = method.fit_predict(train, test)
             scores = _scores(test.labels, pred, data.terrains)
-            results[pipe.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
+            results[method.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
             if progress:
-                progress(f"fold {f + 1}/{folds} {pipe.name}: {scores['accuracy']:.4f}")
+                progress(f"fold {f + 1}/{folds} {method.name}: {scores['accuracy']:.4f}")
     for res in results.values():
         res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
         res["macro_f1"] = float(np.mean([x["macro_f1"] for x in res["folds"]]))

@@ -408,14 +408,16 @@ def window_features(
     stride = window if stride is None else stride
     if window < 2 or stride < 1:
         raise InputError(f"window must be ≥ 2 and stride ≥ 1 (got {window}, {stride})")
-    energy_idx_names, mean_idx_names = list(spec.energy), list(spec.mean)
+    # both statistics come out of one pass over the signals either feature kind needs
+    signals = list(dict.fromkeys([*spec.energy, *spec.mean]))
+    pos = {name: i for i, name in enumerate(signals)}
+    take_e, take_m = [pos[x] for x in spec.energy], [pos[x] for x in spec.mean]
     rich_signals = list(dict.fromkeys(s for _, s in spec.other))
     rich_kinds = [k for k in spec.kinds if k not in PAPER_KINDS]
     parts: list[Windows] = []
     names = tuple(spec.names)
     for g, rec in enumerate(recs):
-        idx_e = rec.index_of(energy_idx_names)
-        idx_m = rec.index_of(mean_idx_names)
+        idx = rec.index_of(signals)
         idx_r = rec.index_of(rich_signals)
         column = {sig: j for j, sig in enumerate(rich_signals)}
         labels = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
@@ -424,8 +426,8 @@ def window_features(
             if b - a < window:
                 continue
             seg = rec.values[a:b]
-            e, _ = energy_and_mean(seg[:, idx_e], window, stride)
-            _, mu = energy_and_mean(seg[:, idx_m], window, stride)
+            energy, mean = energy_and_mean(seg[:, idx], window, stride)
+            e, mu = energy[:, take_e], mean[:, take_m]
             blocks = [e, mu]
             if spec.other:
                 rich = family_features(seg[:, idx_r], window, stride, rich_kinds)

@@ -18,7 +18,9 @@ either (the recording has a gap there, which :meth:`Recording.segments` sees).
 Seeds: one integer fixes everything, through independent streams for the terrain (layout, texture, contact
 parameters), the initial state, the gait perturbation, the command wobble (an Ornstein–Uhlenbeck perturbation
 of the command the controller sees, σ 2 cm/s and 0.03 rad of heading, τ 2 s: an operator's thumb), the sensor
-noise, the servo gains and the sample timing. Same seed, same build, same CPU → bit-identical output.
+noise, the servo gains, the sample timing and (wide variety) the payload. Same seed, same build, same CPU →
+bit-identical output. ``SimOptions.variety="narrow"`` reproduces the first simulator bit for bit (its terrains, no
+payload, the fixed-cadence trot).
 
 Speed: the Python per tick (contacts, estimator, controller) is plain float arithmetic, ~0.1 ms; physics is
 ~30–60 µs per step. One core simulates 25–35 s per second (``benchmarks/bench_sim.py``).
@@ -28,9 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
-import multiprocessing as mp
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -38,14 +38,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain import _parallel
 from proprioterrain._geometry import quat_matrix, quat_mul, yaw_quat
 from proprioterrain.errors import InputError
 from proprioterrain.schema import LEGS
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.sim.controller import GaitParams, TrotController
+from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, TrotController
 from proprioterrain.sim.model import (
     FOOT_RADIUS,
     JOINTS,
+    MAX_PAYLOAD,
     ServoGains,
     import_mujoco,
     leg_geometry,
@@ -61,8 +63,9 @@ from proprioterrain.sim.sensors import (
 from proprioterrain.sim.terrain import (
     ROCKS,
     TERRAINS,
-    Layout,
+    VARIETIES,
     Patchwork,
+    TerrainLayout,
     TerrainPool,
     TerrainWorld,
     straight_layout,
@@ -95,6 +98,10 @@ class SimOptions:
     control_hz: float = 100.0
     warmup: float = 1.5
     terrain: str | None = None  # operator course: one terrain; None = a patchwork of all three
+    #: "wide": terrain families, payload and a speed-dependent trot (the default); "narrow": the three point
+    #: terrains, no payload and the fixed-cadence trot of the first simulator (tests and comparisons)
+    variety: str = "wide"
+    family: float | None = None  # wide: pin every terrain's family position (0 mild … 1 hard) instead of drawing
 
 
 @dataclass(frozen=True)
@@ -147,7 +154,7 @@ def _ou(n: int, dt: float, sigma: NDArray[np.float64], tau: float, rng: np.rando
     return out
 
 
-def _layout(what: str, speed: float, duration: float, options: SimOptions, seed: int) -> Layout:
+def _layout(what: str, speed: float, duration: float, options: SimOptions, seed: int) -> TerrainLayout:
     if what in TERRAINS:
         return straight_layout(what)
     if what == "mixed":
@@ -182,7 +189,8 @@ def simulate(
 
     ``what`` is a terrain (``concrete``, ``grass``, ``rocks``: straight ahead at ``speed``) or a course:
     ``mixed`` (concrete → grass → rocks, a third of the distance each) or ``operator`` (speed changes and turns
-    around ``speed``, on ``options.terrain`` or a patchwork of all three). ``progress`` is called with the
+    around ``speed``, on ``options.terrain`` or a patchwork of all three). ``options.variety`` picks the terrain
+    families (``"wide"``) or the first simulator's point terrains (``"narrow"``). ``progress`` is called with the
     simulated seconds done (about once per simulated second).
     """
     opt = options or SimOptions()
@@ -196,6 +204,10 @@ def simulate(
         raise InputError(f"unknown terrain {opt.terrain!r} (use {', '.join(TERRAINS)})")
     if seed < 0:
         raise InputError(f"seed must be a non-negative integer, got {seed}")
+    if opt.variety not in VARIETIES:
+        raise InputError(f"unknown variety {opt.variety!r} (use {', '.join(VARIETIES)})")
+    if opt.family is not None and not 0.0 <= opt.family <= 1.0:
+        raise InputError(f"family must be in [0, 1], got {opt.family}")
     layout = _layout(what, speed, duration, opt, seed)
     return _Run(what, speed, duration, seed, opt, layout).run(progress)
 
@@ -203,25 +215,30 @@ def simulate(
 class _Run:
     """The state of one simulation (kept in one object so the hot loop reads locals, not globals)."""
 
-    def __init__(self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: Layout) -> None:
+    def __init__(
+        self, what: str, speed: float, duration: float, seed: int, opt: SimOptions, layout: TerrainLayout
+    ) -> None:
         self.mujoco = mujoco = import_mujoco()
         self.what, self.speed, self.duration, self.seed, self.opt = what, speed, duration, seed, opt
         ss = np.random.SeedSequence([seed, 0x5107])
-        streams = dict(zip(["init", "gait", "cmd", "noise", "servo", "timing", "wobble"], ss.spawn(7), strict=True))
-        self.rng = {k: np.random.default_rng(v) for k, v in streams.items()}
+        names = ["init", "gait", "cmd", "noise", "servo", "timing", "wobble", "payload"]
+        self.rng = {k: np.random.default_rng(v) for k, v in zip(names, ss.spawn(len(names)), strict=True)}
         self.noise = NoiseLevels() if opt.noise else NoiseLevels.off()
+        wide = opt.variety == "wide"
 
         kp_scale = self.rng["servo"].uniform(0.95, 1.05, len(JOINTS))
         gains = ServoGains()
-        spec = robot_spec(gains, kp_scale=kp_scale)
-        TerrainPool.add_to(spec)
+        self.payload = float(self.rng["payload"].uniform(0.0, MAX_PAYLOAD)) if wide else 0.0
+        payload_x = float(self.rng["payload"].uniform(-0.1, 0.1)) if wide else 0.0
+        spec = robot_spec(gains, kp_scale=kp_scale, payload=self.payload, payload_x=payload_x)
+        self.world = TerrainWorld(layout, seed, opt.variety, opt.family)
+        TerrainPool.add_to(spec, self.world.amplitude)
         self.m = m = spec.compile()
         self.d = mujoco.MjData(m)
         self.geo = leg_geometry(m)
-        self.world = TerrainWorld(layout, seed)
         self.pool = TerrainPool(self.world)
         self.pool.bind(m)
-        self.gait = GaitParams().perturbed(self.rng["gait"])
+        self.gait = GaitParams(**(WIDE_GAIT if wide else {})).perturbed(self.rng["gait"])
         self.ctrl_steps = round(1.0 / (opt.control_hz * PHYSICS_DT))
         self.dt_ctrl = self.ctrl_steps * PHYSICS_DT
         self.kp = m.actuator_gainprm[:, 0].copy()
@@ -258,7 +275,7 @@ class _Run:
             cell = self.pool.cell_at(fx, fy)
             if cell is not None:
                 ground = max(ground, self.world.ground_height(cell, fx, fy, FOOT_RADIUS))
-        ground = max(ground, 0.0)
+        ground = max(ground, 0.0) if self.opt.variety == "narrow" else ground
         d.qpos[:3] = (x, y, ground + self.gait.height + FOOT_RADIUS + float(self.rng["init"].uniform(0.005, 0.015)))
         d.qpos[3:7] = yaw_quat(yaw)[[3, 0, 1, 2]]  # MuJoCo order (w, x, y, z)
         d.qpos[7:] = q
@@ -565,6 +582,8 @@ class _Run:
             "duration_s": self.duration,
             "options": asdict(self.opt),
             "gait": asdict(self.gait),
+            "payload_kg": round(self.payload, 2),
+            "terrain_families": self.world.describe(),
             "falls": falls,
             "mean_forward_speed": round(float(dist / span), 4) if span > 0 else None,
             "rock_contact_fraction": (
@@ -597,20 +616,9 @@ def _windows_without_rock(
 
 
 # ---------------------------------------------------------------------------------------------- many runs
-_QUEUE: Any = None
-
-
-def _init_worker(queue: Any) -> None:
-    global _QUEUE
-    _QUEUE = queue
-
-
 def _worker(index: int, job: SimJob) -> Recording:
-    queue = _QUEUE
-
     def report(done: float) -> None:
-        if queue is not None:
-            queue.put((index, done))
+        _parallel.report((index, done))
 
     return simulate(job.what, job.speed, job.duration, job.seed, options=job.options, progress=report)
 
@@ -630,28 +638,20 @@ def simulate_many(
     total = sum(job.duration for job in jobs)
     done = [0.0] * len(jobs)
     results: list[Recording | None] = [None] * len(jobs)
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    with (
-        progress_bar(enabled=progress) as bar,
-        ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool,
-    ):
+    with progress_bar(enabled=progress) as bar:
         task = bar.add_task(f"{description} ({len(jobs)} runs, {workers} processes, sim s)", total=round(total))
-        futures = {pool.submit(_worker, i, job): i for i, job in enumerate(jobs)}
-        pending = set(futures)
-        try:
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    index, sim_s = queue.get_nowait()
-                    done[index] = max(done[index], sim_s)
-                for fut in finished:
-                    i = futures[fut]
-                    results[i] = fut.result()
-                    done[i] = jobs[i].duration
-                bar.update(task, completed=round(sum(done)))
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+
+        def heard(messages: list[tuple[int, float]]) -> None:
+            for index, sim_s in messages:
+                done[index] = max(done[index], sim_s)
+            bar.update(task, completed=round(sum(done)))
+
+        def finished(i: int, rec: Recording) -> None:
+            results[i] = rec
+            done[i] = jobs[i].duration
+            bar.update(task, completed=round(sum(done)))
+
+        _parallel.run_processes(
+            _worker, list(enumerate(jobs)), workers=workers, on_result=finished, on_message=heard, start_method="spawn"
+        )
     return [r for r in results if r is not None]
