@@ -9,7 +9,8 @@ time, and the test first waits for the subscriber's side to report its match too
 
 Faults of a driver (tests/test_ros2.py): ``--repeat`` plays the bag again with the same stamps (a bag played in a
 loop: the clock jumps back) after ``--pause`` s of silence (a driver restart); ``--burst`` publishes the first
-play without pacing (a queue released at once).
+play 50 times faster than recorded (a queue released at once: ~1 ms between messages stamped 60 ms apart; with
+no pacing at all best-effort QoS may hand the node only the last 5 messages, and then nothing looks like a burst).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 from spot_msgs.msg import FootStateArray
 
+BURST_SPEEDUP = 50.0
+
 TYPES = {
     "sensor_msgs/msg/JointState": JointState,
     "spot_msgs/msg/FootStateArray": FootStateArray,
@@ -39,7 +42,7 @@ def main() -> int:
     parser.add_argument("--wait", type=float, default=20.0, help="seconds to wait for subscribers")
     parser.add_argument("--repeat", type=int, default=1, help="plays of the bag")
     parser.add_argument("--pause", type=float, default=0.0, help="seconds of silence between plays")
-    parser.add_argument("--burst", action="store_true", help="first play without pacing")
+    parser.add_argument("--burst", action="store_true", help=f"first play {BURST_SPEEDUP:g}x faster than recorded")
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("bag_player")
@@ -63,8 +66,11 @@ def main() -> int:
                 start, first = time.monotonic(), None
                 for conn, stamp, raw in reader.messages(connections=conns):
                     first = stamp if first is None else first
-                    delay = start + (stamp - first) * 1e-9 - time.monotonic()
-                    if delay > 0 and not (args.burst and play == 0):
+                    # a burst is a backlog delivered 50x faster than the driver's pace: "at once" for the node (its
+                    # 60 ms stamps arrive ~1 ms apart), yet not so fast that best-effort QoS keeps only its last 5
+                    pace = BURST_SPEEDUP if args.burst and play == 0 else 1.0
+                    delay = start + (stamp - first) * 1e-9 / pace - time.monotonic()
+                    if delay > 0:
                         time.sleep(delay)
                     pubs[conn.topic].publish(bytes(raw))
                     count += 1

@@ -265,17 +265,7 @@ def test_killed_mcap_recorder_folder_without_metadata(
     path, ref = closed["run.mcap"]
     folder = tmp_path / "killed"
     stop = int(N * MSGS_PER_SAMPLE * 0.6)
-    proc = subprocess.Popen(
-        [sys.executable, "-c", MCAP_RECORDER, str(path), str(folder), str(stop)],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-    )
-    try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
-    finally:
-        proc.kill()
-        proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+    kill_when_ready(MCAP_RECORDER, str(path), str(folder), str(stop))
     assert [p.name for p in folder.iterdir()] == ["killed.mcap"]
     rec = read_bag(folder)
     assert 0 < len(rec) < stop // MSGS_PER_SAMPLE
@@ -313,11 +303,12 @@ sys.stdin.read()
 def killed_sqlite_recorder(closed_db: Path, dst: Path, commits: int, batch: int) -> None:
     """Copy ``closed_db`` into ``dst`` in WAL mode from a child process, committing ``commits`` batches, and
     SIGKILL the child in the middle of the next one (nothing checkpointed)."""
-    proc = subprocess.Popen(
-        [sys.executable, "-c", RECORDER, str(closed_db), str(dst), str(commits), str(batch)],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-    )
+    kill_when_ready(RECORDER, str(closed_db), str(dst), str(commits), str(batch))
+
+
+def kill_when_ready(script: str, *args: str) -> None:
+    """Run ``script`` in a child Python, SIGKILL it as soon as it prints ``ready`` (in the middle of its writing)."""
+    proc = subprocess.Popen([sys.executable, "-c", script, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
     finally:
