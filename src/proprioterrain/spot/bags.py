@@ -41,7 +41,7 @@ from __future__ import annotations
 import os
 import sqlite3
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -69,7 +69,7 @@ from proprioterrain.schema import (
 from proprioterrain.signals import Recording
 from proprioterrain.spot.msgs import FootStateLayout, typestore_for
 
-__all__ = ["bag_format", "write_spot_bag"]
+__all__ = ["bag_format", "driver_messages", "write_spot_bag"]
 
 Driver = Literal["ros1", "ros2"]
 Storage = Literal["sqlite3", "mcap"]
@@ -228,6 +228,33 @@ def _topics(driver: Driver, namespace: str) -> dict[str, str]:
     return {key: f"/{ns}/{rel}" if ns else f"/{rel}" for key, rel in ROS2_TOPICS.items()}
 
 
+def driver_messages(
+    rec: Recording,
+    store: Typestore,
+    *,
+    driver: Driver = "ros2",
+    namespace: str = "spot",
+    terrain: bool = False,
+    joint_prefix: str = "",
+    time_offset: float = 0.0,
+    source: Path | None = None,
+) -> tuple[dict[str, tuple[str, str]], Iterator[tuple[int, str, bytes]]]:
+    """The driver's messages for ``rec``: ``{stream: (topic, msgtype)}`` and, in time order, ``(receive time ns,
+    stream, serialized message)`` (ROS 1 or CDR bytes), timed as the module doc says."""
+    ros1 = driver == "ros1"
+    stamps = _stamp_ns(rec.time, time_offset, source or Path(rec.meta.source or "recording"))
+    make = _messages(rec, store, ros1=ros1, terrain=terrain, joint_prefix=joint_prefix)
+    topics = _topics(driver, namespace)
+    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
+
+    def stream() -> Iterator[tuple[int, str, bytes]]:
+        for i, ns in enumerate(stamps.tolist()):
+            for key, msgtype in MSGTYPES.items():
+                yield ns + _RECEIVE_OFFSET_NS[key], key, serialize(make[key](i, ns), msgtype)
+
+    return {key: (topics[key], MSGTYPES[key]) for key in MSGTYPES}, stream()
+
+
 def _to_humble_sqlite(db: Path) -> None:
     """Rewrite a rosbags-written ``.db3`` into the Humble schema (version 3): no embedded definitions."""
     con = sqlite3.connect(db)
@@ -292,17 +319,15 @@ def write_spot_bag(
     layout: FootStateLayout = footstate_layout if driver == "ros1" else "ros2"
     store = typestore_for(layout)
     ros1 = driver == "ros1"
-    stamps = _stamp_ns(rec.time, time_offset, target)
-    make = _messages(rec, store, ros1=ros1, terrain=layout == "terrain", joint_prefix=joint_prefix)
-    topics = _topics(driver, namespace)
-    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
+    topics, messages = driver_messages(
+        rec, store, driver=driver, namespace=namespace, terrain=layout == "terrain",
+        joint_prefix=joint_prefix, time_offset=time_offset, source=target,
+    )  # fmt: skip
 
     def fill(writer: Writer1 | Writer2) -> None:
-        conns = {key: writer.add_connection(topics[key], MSGTYPES[key], typestore=store) for key in MSGTYPES}
-        for i, ns in enumerate(stamps.tolist()):
-            for key, conn in conns.items():
-                data = serialize(make[key](i, ns), MSGTYPES[key])
-                writer.write(conn, ns + _RECEIVE_OFFSET_NS[key], data)
+        conns = {key: writer.add_connection(topic, msgtype, typestore=store) for key, (topic, msgtype) in topics.items()}
+        for ns, key, data in messages:
+            writer.write(conns[key], ns, data)
 
     if ros1:
         with atomic_path(target) as tmp:
