@@ -665,7 +665,37 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--unknown-threshold", type=float, default=1.0, help="novelty above which the label is unknown (1; inf: never)"
     )
+    view = p.add_argument_group("live view and recordings (Foxglove; layout: foxglove/proprioterrain-layout.json)")
+    view.add_argument("--mcap", type=Path, help="write the driver topics and every terrain output as one ROS 2 MCAP")
+    view.add_argument("--live", action="store_true", help="serve the same channels to the Foxglove app (WebSocket)")
+    view.add_argument("--host", default="127.0.0.1", help="address the live view binds (127.0.0.1)")
+    view.add_argument("--port", type=int, default=8765, help="live view port (8765; 0: a free one)")
+    view.add_argument("--speed", type=float, default=1.0, help="live pace, times the recorded rate (1; 0: no pause)")
+    view.add_argument("--wait-client", type=float, help="seconds to wait for a live client (default: until one)")
+    view.add_argument("--linger", type=float, default=1.0, help="seconds the live view stays up after the end (1)")
     p.set_defaults(run=_run_replay)
+
+
+def _replay_views(args: argparse.Namespace, rec: Any, timeline: Any, result: dict[str, Any]) -> None:
+    """``--mcap`` and ``--live``: the replay's channels (see proprioterrain.spot.channels) to a file or the app."""
+    from proprioterrain.spot.channels import ReplayOutputs, message_stream, write_mcap
+
+    stream = message_stream(ReplayOutputs(rec, timeline), source=args.source)
+    if args.mcap:
+        result["mcap"] = {"path": str(write_mcap(stream, args.mcap)), "messages": stream.counts()}
+        out.print(
+            f"MCAP written to {args.mcap} ({len(stream.messages)} messages on {len(stream.channels)} topics)",
+            highlight=False,
+        )
+    if args.live:
+        from proprioterrain.spot.live import serve
+
+        sent = serve(
+            stream, host=args.host, port=args.port, speed=args.speed, wait_for_client=args.wait_client,
+            linger=args.linger, say=lambda line: out.print(line, highlight=False),
+        )  # fmt: skip
+        result["live"] = {"messages_sent": sent}
+        out.print(f"live view: {sent} messages sent", highlight=False)
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -709,6 +739,8 @@ def _run_replay(args: argparse.Namespace) -> int:
     if args.out:
         result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
         out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
+    if args.mcap or args.live:
+        _replay_views(args, rec, timeline, result)
     if args.json:
         write_json(result, args.json)
     return 0

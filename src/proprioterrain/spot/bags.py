@@ -238,7 +238,7 @@ def driver_messages(
     joint_prefix: str = "",
     time_offset: float = 0.0,
     source: Path | None = None,
-) -> tuple[dict[str, tuple[str, str]], Iterator[tuple[int, str, bytes]]]:
+) -> tuple[dict[str, tuple[str, str]], Iterator[tuple[int, str, bytes | memoryview]]]:
     """The driver's messages for ``rec``: ``{stream: (topic, msgtype)}`` and, in time order, ``(receive time ns,
     stream, serialized message)`` (ROS 1 or CDR bytes), timed as the module doc says."""
     ros1 = driver == "ros1"
@@ -247,7 +247,7 @@ def driver_messages(
     topics = _topics(driver, namespace)
     serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
 
-    def stream() -> Iterator[tuple[int, str, bytes]]:
+    def stream() -> Iterator[tuple[int, str, bytes | memoryview]]:
         for i, ns in enumerate(stamps.tolist()):
             for key, msgtype in MSGTYPES.items():
                 yield ns + _RECEIVE_OFFSET_NS[key], key, serialize(make[key](i, ns), msgtype)
@@ -325,7 +325,7 @@ def write_spot_bag(
     )  # fmt: skip
 
     def fill(writer: Writer1 | Writer2) -> None:
-        conns = {key: writer.add_connection(topic, msgtype, typestore=store) for key, (topic, msgtype) in topics.items()}
+        conns = {key: writer.add_connection(*topics[key], typestore=store) for key in topics}
         for ns, key, data in messages:
             writer.write(conns[key], ns, data)
 

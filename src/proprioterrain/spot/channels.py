@@ -180,11 +180,15 @@ def _copied(source: Path) -> tuple[list[Channel], list[tuple[int, int, bytes]]]:
     return channels, messages
 
 
-def _regenerated(rec: Recording, store: Typestore, namespace: str) -> tuple[list[Channel], list[tuple[int, int, bytes]]]:
+Message = tuple[int, int, bytes]
+"""(log time ns, channel index, CDR bytes)."""
+
+
+def _regenerated(rec: Recording, store: Typestore, namespace: str) -> tuple[list[Channel], list[Message]]:
     topics, stream = driver_messages(rec, store, driver="ros2", namespace=namespace)
     keys = list(topics)
     channels = [_channel(store, topic, msgtype) for topic, msgtype in topics.values()]
-    return channels, [(ns, keys.index(key), data) for ns, key, data in stream]
+    return channels, [(ns, keys.index(key), bytes(data)) for ns, key, data in stream]
 
 
 def message_stream(
@@ -216,7 +220,10 @@ def message_stream(
     runs: list[list[tuple[int, int, bytes]]] = [driver_msgs]
     for k, c in enumerate(channels):
         runs.append(
-            [(int(stamps[i]), first + k, store.serialize_cdr(msg, c.msgtype)) for i, msg in c.produce(outputs, store)]
+            [
+                (int(stamps[i]), first + k, bytes(store.serialize_cdr(msg, c.msgtype)))
+                for i, msg in c.produce(outputs, store)
+            ]
         )
     merged = heapq.merge(*runs, key=lambda m: (m[0], m[1]))
     return MessageStream((*driver, *terrain), tuple(merged))
@@ -232,8 +239,7 @@ def write_mcap(stream: MessageStream, path: str | os.PathLike[str]) -> Path:
         folder = Path(tmpdir) / target.stem
         with Writer2(folder, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
             conns = [
-                writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef, rihs01=c.rihs01)
-                for c in stream.channels
+                writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef, rihs01=c.rihs01) for c in stream.channels
             ]
             for ns, k, data in stream.messages:
                 writer.write(conns[k], ns, data)
