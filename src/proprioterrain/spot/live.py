@@ -23,11 +23,13 @@ from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from proprioterrain.errors import InputError, first_line
 from proprioterrain.spot.channels import MessageStream
 
-__all__ = ["DEFAULT_PORT", "SUBPROTOCOL", "paced", "serve"]
+__all__ = ["DEFAULT_PORT", "SUBPROTOCOLS", "paced", "serve"]
 
 DEFAULT_PORT = 8765
 """The Foxglove app's default for a Foxglove WebSocket connection."""
-SUBPROTOCOL = "foxglove.websocket.v1"
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+"""The Foxglove WebSocket protocol's names: foxglove-sdk 0.30 serves ``foxglove.sdk.v1`` (and ``.v1.1``), the
+successor of ``foxglove.websocket.v1`` with the same advertise / subscribe / message-data exchange."""
 SETTLE_S = 1.0
 """After a first subscription, how long to wait for the client's other subscriptions before streaming."""
 
