@@ -4,7 +4,9 @@ shipped Foxglove layout, and the live view received by a real Foxglove WebSocket
 from __future__ import annotations
 
 import json
+import math
 import re
+import socket
 import struct
 import subprocess
 import sys
@@ -20,12 +22,14 @@ from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
 from proprioterrain.cli import main
+from proprioterrain.errors import InputError
 from proprioterrain.io import save_model, write_recording
 from proprioterrain.model import train
 from proprioterrain.replay import Timeline, read_source, replay
 from proprioterrain.schema import DRIVER_JOINTS
 from proprioterrain.spot.bags import write_spot_bag
-from proprioterrain.spot.live import SUBPROTOCOLS, paced
+from proprioterrain.spot.channels import Channel, MessageStream
+from proprioterrain.spot.live import SUBPROTOCOLS, paced, serve
 from proprioterrain.spot.msgs import typestore_for
 from proprioterrain.streaming import StreamingClassifier
 
@@ -266,3 +270,32 @@ def test_live_view_sends_every_channel_to_a_websocket_client(files: dict[str, Pa
     for topic in DRIVER:
         assert [t for t, _ in live[topic]] == [t for t, _, _ in recorded[topic]]
     check_outputs(timeline_of(files, "parquet"), {t: live[t] for t in OUTPUTS})
+
+
+def small_stream() -> MessageStream:
+    store = typestore_for("ros2")
+    msgtype = "std_msgs/msg/String"
+    channel = Channel("/spot/terrain/label", msgtype, store.generate_msgdef(msgtype, 2)[0], store.hash_rihs01(msgtype))
+    data = bytes(store.serialize_cdr(store.types[msgtype](data="grass"), msgtype))
+    return MessageStream((channel,), ((1_000_000_000, 0, data),))
+
+
+def test_live_view_refuses_a_taken_port_and_a_bad_speed_with_one_line() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(InputError, match=f"cannot serve on 127.0.0.1:{port}") as err:
+            serve(small_stream(), port=port, say=lambda _: None)
+        assert "\n" not in str(err.value)
+    for speed in (-1.0, math.inf, math.nan):
+        with pytest.raises(InputError, match="speed must be"):
+            serve(small_stream(), port=0, speed=speed, say=lambda _: None)
+
+
+def test_live_view_without_a_client_gives_up_after_the_wait() -> None:
+    said: list[str] = []
+    start = time.monotonic()
+    assert serve(small_stream(), port=0, wait_for_client=0.3, say=said.append) == 0
+    assert time.monotonic() - start < 30
+    assert re.search(r"ws://127\.0\.0\.1:\d+ \(1 channels\)", said[0]) and "no client subscribed" in said[1]
