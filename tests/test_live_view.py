@@ -188,6 +188,43 @@ def test_layout_parses_and_names_only_topics_of_the_mcap(files: dict[str, Path],
     assert named - in_mcap == MAP_TOPICS
 
 
+def _sdk(cls: Any, config: dict[str, Any], **nested: Any) -> Any:
+    """``config`` (the app's camelCase keys) built as the Foxglove SDK's layout class ``cls``: an unknown key
+    raises TypeError."""
+    plain = {re.sub(r"(?<!^)([A-Z])", r"_\1", k).lower(): v for k, v in config.items() if k not in nested}
+    return cls(**plain, **nested)
+
+
+def test_layout_panels_are_configured_as_the_foxglove_sdk_layout_schema_says() -> None:
+    """Each panel's config is rebuilt with ``foxglove.layouts`` (Foxglove's own model of panel configurations) and
+    must serialize back to exactly what the file says: no key or nesting the app does not know."""
+    import foxglove.layouts as fl
+
+    def topic_settings(topic: str, settings: dict[str, Any]) -> Any:
+        kind = fl.BaseRendererRosOccupancyGridTopicSettings if topic in MAP_TOPICS else fl.BaseRendererBaseSettings
+        return _sdk(kind, settings)
+
+    models = {
+        "Plot": lambda c: _sdk(fl.PlotConfig, c, paths=[_sdk(fl.PlotSeries, p) for p in c["paths"]]),
+        "StateTransitions": lambda c: _sdk(
+            fl.StateTransitionsConfig, c, paths=[_sdk(fl.StateTransitionsSeries, p) for p in c["paths"]]
+        ),
+        "RawMessages": lambda c: _sdk(fl.RawMessagesConfig, c),
+        "3D": lambda c: _sdk(
+            fl.ThreeDeeConfig,
+            c,
+            layers={k: _sdk(fl.BaseRendererGridLayerSettings, v) for k, v in c["layers"].items()},
+            topics={t: topic_settings(t, v) for t, v in c["topics"].items()},
+        ),
+    }
+    layout = json.loads(LAYOUT.read_text())
+    for panel, config in layout["configById"].items():
+        rebuilt = models[panel.split("!")[0]](config)
+        assert json.loads(rebuilt.to_json()) == config, panel
+    three_d = layout["configById"]["3D!map"]["topics"]
+    assert {three_d[t]["colorMode"] for t in MAP_TOPICS} == {"costmap", "raw"}
+
+
 def test_paced_holds_messages_to_the_recorded_rate_times_speed() -> None:
     now = [0.0]
     waits: list[float] = []
