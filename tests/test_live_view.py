@@ -64,6 +64,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "ros2_model": ros2_model,
         "parquet": write_recording(mixed, root / "mixed.parquet"),
         "bag": write_spot_bag(mixed, root / "spot.mcap", time_offset=T0),
+        "ros1_bag": write_spot_bag(mixed, root / "spot.bag", time_offset=T0),
     }
 
 
@@ -141,6 +142,28 @@ def test_mcap_of_a_ros2_bag_copies_its_raw_messages(files: dict[str, Path], tmp_
         assert [(ts, raw) for ts, _, raw in got[topic]] == [(ts, raw) for ts, _, raw in msgs], topic
     check_outputs(timeline_of(files, "bag", "ros2_model"), {t: [(ts, m) for ts, m, _ in got[t]] for t in OUTPUTS})
     assert got["/spot/terrain/label"][0][0] >= T0 * 1e9  # stamped with the bag's own time
+
+
+def test_mcap_of_a_ros1_bag_holds_its_messages_converted_to_cdr(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "ros1.mcap"
+    assert main(["replay", "--model", str(files["model"]), str(files["ros1_bag"]), "--mcap", str(out)]) == 0
+    source, got = rosbags_messages(files["ros1_bag"]), rosbags_messages(out)
+    assert set(got) == set(source) | set(OUTPUTS)
+    for topic, msgs in source.items():
+        assert [ts for ts, _, _ in got[topic]] == [ts for ts, _, _ in msgs], topic
+    joints = [
+        (m.header.stamp.sec, m.header.stamp.nanosec, m.name, m.effort.tolist()) for _, m, _ in got["/joint_states"]
+    ]
+    assert joints == [
+        (m.header.stamp.sec, m.header.stamp.nanosec, m.name, m.effort.tolist()) for _, m, _ in source["/joint_states"]
+    ]
+    penetration = [
+        [f.terrain.visual_surface_ground_penetration_mean for f in m.states] for _, m, _ in source["/spot/status/feet"]
+    ]
+    assert penetration == [
+        [f.terrain.visual_surface_ground_penetration_mean for f in m.states] for _, m, _ in got["/spot/status/feet"]
+    ]  # the terrain block survives the conversion
+    check_outputs(timeline_of(files, "ros1_bag"), {t: [(ts, m) for ts, m, _ in got[t]] for t in OUTPUTS})
 
 
 def test_mcap_output_refuses_a_path_not_ending_in_mcap(

@@ -5,8 +5,10 @@ the live view (:mod:`proprioterrain.spot.live`), so a recording and a live sessi
 and message paths and one Foxglove layout serves both.
 
 Driver topics: a ROS 2 bag (``.mcap``, ``.db3``, bag folder) has its raw messages and definitions copied as they
-are (time = the bag's receive time); any other source (a recording, a ROS 1 bag, an SDK log) has the ``spot_ros2``
-driver's messages regenerated from the samples as :mod:`proprioterrain.spot.bags` writes them.
+are (time = the bag's receive time); a ROS 1 bag's are converted to CDR by rosbags' bag converter (the ROS 1
+definitions, FootState's terrain block included, with the ROS 2 header); any other source (a recording, an SDK log)
+has the ``spot_ros2`` driver's messages regenerated from the samples as :mod:`proprioterrain.spot.bags` writes
+them.
 
 Terrain outputs are the registry :data:`TERRAIN_CHANNELS`: a topic under the namespace, a ROS 2 message type and a
 function from the replay's per-sample outputs to ``(sample index, message)`` pairs; each message is stamped with
@@ -16,7 +18,9 @@ limit, a map grid) is one more :class:`OutputChannel` in that tuple.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
+import io
 import os
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -25,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.convert import ConverterError, convert
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
@@ -55,6 +60,10 @@ NAMESPACE = "spot"
 """Namespace of the terrain outputs (and of regenerated driver topics), as ``spot_ros2`` names its robot."""
 OUTPUT_OFFSET_NS = 4000
 """Terrain outputs of a sample come after its driver messages (joint states at +0, twist at +3 µs)."""
+
+
+Message = tuple[int, int, bytes]
+"""(log time ns, channel index, CDR bytes)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +102,7 @@ class MessageStream:
     """Channels and their CDR messages as ``(log time ns, channel index, bytes)``, sorted by time."""
 
     channels: tuple[Channel, ...]
-    messages: tuple[tuple[int, int, bytes], ...]
+    messages: tuple[Message, ...]
 
     def counts(self) -> dict[str, int]:
         """Messages per topic."""
@@ -158,12 +167,22 @@ def _channel(store: Typestore, topic: str, msgtype: str) -> Channel:
     return Channel(topic, msgtype, store.generate_msgdef(msgtype, ros_version=2)[0], store.hash_rihs01(msgtype))
 
 
-def _ros2_source(path: Path) -> bool:
-    return path.is_dir() or path.suffix in (".mcap", ".db3")
+def _bag_source(path: Path) -> bool:
+    return path.is_dir() or path.suffix in (".mcap", ".db3", ".bag")
 
 
-def _copied(source: Path) -> tuple[list[Channel], list[tuple[int, int, bytes]]]:
-    """Every connection and raw message of a ROS 2 bag."""
+def _copied(source: Path) -> tuple[list[Channel], list[Message]]:
+    """Every connection and raw message of a bag; a ROS 1 bag's converted to CDR by rosbags' own bag converter
+    (ROS 1 definitions kept, with the ROS 2 header)."""
+    if source.suffix == ".bag":
+        with tempfile.TemporaryDirectory(prefix=".proprioterrain-convert.") as tmpdir:
+            converted = Path(tmpdir) / "ros2"
+            try:
+                with contextlib.redirect_stdout(io.StringIO()):  # it says each type it migrates
+                    convert([source], converted, "mcap", 9, None, "file", None, None, [], [], [], [])
+            except ConverterError as err:
+                raise InputError(f"{source}: cannot convert the bag's messages to CDR ({first_line(err)})") from err
+            return _copied(converted)
     try:
         with AnyReader([source], default_typestore=typestore_for("ros2")) as reader:
             index = {c.id: k for k, c in enumerate(reader.connections)}
@@ -180,10 +199,6 @@ def _copied(source: Path) -> tuple[list[Channel], list[tuple[int, int, bytes]]]:
     return channels, messages
 
 
-Message = tuple[int, int, bytes]
-"""(log time ns, channel index, CDR bytes)."""
-
-
 def _regenerated(rec: Recording, store: Typestore, namespace: str) -> tuple[list[Channel], list[Message]]:
     topics, stream = driver_messages(rec, store, driver="ros2", namespace=namespace)
     keys = list(topics)
@@ -198,11 +213,11 @@ def message_stream(
     channels: Sequence[OutputChannel] = TERRAIN_CHANNELS,
     namespace: str = NAMESPACE,
 ) -> MessageStream:
-    """The driver topics (copied from ``source`` when it is a ROS 2 bag, else regenerated) and every output
-    channel, merged in time order."""
+    """The driver topics (copied from ``source`` when it is a bag, else regenerated) and every output channel,
+    merged in time order."""
     store = typestore_for("ros2")
     src = None if source is None else Path(source)
-    if src is not None and _ros2_source(src):
+    if src is not None and _bag_source(src):
         driver, driver_msgs = _copied(src)
     else:
         driver, driver_msgs = _regenerated(outputs.recording, store, namespace)
@@ -217,7 +232,7 @@ def message_stream(
     if taken:
         raise InputError(f"{src}: the bag already has the output topics {sorted(taken)}")
     first = len(driver)
-    runs: list[list[tuple[int, int, bytes]]] = [driver_msgs]
+    runs: list[list[Message]] = [driver_msgs]
     for k, c in enumerate(channels):
         runs.append(
             [
