@@ -143,6 +143,13 @@ def test_mcap_of_a_ros2_bag_copies_its_raw_messages(files: dict[str, Path], tmp_
     check_outputs(timeline_of(files, "bag", "ros2_model"), {t: [(ts, m) for ts, m, _ in got[t]] for t in OUTPUTS})
     assert got["/spot/terrain/label"][0][0] >= T0 * 1e9  # stamped with the bag's own time
 
+    again = tmp_path / "again.mcap"  # an MCAP that has outputs already: this replay's replace them
+    assert main(["replay", "--model", str(files["ros2_model"]), str(out), "--mcap", str(again)]) == 0
+    twice = rosbags_messages(again)
+    assert {t: len(v) for t, v in twice.items()} == {t: len(v) for t, v in got.items()}
+    for topic, msgs in source.items():
+        assert [raw for _, _, raw in twice[topic]] == [raw for _, _, raw in msgs], topic
+
 
 def test_mcap_of_a_ros1_bag_holds_its_messages_converted_to_cdr(files: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "ros1.mcap"

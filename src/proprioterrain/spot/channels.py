@@ -185,13 +185,18 @@ def _copied(source: Path) -> tuple[list[Channel], list[Message]]:
             return _copied(converted)
     try:
         with AnyReader([source], default_typestore=typestore_for("ros2")) as reader:
-            index = {c.id: k for k, c in enumerate(reader.connections)}
-            channels = [
-                Channel(c.topic, c.msgtype, c.msgdef.data, c.digest)
-                if c.msgdef.data and c.digest.startswith("RIHS01_")
-                else _channel(reader.typestore, c.topic, c.msgtype)  # a Humble bag embeds no definitions
-                for c in reader.connections
-            ]
+            channels: list[Channel] = []
+            index: dict[int, int] = {}
+            for c in reader.connections:  # one channel per topic and type, however many connections had it
+                known = [k for k, ch in enumerate(channels) if (ch.topic, ch.msgtype) == (c.topic, c.msgtype)]
+                if not known:
+                    embedded = c.msgdef.data and c.digest.startswith("RIHS01_")  # a Humble bag embeds none
+                    channels.append(
+                        Channel(c.topic, c.msgtype, c.msgdef.data, c.digest)
+                        if embedded
+                        else _channel(reader.typestore, c.topic, c.msgtype)
+                    )
+                index[c.id] = known[0] if known else len(channels) - 1
             messages = [(ts, index[c.id], bytes(raw)) for c, ts, raw in reader.messages()]
     except (AnyReaderError, OSError) as err:
         raise InputError(f"{source}: cannot copy the bag's messages ({first_line(err)})") from err
@@ -214,7 +219,7 @@ def message_stream(
     namespace: str = NAMESPACE,
 ) -> MessageStream:
     """The driver topics (copied from ``source`` when it is a bag, else regenerated) and every output channel,
-    merged in time order."""
+    merged in time order. Output topics the bag already has (a node's, an earlier replay's) are replaced."""
     store = typestore_for("ros2")
     src = None if source is None else Path(source)
     if src is not None and _bag_source(src):
@@ -228,9 +233,12 @@ def message_stream(
         _channel(store, topic, c.msgtype)
         for topic, c in zip(terrain_topics(channels, namespace), channels, strict=True)
     ]
-    taken = {c.topic for c in driver} & {c.topic for c in terrain}
-    if taken:
-        raise InputError(f"{src}: the bag already has the output topics {sorted(taken)}")
+    ours = {c.topic for c in terrain}
+    if any(c.topic in ours for c in driver):  # a bag with a node's (or an earlier replay's) outputs: ours replace them
+        keep = [k for k, c in enumerate(driver) if c.topic not in ours]
+        renumber = {old: new for new, old in enumerate(keep)}
+        driver = [driver[k] for k in keep]
+        driver_msgs = [(ns, renumber[k], data) for ns, k, data in driver_msgs if k in renumber]
     first = len(driver)
     runs: list[list[Message]] = [driver_msgs]
     for k, c in enumerate(channels):
