@@ -90,15 +90,27 @@ def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:
     assert result["protocol"]["name"] == "runs"
     assert result["candidate_features"] == 20 and result["candidate_features_rich"] == 250
     names = [p["name"] for p in result["pipelines"]]
-    assert names == ["paper", "paper-unscaled", "validated", "tuned", "rich-knn"]
+    assert names == ["paper", "paper-unscaled", "validated", "tuned", "rich-knn", "rich"]
     for p in result["pipelines"]:
         for fold in p["folds"]:
             assert set(fold["f1"]) == {"A", "B", "C"}
             assert fold["macro_f1"] == pytest.approx(np.mean(list(fold["f1"].values())))
             assert 0.0 <= fold["macro_f1"] <= 1.0
         assert p["macro_f1"] == pytest.approx(np.mean([f["macro_f1"] for f in p["folds"]]))
-    rich = result["pipelines"][-1]
+    rich = next(p for p in result["pipelines"] if p["name"] == "rich-knn")
     assert all(f["features"] in (10, 20, 30, 45, 60, 90, 125, 175, 250) for f in rich["folds"])
+    heads = result["pipelines"][-1]
+    assert all(f["classifier"] in ("svm", "gbt") and f["n_features"] in (30, 60) for f in heads["folds"])
+    for p in result["pipelines"]:
+        assert 0.0 <= p["ece"] <= 1.0 and p["us_per_window"] > 0
+    best = max(result["pipelines"], key=lambda p: p["accuracy"])
+    assert result["best"] == {
+        "pipeline": best["name"],
+        "accuracy": result["accuracy"],
+        "f1": best["macro_f1"],
+        "ece": best["ece"],
+        "us_per_window": best["us_per_window"],
+    }
     with pytest.raises(InputError, match="unknown protocol"):
         run_benchmark(load_borealtc(tmp_path), protocol="days")
 

@@ -423,11 +423,39 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     assert {"p50_us", "p99_us", "max_us"} <= set(result["streaming"])
 
 
-def test_model_with_rich_kinds_is_refused_in_one_line() -> None:
+@pytest.mark.parametrize(
+    ("families", "classifier"),
+    [("rich", "knn"), ("rich", "svm"), ("rich", "gbt"), ("paper", "svm"), ("paper", "gbt"), ("energy,skew", "knn")],
+)
+def test_every_family_and_classifier_matches_offline(families: str, classifier: str) -> None:
+    """Every rich kind (and the paper's) under every head: labels identical, probabilities within 1e-9."""
+    recs = [with_odometry(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    recs += [with_odometry(synthetic_recording([t], seed=10 + s), seed=10 + s) for s, t in enumerate(TERRAIN_STYLE)]
+    fitted = train(
+        recs, window=9, n_features=40, variance=0.9, families=families, classifier=classifier,
+        classifier_params={"n_rounds": 40} if classifier == "gbt" else None,
+    )  # fmt: skip
+    kinds = {n.partition(":")[0] for n in fitted.features}
+    if families == "rich":
+        assert len(kinds) > 8  # many families reach the stream, not just energy and mean
+    run = with_odometry(synthetic_recording(MIXED[:4], seconds_each=6.0, seed=7), seed=7, gaps=(150,))
+    win = fitted.windows(run, stride=1)
+    offline_labels, offline_proba = fitted.predict_windows(win)
+    preds = [p for p in stream(StreamingClassifier(fitted, unknown_threshold=None), run) if p is not None and p.ok]
+    assert len(preds) == len(win) > 300
+    np.testing.assert_array_equal([p.knn_label for p in preds], offline_labels)
+    np.testing.assert_allclose(
+        [[p.probabilities[c] for c in fitted.classes] for p in preds], offline_proba, rtol=0, atol=1e-9
+    )
+    assert np.mean(offline_labels == win.labels) > 0.6
+
+
+def test_head_model_still_says_unknown_for_novel_windows() -> None:
     recs = [synthetic_recording([t], seed=s) for s, t in enumerate(TERRAIN_STYLE)]
-    rich = train(recs, window=9, n_features=12, variance=0.9, families="energy,skew")
-    kinds = {n.partition(":")[0] for n in rich.features}
-    assert kinds == {"energy", "skew"}
-    with pytest.raises(ModelError, match="not 'skew'") as err:
-        StreamingClassifier(rich)
-    assert "\n" not in str(err.value)
+    fitted = train(recs, window=9, n_features=20, variance=0.9, families="rich", classifier="svm")
+    clf = StreamingClassifier(fitted)
+    pred = None
+    for i in range(20):
+        pred = clf.update(100.0 + i / 16.7, dict.fromkeys(fitted.signals, 1e3 * (i % 2)))
+    assert pred is not None and pred.ok and pred.label == UNKNOWN and pred.novelty > 1.0
+    assert pred.knn_label in fitted.classes and sum(pred.probabilities.values()) == pytest.approx(1.0)

@@ -34,11 +34,11 @@ from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, Strat
 
 from proprioterrain._parallel import available_cpus
 from proprioterrain.errors import InputError, first_line
-from proprioterrain.evaluation import classification_metrics
+from proprioterrain.evaluation import classification_metrics, expected_calibration_error
 from proprioterrain.features import FeatureSpec, Windows, families_spec, window_features
 from proprioterrain.model import PAPER, TerrainClassifier
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid
+from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid, search_heads
 
 __all__ = [
     "BorealRun",
@@ -191,7 +191,7 @@ def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..
     def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
         est = TerrainClassifier(n_features=n_features, variance=variance, n_neighbors=k, scale=scale)
         est.fit(train.X, train.labels)
-        return est.predict(test.X), {"n_components": est.n_components_}
+        return est.predict(test.X), {"n_components": est.n_components_, ESTIMATOR: est}
 
     return run
 
@@ -231,13 +231,47 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
             "validation_accuracy": val_acc,
             "n_components": est.n_components_,
             "configurations": int(grid.accuracy.size),
+            ESTIMATOR: est,
         }
 
     return run
 
 
-def default_methods(n_candidates: int, seed: int = 21, n_rich: int | None = None) -> list[Method]:
-    """The paper's methods on ``n_candidates`` energy + mean features; ``rich-knn`` too given ``n_rich``."""
+def _searched_heads(classifiers: Sequence[str], seed: int) -> Callable[..., Any]:
+    """K, head (SVM / LightGBM) and its hyperparameters chosen on the same validation split by whole partitions
+    of the training fold, then refitted on the whole training fold (its temperature and rounds from an inner
+    split of that fold, by partitions); the test fold is never seen."""
+
+    def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
+        fit_m = _partition_split(train, seed)
+        search = search_heads(
+            train.X[fit_m],
+            train.labels[fit_m],
+            train.X[~fit_m],
+            train.labels[~fit_m],
+            names=train.names,
+            classifiers=classifiers,
+        )
+        best = search.best()
+        hyper = {k: v for k, v in best.items() if k in ("C", "gamma", "learning_rate", "num_leaves", "n_rounds")}
+        est = TerrainClassifier(n_features=best["n_features"], variance=0.99, classifier=best["classifier"], **hyper)
+        est.fit(train.X, train.labels, groups=train.groups, feature_names=train.names)
+        return est.predict(test.X), {
+            **best,
+            "temperature": est.model_.temperature,
+            "configurations": len(search.rows),
+            ESTIMATOR: est,
+        }
+
+    return run
+
+
+def default_methods(
+    n_candidates: int, seed: int = 21, n_rich: int | None = None, classifiers: Sequence[str] = ("svm", "gbt")
+) -> list[Method]:
+    """The paper's methods on ``n_candidates`` energy + mean features; given ``n_rich``, ``rich-knn`` and (for
+    ``classifiers`` beyond KNN) ``rich``: the nested search of the SVM / LightGBM heads over the rich families."""
+    heads = [c for c in classifiers if c != "knn"]
     K = min(int(PAPER["n_features"]), n_candidates)
     rich = [] if n_rich is None else [n for n in RICH_FEATURES if n < n_rich] + [n_rich]
     return [
@@ -249,6 +283,7 @@ def default_methods(n_candidates: int, seed: int = 21, n_rich: int | None = None
         Method("tuned", _searched(range(1, n_candidates + 1), seed)),
         # the same nested search of K, variance and k over the rich families
         *([Method("rich-knn", _searched(rich, seed), "rich")] if rich else []),
+        *([Method("rich", _searched_heads(heads, seed), "rich")] if rich and heads else []),
     ]
 
 
@@ -263,8 +298,10 @@ def run_benchmark(
     stride_s: float = 0.1,
     progress: Callable[[str], None] | None = None,
     protocol: str = "published",
+    classifiers: Sequence[str] = ("svm", "gbt"),
 ) -> dict[str, Any]:
-    """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1 and F1."""
+    """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1, F1, ECE
+    and µs per window (features of one raw window + classification, one thread)."""
     if protocol not in PROTOCOLS:
         raise InputError(f"unknown protocol {protocol!r} (use {' or '.join(PROTOCOLS)})")
     rate = float(np.median([r.recording.rate for r in data.runs]))
@@ -274,7 +311,7 @@ def run_benchmark(
     chosen = (
         list(methods)
         if methods is not None
-        else default_methods(len(specs["paper"].names), seed, len(specs["rich"].names))
+        else default_methods(len(specs["paper"].names), seed, len(specs["rich"].names), classifiers)
     )
     unknown = sorted({p.families for p in chosen} - set(specs))
     if unknown:
@@ -295,6 +332,10 @@ def run_benchmark(
             train, test = _columns(train_all, names), _columns(test_all, names)
             pred, extra = method.fit_predict(train, test)
             scores = _scores(test.labels, pred, data.terrains)
+            est = extra.pop(ESTIMATOR, None)
+            if isinstance(est, TerrainClassifier):
+                scores["ece"] = _ece(est, test)
+                scores["us_per_window"] = _us_per_window(est, data.runs[0].recording, window)
             results[method.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
             if progress:
                 progress(f"fold {f + 1}/{folds} {method.name}: {scores['accuracy']:.4f}")
@@ -302,6 +343,9 @@ def run_benchmark(
         res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
         res["macro_f1"] = float(np.mean([x["macro_f1"] for x in res["folds"]]))
         res["f1"] = {t: float(np.mean([x["f1"][t] for x in res["folds"]])) for t in data.terrains}
+        if all("ece" in x for x in res["folds"]):
+            res["ece"] = float(np.mean([x["ece"] for x in res["folds"]]))
+            res["us_per_window"] = float(np.median([x["us_per_window"] for x in res["folds"]]))
     best = max(results.values(), key=lambda r: r["accuracy"])
     return {
         "dataset": "BorealTC",
@@ -322,7 +366,13 @@ def run_benchmark(
         "candidate_features": len(specs["paper"].names),
         "candidate_features_rich": len(specs["rich"].names),
         "accuracy": best["accuracy"],
-        "best": best["name"],
+        "best": {
+            "pipeline": best["name"],
+            "accuracy": best["accuracy"],
+            "f1": best["macro_f1"],
+            "ece": best.get("ece"),
+            "us_per_window": best.get("us_per_window"),
+        },
         "pipelines": list(results.values()),
         "published": PUBLISHED,
     }
@@ -348,6 +398,35 @@ def _scores(truth: NDArray[np.str_], pred: NDArray[np.str_], terrains: Sequence[
     m = classification_metrics(truth, pred, labels=terrains)
     f1 = {t: float(m["per_class"][t]["f1"]) for t in terrains}
     return {"accuracy": float(m["accuracy"]), "macro_f1": float(np.mean(list(f1.values()))), "f1": f1}
+
+
+ESTIMATOR = "_estimator"  # key of the fitted estimator a method hands back (for ECE and timing; not reported)
+TIMING_REPEATS = 200
+
+
+def _ece(est: TerrainClassifier, test: Windows) -> float:
+    proba = est.predict_proba(test.X)
+    return expected_calibration_error(proba, np.searchsorted(est.classes_, test.labels))
+
+
+def _us_per_window(est: TerrainClassifier, rec: Recording, window: int) -> float:
+    """Median µs of the model's features of one raw window plus its classification (one thread)."""
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    model = est.model_
+    spec = FeatureSpec.from_names(model.features)
+    names = list(rec.names)
+    piece = Recording.from_arrays(rec.time[:window], values=rec.values[:window], names=names, labels=None)
+    times = []
+    with threadpool_limits(limits=1):
+        for _ in range(TIMING_REPEATS):
+            t0 = time.perf_counter()
+            win = window_features(piece, spec, window)
+            model.predict_proba(win.columns(model.features))
+            times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e6)
 
 
 def _regroup(win: Windows, group: int) -> Windows:

@@ -238,8 +238,33 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="candidate features: a preset (paper: energy + penetration mean; rich: every kind) "
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
+    _add_classifier_options(p)
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
+
+
+def _add_classifier_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--classifier",
+        choices=["knn", "svm", "gbt"],
+        default="knn",
+        help="the head after FCQ → standardise: the paper's KNN, an RBF-SVM or LightGBM trees (knn)",
+    )
+    p.add_argument("--C", type=float, default=10.0, dest="svm_C", help="SVM regularisation C (10)")
+    p.add_argument("--gamma", type=float, default=0.25, help="SVM RBF γ in units of 1/K (0.25)")
+    p.add_argument("--learning-rate", type=float, default=0.1, help="LightGBM learning rate (0.1)")
+    p.add_argument("--leaves", type=_positive_int, default=15, help="LightGBM leaves per tree (15)")
+    p.add_argument(
+        "--rounds", type=_positive_int, default=600, help="LightGBM rounds at most (600; early-stopped inside)"
+    )
+
+
+def _classifier_params(args: argparse.Namespace) -> dict[str, Any]:
+    if args.classifier == "svm":
+        return {"C": args.svm_C, "gamma": args.gamma}
+    if args.classifier == "gbt":
+        return {"learning_rate": args.learning_rate, "num_leaves": args.leaves, "n_rounds": args.rounds}
+    return {}
 
 
 def _model_summary(model: object) -> dict[str, Any]:
@@ -255,6 +280,8 @@ def _model_summary(model: object) -> dict[str, Any]:
         "signals": model.signals,
         "n_components": model.n_components,
         "params": dict(model.params),
+        "classifier": model.classifier,
+        "temperature": model.temperature,
         "n_train_windows": model.info.get("n_train_windows"),
     }
 
@@ -272,6 +299,8 @@ def _run_train(args: argparse.Namespace) -> int:
         n_neighbors=args.neighbors,
         scale=not args.no_scale,
         families=args.families,
+        classifier=args.classifier,
+        classifier_params=_classifier_params(args),
     )
     save_model(model, args.model)
     summary = _model_summary(model)
@@ -279,7 +308,12 @@ def _run_train(args: argparse.Namespace) -> int:
         f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
         f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
         f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
-        f"{len(model.signals)} signals → {model.n_components} principal components; k = {model.n_neighbors}",
+        f"{len(model.signals)} signals → "
+        + (
+            f"{model.n_components} principal components; k = {model.n_neighbors}"
+            if model.head is None
+            else f"{model.classifier} (calibration temperature {model.temperature:.3f})"
+        ),
         highlight=False,
     )
     out.print(f"model written to {args.model}", highlight=False)
@@ -593,6 +627,11 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         default="published",
         help="split by 5 s partitions as published, or keep whole runs together (a run not seen) (published)",
     )
+    p.add_argument(
+        "--classifier",
+        default="svm,gbt",
+        help="heads the rich pipeline searches, comma-separated among svm,gbt (knn alone: no such pipeline)",
+    )
     p.add_argument("--json", type=Path, help="write the results as JSON")
     p.add_argument(
         "--export", type=Path, help="also write each run as a labelled recording (.parquet) here, for train/tune"
@@ -624,7 +663,15 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             bar.console.print(msg, highlight=False)
             bar.advance(task)
 
-        result = run_benchmark(data, folds=args.folds, progress=step, protocol=args.protocol)
+        from proprioterrain.errors import InputError
+
+        classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
+        bad = [c for c in classifiers if c not in ("knn", "svm", "gbt")]
+        if bad:
+            raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt)")
+        result = run_benchmark(
+            data, folds=args.folds, progress=step, protocol=args.protocol, classifiers=classifiers
+        )
     split = "stratified 5-fold" if args.protocol == "published" else "whole runs, stratified group 5-fold"
     table = Table(title=f"BorealTC, {args.protocol} protocol (5 s partitions, {split}, 1.7 s windows)")
     table.add_column("pipeline")
@@ -632,6 +679,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         table.add_column(f"fold {f + 1}", justify="right")
     table.add_column("mean", justify="right", style="bold")
     table.add_column("macro-F1", justify="right")
+    table.add_column("ECE", justify="right")
+    table.add_column("µs/window", justify="right")
     table.add_column("F1 per class", justify="left")
     for res in result["pipelines"]:
         f1 = " ".join(f"{t} {v:.3f}" for t, v in res["f1"].items())
@@ -640,11 +689,13 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             *[f"{x['accuracy']:.4f}" for x in res["folds"]],
             f"{res['accuracy']:.4f}",
             f"{res['macro_f1']:.4f}",
+            f"{res['ece']:.3f}" if "ece" in res else "",
+            f"{res['us_per_window']:.0f}" if "us_per_window" in res else "",
             f1,
         )
     if args.protocol == "published":
         for name, acc in result["published"].items():
-            table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}", "", "")
+            table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}", "", "", "", "")
     out.print(table)
     if args.json:
         write_json(result, args.json)

@@ -10,13 +10,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from sklearn.metrics import confusion_matrix, precision_recall_fscore_support
 
 from proprioterrain.signals import UNLABELLED
 
 __all__ = [
+    "ECE_BINS",
+    "calibration_curve",
     "classification_metrics",
+    "expected_calibration_error",
     "mean_lag",
     "transition_lags",
 ]
@@ -54,6 +57,36 @@ def classification_metrics(y_true: ArrayLike, y_pred: ArrayLike, labels: Sequenc
             for i, lab in enumerate(order)
         },
     }
+
+
+ECE_BINS = 15
+
+
+def calibration_curve(
+    proba: ArrayLike, y_idx: ArrayLike, bins: int = ECE_BINS
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """Top-label reliability: per equal-width confidence bin over (0, 1], the mean confidence, the accuracy and
+    the count of the rows whose highest probability falls in it (empty bins: NaN, NaN, 0)."""
+    p = np.atleast_2d(np.asarray(proba, dtype=np.float64))
+    y = np.asarray(y_idx, dtype=np.intp)
+    conf = p.max(axis=1)
+    hit = (p.argmax(axis=1) == y).astype(np.float64)
+    which = np.clip(np.ceil(conf * bins).astype(np.intp) - 1, 0, bins - 1)
+    count = np.bincount(which, minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_conf = np.bincount(which, weights=conf, minlength=bins) / count
+        accuracy = np.bincount(which, weights=hit, minlength=bins) / count
+    return mean_conf, accuracy, count.astype(np.intp)
+
+
+def expected_calibration_error(proba: ArrayLike, y_idx: ArrayLike, bins: int = ECE_BINS) -> float:
+    """ECE: the count-weighted mean |accuracy − confidence| over :func:`calibration_curve`'s bins (15 by default)."""
+    mean_conf, accuracy, count = calibration_curve(proba, y_idx, bins)
+    total = int(count.sum())
+    if total == 0:
+        return float("nan")
+    full = count > 0
+    return float(np.sum(count[full] * np.abs(accuracy[full] - mean_conf[full])) / total)
 
 
 def transition_lags(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3) -> list[dict[str, Any]]:

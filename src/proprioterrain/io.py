@@ -22,6 +22,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from proprioterrain.classifiers import head_from_arrays
 from proprioterrain.errors import InputError, ModelError, first_line
 from proprioterrain.model import TerrainModel
 from proprioterrain.signals import Recording, RecordingError, RecordingMeta
@@ -182,7 +183,9 @@ def read_recordings(paths: Iterable[str | os.PathLike[str]]) -> list[Recording]:
 
 # ---------------------------------------------------------------------------------------------------- models
 MODEL_FORMAT = "proprioterrain-model"
-MODEL_FORMAT_VERSION = 1
+MODEL_FORMAT_VERSION = 1  # a KNN model; version 2 adds an SVM/GBT head (arrays "head.<name>", LightGBM text bytes)
+HEAD_FORMAT_VERSION = 2
+_HEAD = "head."
 _MODEL_ARRAYS = (
     "scale_mean",
     "scale_std",
@@ -212,9 +215,11 @@ def save_model(model: TerrainModel, path: str | os.PathLike[str]) -> Path:
     target = Path(path)
     arrays = {name: np.asarray(getattr(model, name)) for name in _MODEL_ARRAYS}
     arrays["train_labels"] = arrays["train_labels"].astype(np.int64)
+    if model.head is not None:
+        arrays.update({_HEAD + name: np.asarray(a) for name, a in model.head.arrays().items()})
     manifest = {
         "format": MODEL_FORMAT,
-        "format_version": MODEL_FORMAT_VERSION,
+        "format_version": MODEL_FORMAT_VERSION if model.head is None else HEAD_FORMAT_VERSION,
         "features": list(model.features),
         "signals": model.signals,
         "classes": list(model.classes),
@@ -227,6 +232,8 @@ def save_model(model: TerrainModel, path: str | os.PathLike[str]) -> Path:
         "params": dict(model.params),
         "info": dict(model.info),
     }
+    if model.head is not None:
+        manifest.update(classifier=model.classifier, temperature=model.temperature)
     text = json.dumps(manifest, sort_keys=True, allow_nan=True)
     digest = _digest(text, arrays)
     with atomic_path(target) as tmp, tmp.open("wb") as fh:
@@ -249,16 +256,27 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
         raise ModelError(f"{src}: not a proprioterrain model (no manifest)")
     text = str(data.pop("manifest"))
     digest = str(data.pop("digest"))
+    head_arrays = {name[len(_HEAD) :]: data.pop(name) for name in list(data) if name.startswith(_HEAD)}
     if set(data) != set(_MODEL_ARRAYS):
         raise ModelError(f"{src}: model arrays are {sorted(data)}, expected {sorted(_MODEL_ARRAYS)}")
-    if _digest(text, data) != digest:
+    # the digest covers every array, head included: nothing reaches LightGBM before it is checked
+    if _digest(text, {**data, **{_HEAD + k: v for k, v in head_arrays.items()}}) != digest:
         raise ModelError(f"{src}: checksum mismatch: the model file was modified or damaged")
     try:
         manifest = json.loads(text)
         if manifest.get("format") != MODEL_FORMAT:
             raise ModelError(f"{src}: not a proprioterrain model")
-        if manifest.get("format_version") != MODEL_FORMAT_VERSION:
-            raise ModelError(f"{src}: model format version {manifest.get('format_version')} is not supported")
+        version = manifest.get("format_version")
+        if version not in (MODEL_FORMAT_VERSION, HEAD_FORMAT_VERSION):
+            raise ModelError(f"{src}: model format version {version} is not supported")
+        classifier = str(manifest.get("classifier", "knn")) if version == HEAD_FORMAT_VERSION else "knn"
+        if (classifier == "knn") != (not head_arrays):
+            raise ModelError(f"{src}: a {classifier} model with {'no' if not head_arrays else 'a'} classifier head")
+        head = (
+            None
+            if classifier == "knn"
+            else head_from_arrays(classifier, head_arrays, len(manifest["classes"]), len(manifest["features"]))
+        )
         model = TerrainModel(
             features=tuple(manifest["features"]),
             classes=tuple(manifest["classes"]),
@@ -276,9 +294,14 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
             window=int(manifest["window"]),
             rate_hz=float(manifest["rate_hz"]),
             info=dict(manifest["info"]),
+            classifier=classifier,
+            head=head,
+            temperature=float(manifest.get("temperature", 1.0)),
         )
-    except ModelError:
-        raise
+    except ModelError as err:
+        if str(err).startswith(str(src)):
+            raise
+        raise ModelError(f"{src}: {err}") from None
     except (KeyError, TypeError, ValueError, json.JSONDecodeError) as err:
         raise ModelError(f"{src}: malformed model manifest ({type(err).__name__}: {err})") from None
     k, f = len(model.features), model.components.shape

@@ -25,6 +25,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from proprioterrain import vote
+from proprioterrain.classifiers import CLASSIFIERS, GBTHead, SVMHead, fit_gbt, fit_svm, fit_temperature, softmax
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.paper import PAPER
@@ -39,7 +40,9 @@ __all__ = [
     "candidate_spec",
     "common_rate",
     "extend",
+    "fit_head",
     "fit_projection",
+    "inner_split",
     "n_components_for",
     "train",
 ]
@@ -90,9 +93,17 @@ class TerrainModel:
     window: int = 0
     rate_hz: float = math.nan
     info: Mapping[str, Any] = field(default_factory=dict)
+    classifier: str = "knn"
+    head: SVMHead | GBTHead | None = None
+    temperature: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.classifier not in CLASSIFIERS:
+            raise ModelError(f"unknown classifier {self.classifier!r} (use {', '.join(CLASSIFIERS)})")
+        if (self.classifier == "knn") != (self.head is None):
+            raise ModelError(f"a {self.classifier} model needs {'no' if self.classifier == 'knn' else 'a'} head")
         object.__setattr__(self, "_tree", cKDTree(self.train_points))
+        object.__setattr__(self, "_log", log_mask(self.features) if self.params.get("log_energy") else None)
 
     @property
     def tree(self) -> cKDTree:
@@ -136,10 +147,30 @@ class TerrainModel:
             )
 
     # ------------------------------------------------------------------ prediction
+    def prepare(self, X: ArrayLike) -> NDArray[np.float64]:
+        """Selected-feature rows as the scaler sees them: energy-like columns as log10(x + 1e-12) if asked for."""
+        Xa = np.asarray(X, dtype=np.float64)
+        mask: NDArray[np.bool_] | None = self._log  # type: ignore[attr-defined]
+        return Xa if mask is None else log_columns(Xa, mask)
+
+    def standardise(self, X: ArrayLike) -> NDArray[np.float64]:
+        """Selected-feature rows → standardised rows (what the SVM and the trees read)."""
+        return np.asarray((self.prepare(X) - self.scale_mean) / self.scale_std)
+
     def project(self, X: ArrayLike) -> NDArray[np.float64]:
         """Selected-feature rows (n × len(features)) → PCA coordinates (n × n_components)."""
-        Xa = np.asarray(X, dtype=np.float64)
+        Xa = self.prepare(X)
         return np.asarray(((Xa - self.scale_mean) / self.scale_std - self.pca_mean) @ self.components.T)
+
+    def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The head's class scores of standardised rows (SVM one-vs-rest values, LightGBM margins)."""
+        if self.head is None:
+            raise ModelError("a KNN model has vote fractions, not scores")
+        return self.head.scores(Z)
+
+    def proba_from_standardised(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Calibrated probabilities of a head model: softmax of its scores over the fitted temperature."""
+        return softmax(self.scores(Z), self.temperature)
 
     def kneighbors(self, Z: ArrayLike, k: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
         """Euclidean distances and indices of the ``k`` nearest training windows, nearest first."""
@@ -154,7 +185,10 @@ class TerrainModel:
         return vote.vote_fractions(self.train_labels[idx], len(self.classes))
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Vote fractions of the ``n_neighbors`` nearest training windows for each row of selected features."""
+        """KNN: vote fractions of the ``n_neighbors`` nearest training windows for each row of selected features;
+        SVM/GBT: the head's calibrated probabilities."""
+        if self.head is not None:
+            return self.proba_from_standardised(self.standardise(X))
         _, idx = self.kneighbors(self.project(X))
         return self.vote_fractions(idx)
 
@@ -183,6 +217,22 @@ class TerrainModel:
         return vote.novelty(dist, self.novelty_threshold)
 
 
+LOG_KINDS = ("energy", "std", "rms", "ptp", "denergy", *(f"band{i}" for i in range(6)))
+"""Kinds spanning decades (energies, spreads): the SVM and tree heads read them as log10(x + 1e-12)."""
+
+
+def log_mask(features: Sequence[str]) -> NDArray[np.bool_]:
+    """Which of ``features`` are of a :data:`LOG_KINDS` kind."""
+    return np.array([name.partition(":")[0] in LOG_KINDS for name in features], dtype=bool)
+
+
+def log_columns(X: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``X`` with the ``mask`` columns as log10(max(x, 0) + 1e-12) (a copy)."""
+    out = np.array(X, dtype=np.float64)
+    out[..., mask] = np.log10(np.maximum(out[..., mask], 0.0) + 1e-12)
+    return out
+
+
 def _novelty_threshold(points: NDArray[np.float64], k: int) -> float:
     """The 99th percentile over training windows of the mean distance to their k nearest *other* windows."""
     n = points.shape[0]
@@ -205,17 +255,20 @@ def fit_projection(
     n_neighbors: int,
     scale: bool = True,
     n_features: int | None = None,
+    log_energy: bool = False,
 ) -> TerrainModel:
     """Scale → PCA at ``variance`` → KNN index, on already-selected feature columns (no FCQ here).
 
     Shared by :class:`TerrainClassifier` and :func:`extend`, which adds windows to a model without re-selecting.
+    With ``log_energy`` the energy-like columns are scaled as log10(x + 1e-12) (see :data:`LOG_KINDS`).
     """
+    X_in = log_columns(X_selected, log_mask(features)) if log_energy else X_selected
     if scale:
-        scaler = StandardScaler().fit(X_selected)
+        scaler = StandardScaler().fit(X_in)
         mu, sd = scaler.mean_, scaler.scale_
     else:
-        mu, sd = np.zeros(X_selected.shape[1]), np.ones(X_selected.shape[1])
-    Z = (X_selected - mu) / sd
+        mu, sd = np.zeros(X_in.shape[1]), np.ones(X_in.shape[1])
+    Z = (X_in - mu) / sd
     pca = PCA(svd_solver="full").fit(Z)
     c = n_components_for(pca.explained_variance_ratio_, variance)
     components = pca.components_[:c]
@@ -239,9 +292,82 @@ def fit_projection(
             "variance": float(variance),
             "n_neighbors": int(n_neighbors),
             "scale": bool(scale),
+            **({"log_energy": True} if log_energy else {}),
         },
         info={"n_train_windows": int(X_selected.shape[0])},
     )
+
+
+def inner_split(y_idx: NDArray[np.intp], groups: ArrayLike | None = None, seed: int = 21) -> NDArray[np.bool_] | None:
+    """Fit-side mask of a stratified 80/20 split of the training rows (by whole ``groups`` if given), or None
+    when the classes are too small to hold any out (then nothing is calibrated)."""
+    from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
+
+    counts = np.bincount(y_idx)
+    try:
+        if groups is not None:
+            g = np.asarray(groups)
+            per_class = [np.unique(g[y_idx == c]).size for c in range(counts.size)]
+            if min(per_class) < 2:
+                return None
+            split = StratifiedGroupKFold(n_splits=5, shuffle=True, random_state=seed)
+            fit_idx, _ = next(split.split(np.zeros(y_idx.size), y_idx, g))
+        else:
+            if counts.min() < 5:
+                return None
+            sss = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
+            fit_idx, _ = next(sss.split(np.zeros(y_idx.size), y_idx))
+    except ValueError:
+        return None
+    mask = np.zeros(y_idx.size, dtype=bool)
+    mask[fit_idx] = True
+    if np.unique(y_idx[mask]).size < counts.size or mask.all():
+        return None
+    return mask
+
+
+def fit_head(
+    front: TerrainModel,
+    X_selected: NDArray[np.float64],
+    y_idx: NDArray[np.intp],
+    *,
+    classifier: str,
+    hyper: Mapping[str, Any],
+    groups: ArrayLike | None = None,
+) -> TerrainModel:
+    """Put an SVM or LightGBM head on a fitted front; its temperature (and the trees' rounds) come from an inner
+    split of the training rows (:func:`inner_split`), then the head is refitted on every row."""
+    Z = front.standardise(X_selected)
+    k = len(front.classes)
+    gamma = float(hyper.get("gamma", 0.25)) / Z.shape[1]
+    C = float(hyper.get("C", 10.0))
+    lr, leaves, rounds = float(hyper.get("learning_rate", 0.1)), int(hyper.get("num_leaves", 15)), 0
+    max_rounds = int(hyper.get("n_rounds", 600))
+    temperature = 1.0
+    fit_m = inner_split(y_idx, groups)
+    if classifier == "svm":
+        if fit_m is not None and bool(hyper.get("calibrate", True)):
+            inner = fit_svm(Z[fit_m], y_idx[fit_m], C=C, gamma=gamma)
+            temperature = fit_temperature(inner.scores(Z[~fit_m]), y_idx[~fit_m])
+        head: SVMHead | GBTHead = fit_svm(Z, y_idx, C=C, gamma=gamma)
+    elif classifier == "gbt":
+        rounds = max_rounds
+        if fit_m is not None:
+            inner_gbt, rounds = fit_gbt(
+                Z[fit_m], y_idx[fit_m], n_classes=k, learning_rate=lr, num_leaves=leaves, n_rounds=max_rounds,
+                validation=(Z[~fit_m], y_idx[~fit_m]),
+            )  # fmt: skip
+            if bool(hyper.get("calibrate", True)):
+                temperature = fit_temperature(inner_gbt.scores(Z[~fit_m]), y_idx[~fit_m])
+        head, _ = fit_gbt(Z, y_idx, n_classes=k, learning_rate=lr, num_leaves=leaves, n_rounds=rounds)
+    else:
+        raise InputError(f"unknown classifier {classifier!r} (use {', '.join(CLASSIFIERS)})")
+    params: dict[str, Any] = {**front.params, "classifier": classifier}
+    if classifier == "svm":
+        params.update(C=C, gamma=float(hyper.get("gamma", 0.25)))
+    else:
+        params.update(learning_rate=lr, num_leaves=leaves, n_rounds=max_rounds, rounds_used=rounds)
+    return replace(front, classifier=classifier, head=head, temperature=temperature, params=params)
 
 
 class TerrainClassifier(ClassifierMixin, BaseEstimator):
@@ -258,6 +384,17 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
     scale : bool
         Standardise the selected features before PCA. On by default: on real data PCA without it is dominated by
         the largest-unit signals (BorealTC: 0.87 with, 0.49–0.68 without).
+    classifier : {"knn", "svm", "gbt"}
+        The head after the front: the paper's KNN vote, an RBF-SVM or LightGBM trees (both read the standardised
+        selected features; the PCA and its neighbour index stay for the novelty / "unknown" rule).
+    log_energy : bool or None
+        Scale energy-like columns as log10(x + 1e-12); None = on for svm/gbt, off for knn (the paper's).
+    C, gamma : float
+        SVM regularisation and RBF γ in units of 1/K (K selected features; 1 is scikit-learn's ``"scale"``).
+    learning_rate, num_leaves, n_rounds : float, int, int
+        LightGBM's; the rounds actually kept are early-stopped on an inner split of the training rows.
+    calibrate : bool
+        Fit the softmax temperature of the SVM/GBT scores on an inner split (``fit(groups=...)`` splits by group).
     """
 
     def __init__(
@@ -267,13 +404,48 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
         variance: float = PAPER["variance"],
         n_neighbors: int = PAPER["n_neighbors"],
         scale: bool = True,
+        classifier: str = "knn",
+        log_energy: bool | None = None,
+        C: float = 10.0,
+        gamma: float = 0.25,
+        learning_rate: float = 0.1,
+        num_leaves: int = 15,
+        n_rounds: int = 600,
+        calibrate: bool = True,
     ):
         self.n_features = n_features
         self.variance = variance
         self.n_neighbors = n_neighbors
         self.scale = scale
+        self.classifier = classifier
+        self.log_energy = log_energy
+        self.C = C
+        self.gamma = gamma
+        self.learning_rate = learning_rate
+        self.num_leaves = num_leaves
+        self.n_rounds = n_rounds
+        self.calibrate = calibrate
 
-    def fit(self, X: ArrayLike, y: ArrayLike) -> TerrainClassifier:
+    def hyper(self) -> dict[str, Any]:
+        """The head's hyperparameters, as :func:`fit_head` reads them."""
+        return {
+            "C": self.C,
+            "gamma": self.gamma,
+            "learning_rate": self.learning_rate,
+            "num_leaves": self.num_leaves,
+            "n_rounds": self.n_rounds,
+            "calibrate": self.calibrate,
+        }
+
+    def fit(
+        self,
+        X: ArrayLike,
+        y: ArrayLike,
+        groups: ArrayLike | None = None,
+        feature_names: Sequence[str] | None = None,
+    ) -> TerrainClassifier:
+        """Fit on feature rows; ``feature_names`` (``<kind>:<signal>``, else a DataFrame's columns) tell which
+        columns are energy-like for ``log_energy``, ``groups`` keep groups whole in the calibration split."""
         X_, y_ = validate_data(self, X, y)
         X, y = np.asarray(X_, dtype=np.float64), np.asarray(y_)
         check_classification_targets(y)
@@ -281,9 +453,13 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
             raise ValueError(f"variance must be in (0, 1], got {self.variance}")
         if int(self.n_neighbors) < 1 or int(self.n_features) < 1:
             raise ValueError("n_neighbors and n_features must be positive")
+        if self.classifier not in CLASSIFIERS:
+            raise ValueError(f"classifier must be one of {CLASSIFIERS}, got {self.classifier!r}")
         self.classes_, y_idx = np.unique(y, return_inverse=True)
-        names = getattr(self, "feature_names_in_", None)
+        names = getattr(self, "feature_names_in_", None) if feature_names is None else feature_names
         names = [str(n) for n in names] if names is not None else [f"x{i}" for i in range(X.shape[1])]
+        if len(names) != X.shape[1]:
+            raise ValueError(f"{len(names)} feature names for {X.shape[1]} columns")
         selector = FCQSelector(n_features=int(self.n_features)).fit(X, y_idx)
         sel = np.asarray(selector.ranking_, dtype=np.intp)
         if sel.size == 0:  # nothing relevant: keep every column rather than fail
@@ -298,7 +474,12 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
             n_neighbors=int(self.n_neighbors),
             scale=bool(self.scale),
             n_features=int(self.n_features),
+            log_energy=self.classifier != "knn" if self.log_energy is None else bool(self.log_energy),
         )
+        if self.classifier != "knn":
+            self.model_ = fit_head(
+                self.model_, X[:, sel], y_idx, classifier=self.classifier, hyper=self.hyper(), groups=groups
+            )
         self.model_ = replace(self.model_, info={**self.model_.info, "n_candidates": int(X.shape[1])})
         self.n_components_ = self.model_.n_components
         return self
@@ -356,12 +537,16 @@ def train(
     scale: bool = True,
     spec: FeatureSpec | None = None,
     families: str | Sequence[str] = "paper",
+    classifier: str = "knn",
+    classifier_params: Mapping[str, Any] | None = None,
 ) -> TerrainModel:
     """The offline phase: labelled recordings → S = N windows → fitted :class:`TerrainModel`.
 
     Every recording must share the candidate signals and the sampling rate (within 5 %); windows straddling a
     terrain change or holding unlabelled samples are left out of training. The candidates are ``spec`` if
     given, else the ``families`` preset (``"paper"``, ``"rich"``) or kinds over the shared signals.
+    ``classifier`` picks the head (:class:`TerrainClassifier`), ``classifier_params`` its hyperparameters; an
+    SVM/GBT head is calibrated on an inner split that holds out whole recordings when each terrain has several.
     """
     if not recordings:
         raise InputError("no recordings to train on")
@@ -373,8 +558,15 @@ def train(
     if classes.size < 2:
         raise InputError(f"need labelled windows of at least two terrains, found {classes.tolist() or 'none'}")
     k_features = min(n_features, len(spec.names))  # "22 features, or all candidates if fewer"
-    est = TerrainClassifier(n_features=k_features, variance=variance, n_neighbors=n_neighbors, scale=scale)
-    est.fit(win.X, win.labels)
+    est = TerrainClassifier(
+        n_features=k_features,
+        variance=variance,
+        n_neighbors=n_neighbors,
+        scale=scale,
+        classifier=classifier,
+        **dict(classifier_params or {}),
+    )
+    est.fit(win.X, win.labels, groups=win.groups if classifier != "knn" else None, feature_names=spec.names)
     fitted = est.model_
     names = [spec.names[i] for i in est.selected_]
     info = {
@@ -413,7 +605,10 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
         n_neighbors=int(model.params["n_neighbors"]),
         scale=bool(model.params["scale"]),
         n_features=int(model.params["n_features"]),
+        log_energy=bool(model.params.get("log_energy", False)),
     )
+    if model.classifier != "knn":
+        fitted = fit_head(fitted, X, y_idx, classifier=model.classifier, hyper=model.params)
     added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
     info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
     return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info)

@@ -33,8 +33,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import PAPER_KINDS, parse_feature_name
-from proprioterrain.model import TerrainModel
+from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
+from proprioterrain.model import TerrainModel, log_mask
 
 __all__ = [
     "DEFAULT_COSTS",
@@ -337,16 +337,26 @@ class StreamingClassifier:
         self._unknown_cost = self.costs[UNKNOWN]
         self._class_cost = [self.costs.get(c, self._unknown_cost) for c in self.classes]
 
-        # feature j = [energy of every signal, mean of every signal][take[j]], in the model's feature order
+        # feature j = [energy of every signal, mean of every signal, rich kinds of the rich signals][take[j]]
         n = len(self.signals)
         pos = {s: i for i, s in enumerate(self.signals)}
+        parsed = [parse_feature_name(name) for name in model.features]
+        self._rich_kinds = [k for k in RICH_KINDS if any(kind == k for kind, _ in parsed)]
+        rich_signals = list(dict.fromkeys(sig for kind, sig in parsed if kind in RICH_KINDS))
+        self._rich_idx = np.asarray([pos[sig] for sig in rich_signals], dtype=np.intp)
+        rich_pos = {sig: i for i, sig in enumerate(rich_signals)}
+        kind_pos = {k: i for i, k in enumerate(self._rich_kinds)}
         take = []
-        for name in model.features:
-            kind, signal = parse_feature_name(name)
-            if kind not in PAPER_KINDS:
-                raise ModelError(f"streaming supports only energy and mean features, not {kind!r} ({name})")
-            take.append(pos[signal] + (n if kind == "mean" else 0))
+        for kind, signal in parsed:
+            if kind == "energy":
+                take.append(pos[signal])
+            elif kind == "mean":
+                take.append(n + pos[signal])
+            else:
+                take.append(2 * n + kind_pos[kind] * len(rich_signals) + rich_pos[signal])
         self._take = np.asarray(take, dtype=np.intp)
+        self._head = model.head is not None
+        self._log = log_mask(model.features) if model.params.get("log_energy") else None
         # (x − μ)/σ − m = (x − (μ + m·σ))/σ: one operation less per sample (m, the PCA mean, is ~0 anyway)
         self._centre = model.scale_mean + model.pca_mean * model.scale_std
         self._scale_std = model.scale_std
@@ -412,7 +422,17 @@ class StreamingClassifier:
         """The current window's feature row in the model's feature order (None until the buffer is full)."""
         if not self._rolling.full:
             return None
-        return np.asarray(self._stats.stacked()[self._take])
+        return self._row()
+
+    def _row(self) -> NDArray[np.float64]:
+        """Energy and mean from the running sums; the other kinds recomputed on the buffered window, vectorised
+        over its signals with the offline code (:func:`family_features` of one window)."""
+        base = self._stats.stacked()
+        if not self._rich_kinds:
+            return np.asarray(base[self._take])
+        window = np.array(self._rolling.window)[:, self._rich_idx]
+        rich = family_features(window, self.window, 1, self._rich_kinds)
+        return np.asarray(np.concatenate([base, *(rich[k][0] for k in self._rich_kinds)])[self._take])
 
     # ------------------------------------------------------------------ input
     def _push(self, t: float, x: NDArray[np.float64]) -> int:
@@ -522,6 +542,8 @@ class StreamingClassifier:
         return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), novelty, self._unknown_cost, self._reason)
 
     def _classify(self, t: float) -> Prediction:
+        if self._head:
+            return self._classify_head(t)
         row = self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
         try:
@@ -552,6 +574,34 @@ class StreamingClassifier:
             "",
             knn_label,
         )
+
+    def _classify_head(self, t: float) -> Prediction:
+        """SVM/GBT: the head's calibrated probabilities; novelty from the neighbour index, as for KNN."""
+        row = self._row()
+        if self._log is not None:
+            row[self._log] = np.log10(np.maximum(row[self._log], 0.0) + 1e-12)
+        z = (row - self.model.scale_mean) / self._scale_std
+        if not np.all(np.isfinite(z)):
+            return self._out_of_range(t)
+        proba = self.model.proba_from_standardised(z[None, :])[0]
+        point = (z - self.model.pca_mean) @ self._components_t
+        found_dist, _ = self._tree.query(point, k=self._k)
+        dist = np.atleast_1d(np.asarray(found_dist, dtype=np.float64))
+        if not np.all(np.isfinite(dist)):
+            return self._out_of_range(t)
+        novelty = float(vote.novelty(dist[None, :], self._novelty_threshold)[0])
+        best = int(proba.argmax())
+        values = proba.tolist()
+        if self.smoothing is not None:
+            smoothed = self.smoothing(proba, best)
+            values, best = smoothed.tolist(), int(smoothed.argmax())
+        head_label = self.classes[best]
+        if novelty > self.unknown_threshold:
+            label, cost = UNKNOWN, self._unknown_cost
+        else:
+            label, cost = head_label, self._class_cost[best]
+        probabilities = dict(zip(self.classes, values, strict=True))
+        return Prediction(t, label, probabilities, dict(probabilities), novelty, cost, "", head_label)
 
     def _out_of_range(self, t: float) -> Prediction:
         self._reason = "window features out of range (distance to the training set overflows): not classified"

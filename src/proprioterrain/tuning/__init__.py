@@ -16,6 +16,7 @@ each recording into contiguous time blocks, puts whole blocks on one side (strat
 windows that straddle a fit/validation boundary; ``split="random"`` is the paper's.
 """
 
+from proprioterrain.tuning.heads import DEFAULT_HEAD_GRID, HeadSearch, search_heads
 from proprioterrain.tuning.neighbours import prefix_neighbours
 from proprioterrain.tuning.search import (
     DEFAULT_FEATURES,
@@ -43,6 +44,7 @@ from proprioterrain.tuning.splits import (
 
 __all__ = [
     "DEFAULT_FEATURES",
+    "DEFAULT_HEAD_GRID",
     "DEFAULT_NEIGHBORS",
     "DEFAULT_VARIANCES",
     "DEFAULT_WINDOWS",
@@ -52,12 +54,14 @@ __all__ = [
     "VALIDATION",
     "Grid",
     "GridScores",
+    "HeadSearch",
     "TimeBlocks",
     "TuneResult",
     "parse_knob",
     "prefix_neighbours",
     "random_sides",
     "score_grid",
+    "search_heads",
     "split_accuracy",
     "split_windows",
     "time_blocks",

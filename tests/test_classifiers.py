@@ -1,0 +1,168 @@
+"""The SVM and LightGBM heads: libsvm's decisions in NumPy, temperature calibration, ECE, safe model files."""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.svm import SVC
+
+from proprioterrain.classifiers import GBTHead, fit_gbt, fit_svm, fit_temperature, ovr_scores, softmax
+from proprioterrain.errors import ModelError
+from proprioterrain.evaluation import calibration_curve, expected_calibration_error
+from proprioterrain.io import load_model, save_model
+from proprioterrain.model import TerrainClassifier, TerrainModel, log_mask, train
+
+from conftest import TERRAIN_STYLE, synthetic_recording
+
+
+def blobs(n_classes: int, n: int = 120, d: int = 6, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Overlapping Gaussian classes (so the SVM has many support vectors of every class)."""
+    rng = np.random.default_rng(seed)
+    y = np.arange(n) % n_classes
+    X = rng.normal(0, 1, (n, d)) + 1.2 * np.eye(n_classes, d)[y]
+    return X, y
+
+
+@pytest.mark.parametrize("n_classes", [2, 3, 5])
+def test_numpy_svm_equals_libsvm_decision_values(n_classes: int) -> None:
+    X, y = blobs(n_classes)
+    Xt = np.random.default_rng(1).normal(0, 1.5, (40, X.shape[1]))
+    head = fit_svm(X, y, C=3.0, gamma=0.2)
+    svc = SVC(C=3.0, gamma=0.2, kernel="rbf", decision_function_shape="ovo").fit(X, y)
+    ours = head.decision(Xt)
+    theirs = svc.decision_function(Xt).reshape(len(Xt), -1)
+    if n_classes == 2:  # scikit-learn reports the binary decision positive for class 1, libsvm for class 0
+        theirs = -theirs
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12)
+    if n_classes > 2:
+        ovr = SVC(C=3.0, gamma=0.2, kernel="rbf", decision_function_shape="ovr").fit(X, y).decision_function(Xt)
+        np.testing.assert_allclose(head.scores(Xt), ovr, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(head.scores(Xt).argmax(axis=1), svc.predict(Xt))
+
+
+def test_ovr_scores_by_hand() -> None:
+    """Pairs (0,1) (0,2) (1,2) with decisions 1, −2, 0.5 vote for 0, 2 and 1; the confidence sums are 1 − 2 = −1
+    (class 0), −1 + 0.5 = −0.5 (class 1) and 2 − 0.5 = 1.5 (class 2), each squashed as c / (3(|c| + 1))."""
+    got = ovr_scores(np.array([[1.0, -2.0, 0.5]]), 3)
+    np.testing.assert_allclose(got[0], [1 - 1 / 6, 1 - 1 / 9, 1 + 0.2])
+
+
+def test_temperature_recovers_the_generating_one() -> None:
+    """Labels drawn from softmax(s / 2.5): the NLL-optimal temperature is 2.5 up to sampling noise."""
+    rng = np.random.default_rng(5)
+    scores = rng.normal(0, 4, (20000, 4))
+    p = softmax(scores, 2.5)
+    y = (rng.random(len(p))[:, None] > np.cumsum(p, axis=1)).sum(axis=1)
+    assert fit_temperature(scores, y) == pytest.approx(2.5, rel=0.05)
+
+
+def test_ece_by_hand() -> None:
+    # confidences 0.9, 0.9 (one right) in bin 14; 0.6 (right) in bin 9: |0.5 − 0.9|·2/3 + |1 − 0.6|·1/3
+    proba = np.array([[0.9, 0.1], [0.1, 0.9], [0.6, 0.4]])
+    y = np.array([0, 0, 0])
+    assert expected_calibration_error(proba, y) == pytest.approx(0.4 * 2 / 3 + 0.4 / 3)
+    conf, acc, count = calibration_curve(proba, y)
+    assert count[14] == 2 and count[8] == 1 and count.sum() == 3
+    assert acc[14] == 0.5 and conf[8] == pytest.approx(0.6)
+    assert expected_calibration_error(np.eye(3), np.arange(3)) == 0.0
+
+
+def test_gbt_text_header_must_match_the_model() -> None:
+    X, y = blobs(3, n=90)
+    head, rounds = fit_gbt(X, y, n_classes=3, learning_rate=0.1, num_leaves=7, n_rounds=20)
+    assert rounds == 20 and head.scores(X).shape == (90, 3)
+    with pytest.raises(ModelError, match="LightGBM model text says 3 classes"):
+        GBTHead(head.text, 4, X.shape[1])
+    with pytest.raises(ModelError, match="features"):
+        GBTHead(head.text.replace("max_feature_idx=5", "max_feature_idx=9"), 3, X.shape[1])
+
+
+# ---------------------------------------------------------------------------------------------------- models
+@pytest.fixture(scope="module")
+def recordings() -> list:
+    return [synthetic_recording([t], seed=s) for s, t in enumerate(TERRAIN_STYLE)] + [
+        synthetic_recording([t], seed=10 + s) for s, t in enumerate(TERRAIN_STYLE)
+    ]
+
+
+@pytest.fixture(scope="module", params=["svm", "gbt"])
+def head_model(request: pytest.FixtureRequest, recordings: list) -> TerrainModel:
+    return train(
+        recordings,
+        window=9,
+        n_features=12,
+        variance=0.9,
+        families="rich",
+        classifier=request.param,
+        classifier_params={"n_rounds": 60},
+    )
+
+
+def test_head_model_records_classifier_and_calibration(head_model: TerrainModel, recordings: list) -> None:
+    assert head_model.head is not None and head_model.params["classifier"] == head_model.classifier
+    assert head_model.params["log_energy"] is True and log_mask(head_model.features).any()
+    assert 0.01 < head_model.temperature < 100 and head_model.temperature != 1.0  # fitted on held-out recordings
+    win = head_model.windows(recordings).training()
+    labels, proba = head_model.predict_windows(win)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    assert np.mean(labels == win.labels) > 0.9
+
+
+def test_save_load_predicts_identically(head_model: TerrainModel, recordings: list, tmp_path: Path) -> None:
+    path = save_model(head_model, tmp_path / "m.npz")
+    loaded = load_model(path)
+    assert loaded.classifier == head_model.classifier and loaded.temperature == head_model.temperature
+    assert dict(loaded.params) == dict(head_model.params)
+    win = head_model.windows(recordings, stride=3)
+    a, pa = head_model.predict_windows(win)
+    b, pb = loaded.predict_windows(win)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pa, pb)
+
+
+def _rewrite(src: Path, dst: Path, edit: dict) -> None:
+    with np.load(src, allow_pickle=False) as npz:
+        data = {k: npz[k] for k in npz.files}
+    data.update(edit)
+    with dst.open("wb") as fh:
+        np.savez(fh, **data)
+
+
+def test_tampered_truncated_and_pickled_files_are_refused(head_model: TerrainModel, tmp_path: Path) -> None:
+    path = save_model(head_model, tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as npz:
+        names = [n for n in npz.files if n.startswith("head.")]
+        first = npz[names[0]].copy()
+    assert names
+    flipped = first.copy()
+    flipped.flat[0] = flipped.flat[0] + 1
+    _rewrite(path, tmp_path / "tampered.npz", {names[0]: flipped})
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    pickled = tmp_path / "pickled.npz"
+    pickled.write_bytes(pickle.dumps(head_model.params))
+    objects = tmp_path / "objects.npz"
+    _rewrite(path, objects, {names[0]: np.array([{"x": 1}], dtype=object)})
+    for bad, why in [
+        (tmp_path / "tampered.npz", "checksum mismatch"),
+        (truncated, "not a readable model file"),
+        (pickled, "not a readable model file"),
+        (objects, "not a readable model file"),
+    ]:
+        with pytest.raises(ModelError, match=why) as err:
+            load_model(bad)
+        assert "\n" not in str(err.value) and str(bad) in str(err.value)
+    assert zipfile.is_zipfile(path)
+
+
+def test_estimator_heads_fit_on_a_matrix() -> None:
+    X, y = blobs(3, n=150, d=8)
+    for classifier in ("svm", "gbt"):
+        est = TerrainClassifier(n_features=6, variance=0.9, classifier=classifier, n_rounds=30).fit(X, y)
+        assert est.model_.classifier == classifier and len(est.model_.features) == 6
+        assert np.mean(est.predict(X) == y) > 0.7
+        np.testing.assert_allclose(est.predict_proba(X).sum(axis=1), 1.0)
