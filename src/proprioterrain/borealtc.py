@@ -335,7 +335,7 @@ def run_benchmark(
             est = extra.pop(ESTIMATOR, None)
             if isinstance(est, TerrainClassifier):
                 scores["ece"] = _ece(est, test)
-                scores["us_per_window"] = _us_per_window(est, data.runs[0].recording, window)
+                scores["us_per_window"] = _us_per_window(est, train.names, data.runs[0].recording, window)
             results[method.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
             if progress:
                 progress(f"fold {f + 1}/{folds} {method.name}: {scores['accuracy']:.4f}")
@@ -409,22 +409,23 @@ def _ece(est: TerrainClassifier, test: Windows) -> float:
     return expected_calibration_error(proba, np.searchsorted(est.classes_, test.labels))
 
 
-def _us_per_window(est: TerrainClassifier, rec: Recording, window: int) -> float:
-    """Median µs of the model's features of one raw window plus its classification (one thread)."""
+def _us_per_window(est: TerrainClassifier, names: Sequence[str], rec: Recording, window: int) -> float:
+    """Median µs of the model's features (``names`` are the fit's columns) of one raw window plus its
+    classification, one thread."""
     import time
 
     from threadpoolctl import threadpool_limits
 
     model = est.model_
-    spec = FeatureSpec.from_names(model.features)
-    names = list(rec.names)
-    piece = Recording.from_arrays(rec.time[:window], values=rec.values[:window], names=names, labels=None)
+    features = [names[i] for i in est.selected_]
+    spec = FeatureSpec.from_names(features)
+    piece = Recording.from_arrays(rec.time[:window], values=rec.values[:window], names=list(rec.names))
     times = []
     with threadpool_limits(limits=1):
         for _ in range(TIMING_REPEATS):
             t0 = time.perf_counter()
             win = window_features(piece, spec, window)
-            model.predict_proba(win.columns(model.features))
+            model.predict_proba(win.columns(features))
             times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e6)
 
