@@ -39,9 +39,12 @@ def test_numpy_svm_equals_libsvm_decision_values(n_classes: int) -> None:
         theirs = -theirs
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12)
     if n_classes > 2:
-        ovr = SVC(C=3.0, gamma=0.2, kernel="rbf", decision_function_shape="ovr").fit(X, y).decision_function(Xt)
-        np.testing.assert_allclose(head.scores(Xt), ovr, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(head.scores(Xt).argmax(axis=1), svc.predict(Xt))
+        # labels: argmax of the one-vs-rest scores, scikit-learn's break_ties=True rule (not the bare vote count)
+        ovr = SVC(C=3.0, gamma=0.2, kernel="rbf", decision_function_shape="ovr", break_ties=True).fit(X, y)
+        np.testing.assert_allclose(head.scores(Xt), ovr.decision_function(Xt), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(head.scores(Xt).argmax(axis=1), ovr.predict(Xt))
+    else:
+        np.testing.assert_array_equal(head.scores(Xt).argmax(axis=1), svc.predict(Xt))
 
 
 def test_ovr_scores_by_hand() -> None:
@@ -61,13 +64,14 @@ def test_temperature_recovers_the_generating_one() -> None:
 
 
 def test_ece_by_hand() -> None:
-    # confidences 0.9, 0.9 (one right) in bin 14; 0.6 (right) in bin 9: |0.5 − 0.9|·2/3 + |1 − 0.6|·1/3
-    proba = np.array([[0.9, 0.1], [0.1, 0.9], [0.6, 0.4]])
+    # bins of width 1/15: confidences 0.9, 0.9 (one right) in (13/15, 14/15], bin 13; 0.62 (right) in
+    # (9/15, 10/15], bin 9: ECE = |0.5 − 0.9|·2/3 + |1 − 0.62|·1/3
+    proba = np.array([[0.9, 0.1], [0.1, 0.9], [0.62, 0.38]])
     y = np.array([0, 0, 0])
-    assert expected_calibration_error(proba, y) == pytest.approx(0.4 * 2 / 3 + 0.4 / 3)
+    assert expected_calibration_error(proba, y) == pytest.approx(0.4 * 2 / 3 + 0.38 / 3)
     conf, acc, count = calibration_curve(proba, y)
-    assert count[14] == 2 and count[8] == 1 and count.sum() == 3
-    assert acc[14] == 0.5 and conf[8] == pytest.approx(0.6)
+    assert count[13] == 2 and count[9] == 1 and count.sum() == 3
+    assert acc[13] == 0.5 and conf[9] == pytest.approx(0.62)
     assert expected_calibration_error(np.eye(3), np.arange(3)) == 0.0
 
 
