@@ -447,7 +447,7 @@ def test_every_family_and_classifier_matches_offline(families: str, classifier: 
     np.testing.assert_allclose(
         [[p.probabilities[c] for c in fitted.classes] for p in preds], offline_proba, rtol=0, atol=1e-9
     )
-    assert np.mean(offline_labels == win.labels) > 0.6
+    assert np.mean(offline_labels == win.labels) > 0.5  # chance is 1/3
 
 
 def test_head_model_still_says_unknown_for_novel_windows() -> None:

@@ -544,7 +544,7 @@ class StreamingClassifier:
     def _classify(self, t: float) -> Prediction:
         if self._head:
             return self._classify_head(t)
-        row = self._stats.stacked()[self._take]
+        row = self._row() if self._rich_kinds else self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
         try:
             found_dist, found_idx = self._tree.query(z, k=self._k)
