@@ -49,6 +49,8 @@ def test_train_evaluate_predict(data_dir: Path, capsys: pytest.CaptureFixture[st
     assert result["accuracy"] == pytest.approx(np.trace(cm) / cm.sum())
     assert result["accuracy"] > 0.85
     assert (report / "confusion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (report / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert 0.0 <= result["ece"] <= 1.0 and result["classifier"] == "knn"
     pred = data_dir / "pred.csv"
     assert main(["predict", "--model", str(model), str(data_dir / "test" / "mixed.csv"), "--out", str(pred)]) == 0
     lines = pred.read_text().splitlines()
@@ -56,6 +58,29 @@ def test_train_evaluate_predict(data_dir: Path, capsys: pytest.CaptureFixture[st
     first = lines[1].split(",")
     assert first[1] in {"concrete", "grass", "rocks"}
     assert sum(float(v) for v in first[2:]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("classifier", ["svm", "gbt"])
+def test_train_head_and_evaluate_reports_calibration(data_dir: Path, classifier: str) -> None:
+    from proprioterrain.evaluation import expected_calibration_error
+    from proprioterrain.io import load_model, read_recordings
+
+    model = data_dir / f"{classifier}.npz"
+    args = ["train", str(data_dir / "train"), "--model", str(model), "--families", "rich", "--features", "20"]
+    assert main([*args, "--classifier", classifier, "--rounds", "40", "--C", "3"]) == 0
+    loaded = load_model(model)
+    assert loaded.classifier == classifier
+    assert loaded.params.get("C", 3.0) == 3.0 and loaded.params.get("n_rounds", 40) == 40
+    report = data_dir / f"report-{classifier}"
+    assert main(["evaluate", "--model", str(model), str(data_dir / "test"), "--report", str(report)]) == 0
+    result = json.loads((report / "metrics.json").read_text())
+    assert result["classifier"] == classifier and result["accuracy"] > 0.85
+    # the ECE the report states is the one of the model's probabilities on those windows
+    win = loaded.windows(read_recordings([data_dir / "test"])).labelled()
+    _, proba = loaded.predict_windows(win)
+    y = np.searchsorted(np.asarray(loaded.classes), win.labels)
+    assert result["ece"] == pytest.approx(expected_calibration_error(proba, y))
+    assert (report / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_no_scale_option_changes_the_model(data_dir: Path) -> None:

@@ -417,9 +417,11 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
-    from proprioterrain.evaluation import classification_metrics
+    import numpy as np
+
+    from proprioterrain.evaluation import classification_metrics, expected_calibration_error
     from proprioterrain.io import load_model, write_json
-    from proprioterrain.plots import plot_confusion
+    from proprioterrain.plots import plot_confusion, plot_reliability
 
     model = load_model(args.model)
     recs = _read_all(args.recordings)
@@ -428,11 +430,16 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         from proprioterrain.errors import InputError
 
         raise InputError("no labelled windows in the recordings to evaluate on")
-    pred, _ = model.predict_windows(win)
+    pred, proba = model.predict_windows(win)
     metrics = classification_metrics(win.labels, pred, labels=model.classes)
+    # calibration is measured on the windows of terrains the model knows
+    known = np.isin(win.labels, model.classes)
+    y_idx = np.searchsorted(np.asarray(model.classes), win.labels[known])
+    metrics["ece"] = expected_calibration_error(proba[known], y_idx) if known.any() else float("nan")
+    metrics["classifier"] = model.classifier
     metrics["model"] = str(args.model)
     metrics["recordings"] = [r.meta.source for r in recs]
-    table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows")
+    table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows, ECE {metrics['ece']:.3f}")
     for col in ("terrain", "precision", "recall", "F1", "windows"):
         table.add_column(col, justify="right" if col != "terrain" else "left")
     for lab, m in metrics["per_class"].items():
@@ -440,8 +447,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     out.print(table)
     if args.report:
         png = plot_confusion(metrics, args.report / "confusion.png", title="proprioterrain evaluate")
+        rel = plot_reliability(proba[known], y_idx, args.report / "reliability.png", title=model.classifier)
         write_json(metrics, args.report / "metrics.json")
-        out.print(f"report written to {args.report} ({png.name}, metrics.json)", highlight=False)
+        out.print(f"report written to {args.report} ({png.name}, {rel.name}, metrics.json)", highlight=False)
     if args.json:
         write_json(metrics, args.json)
     return 0

@@ -28,7 +28,9 @@ __all__ = [
     "cluster_figure",
     "confusion_figure",
     "knob_figures",
+    "reliability_figure",
     "plot_confusion",
+    "plot_reliability",
     "plot_timeline",
     "save_figure",
     "timeline_figure",
@@ -68,6 +70,35 @@ def confusion_figure(metrics: Mapping[str, Any], *, title: str = "") -> Figure:
 def plot_confusion(metrics: Mapping[str, Any], path: str | os.PathLike[str], *, title: str = "") -> Path:
     """:func:`confusion_figure` written as a PNG at ``path``."""
     return save_figure(confusion_figure(metrics, title=title), path)
+
+
+def reliability_figure(proba: ArrayLike, y_idx: ArrayLike, *, title: str = "") -> Figure:
+    """Reliability diagram: accuracy against mean confidence per bin (top label, 15 bins), with the ECE."""
+    from proprioterrain.evaluation import ECE_BINS, calibration_curve, expected_calibration_error
+
+    conf, acc, count = calibration_curve(proba, y_idx)
+    ece = expected_calibration_error(proba, y_idx)
+    edges = np.linspace(0.0, 1.0, ECE_BINS + 1)
+    fig = Figure(figsize=(4.8, 4.6), dpi=120)
+    ax = fig.subplots()
+    full = count > 0
+    ax.bar(edges[:-1][full], acc[full], width=1.0 / ECE_BINS, align="edge", color="#4c78a8", edgecolor="white",
+           label="accuracy")  # fmt: skip
+    ax.plot([0, 1], [0, 1], "k--", lw=1, label="perfect calibration")
+    ax.plot(conf[full], acc[full], "o", color="#f58518", ms=4, label="mean confidence")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("confidence (highest probability)")
+    ax.set_ylabel("accuracy")
+    ax.set_title(f"{title}\nECE {ece:.3f} ({ECE_BINS} bins)" if title else f"ECE {ece:.3f} ({ECE_BINS} bins)")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_reliability(proba: ArrayLike, y_idx: ArrayLike, path: str | os.PathLike[str], *, title: str = "") -> Path:
+    """:func:`reliability_figure` written as a PNG at ``path``."""
+    return save_figure(reliability_figure(proba, y_idx, title=title), path)
 
 
 def timeline_figure(
