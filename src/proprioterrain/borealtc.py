@@ -299,6 +299,7 @@ def run_benchmark(
     progress: Callable[[str], None] | None = None,
     protocol: str = "published",
     classifiers: Sequence[str] = ("svm", "gbt"),
+    pipelines: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1, F1, ECE
     and µs per window (features of one raw window + classification, one thread)."""
@@ -313,6 +314,12 @@ def run_benchmark(
         if methods is not None
         else default_methods(len(specs["paper"].names), seed, len(specs["rich"].names), classifiers)
     )
+    if pipelines is not None:
+        names = [m.name for m in chosen]
+        bad = [p for p in pipelines if p not in names]
+        if bad:
+            raise InputError(f"unknown pipeline {bad[0]!r} (use {', '.join(names)})")
+        chosen = [m for m in chosen if m.name in pipelines]
     unknown = sorted({p.families for p in chosen} - set(specs))
     if unknown:
         raise InputError(f"unknown method families {unknown[0]!r} (use paper or rich)")

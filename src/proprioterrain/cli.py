@@ -640,6 +640,10 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         default="svm,gbt",
         help="heads the rich pipeline searches, comma-separated among svm,gbt (knn alone: no such pipeline)",
     )
+    p.add_argument(
+        "--pipelines",
+        help="only these pipelines, comma-separated (paper, paper-unscaled, validated, tuned, rich-knn, rich; all)",
+    )
     p.add_argument("--json", type=Path, help="write the results as JSON")
     p.add_argument(
         "--export", type=Path, help="also write each run as a labelled recording (.parquet) here, for train/tune"
@@ -678,7 +682,12 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         if bad:
             raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt)")
         result = run_benchmark(
-            data, folds=args.folds, progress=step, protocol=args.protocol, classifiers=classifiers
+            data,
+            folds=args.folds,
+            progress=step,
+            protocol=args.protocol,
+            classifiers=classifiers,
+            pipelines=None if not args.pipelines else [p.strip() for p in args.pipelines.split(",") if p.strip()],
         )
     split = "stratified 5-fold" if args.protocol == "published" else "whole runs, stratified group 5-fold"
     table = Table(title=f"BorealTC, {args.protocol} protocol (5 s partitions, {split}, 1.7 s windows)")
