@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -98,12 +98,13 @@ class SVMHead:
     intercept: NDArray[np.float64]
     n_support: NDArray[np.intp]
     gamma: float
+    _weights: NDArray[np.float64] = field(init=False, repr=False)
+    _sv_sq: NDArray[np.float64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         k = self.n_support.size
         pairs = _pairs(k)
         starts = np.concatenate([[0], np.cumsum(self.n_support)])
-        owner = np.repeat(np.arange(k), self.n_support)
         # weight of every support vector in every pair's decision: one (vectors × pairs) matrix product
         weights = np.zeros((self.support_vectors.shape[0], pairs.shape[0]))
         for p, (i, j) in enumerate(pairs):
@@ -112,7 +113,6 @@ class SVMHead:
             weights[sj, p] = self.dual_coef[i, sj]
         object.__setattr__(self, "_weights", weights)
         object.__setattr__(self, "_sv_sq", np.einsum("ij,ij->i", self.support_vectors, self.support_vectors))
-        object.__setattr__(self, "_owner", owner)
 
     @property
     def n_classes(self) -> int:
@@ -123,7 +123,7 @@ class SVMHead:
         Z = np.atleast_2d(Z)
         sq = self._sv_sq[None, :] - 2.0 * (Z @ self.support_vectors.T) + np.einsum("ij,ij->i", Z, Z)[:, None]
         kernel = np.exp(-self.gamma * np.maximum(sq, 0.0))
-        return np.asarray(kernel @ self._weights + self.intercept)  # type: ignore[attr-defined]
+        return np.asarray(kernel @ self._weights + self.intercept)
 
     def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
         """One-vs-rest class scores (what the temperature softmax turns into probabilities)."""
@@ -151,9 +151,7 @@ def fit_svm(Z: NDArray[np.float64], y_idx: NDArray[np.intp], *, C: float, gamma:
     n_support = np.asarray(svc.n_support_, dtype=np.intp)
     if svc.classes_.size < int(y_idx.max()) + 1:
         raise ModelError("SVM: a class has no training window")
-    return SVMHead(
-        np.ascontiguousarray(svc.support_vectors_, dtype=np.float64), dual, icpt, n_support, float(gamma)
-    )
+    return SVMHead(np.ascontiguousarray(svc.support_vectors_, dtype=np.float64), dual, icpt, n_support, float(gamma))
 
 
 _HEADER = re.compile(r"^(num_class|num_tree_per_iteration|max_feature_idx)=(-?\d+)$", re.MULTILINE)
@@ -166,6 +164,7 @@ class GBTHead:
     text: str
     n_classes: int
     n_features: int
+    _booster: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         fields = {k: int(v) for k, v in _HEADER.findall(self.text.split("\nTree=", 1)[0])}
@@ -183,7 +182,7 @@ class GBTHead:
         object.__setattr__(self, "_booster", booster)
 
     def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
-        raw = self._booster.predict(np.atleast_2d(Z), raw_score=True, num_threads=1)  # type: ignore[attr-defined]
+        raw = self._booster.predict(np.atleast_2d(Z), raw_score=True, num_threads=1)
         return np.asarray(raw, dtype=np.float64).reshape(-1, self.n_classes)
 
     def arrays(self) -> dict[str, NDArray[Any]]:

@@ -415,9 +415,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
-    from rich.table import Table
-
     import numpy as np
+    from rich.table import Table
 
     from proprioterrain.evaluation import classification_metrics, expected_calibration_error
     from proprioterrain.io import load_model, write_json

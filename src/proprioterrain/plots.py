@@ -28,10 +28,10 @@ __all__ = [
     "cluster_figure",
     "confusion_figure",
     "knob_figures",
-    "reliability_figure",
     "plot_confusion",
     "plot_reliability",
     "plot_timeline",
+    "reliability_figure",
     "save_figure",
     "timeline_figure",
 ]
