@@ -263,3 +263,23 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     comparison = json.loads(out.read_text())["comparison"]
     assert comparison["cells_differing"] == 0 and comparison["best_identical"]
     assert comparison["configurations"] == 2 * 3 * 2 * 2
+
+
+def test_cli_tune_searches_svm_and_gbt_heads(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    for i, rec in enumerate(_recordings()):
+        write_recording(rec, data / f"rec{i}.parquet")
+    model, js = tmp_path / "best.npz", tmp_path / "tune.json"
+    argv = ["tune", str(data), "--model", str(model), "--json", str(js), "--windows", "4,8", "--classifier", "svm,gbt"]
+    assert main(argv) == 0
+    result = json.loads(js.read_text())
+    rows = result["configurations"]
+    # K 30 and 60 capped at the candidates; 4 SVMs and 1 tree model per (window, K)
+    assert {r["window"] for r in rows} == {4, 8}
+    assert sum(r["classifier"] == "svm" for r in rows) == 4 * sum(r["classifier"] == "gbt" for r in rows)
+    best = result["best"]
+    assert best["validation_accuracy"] == max(r["validation_accuracy"] for r in rows)
+    loaded = load_model(model)
+    assert loaded.classifier == best["classifier"] and loaded.window == best["window"]
+    assert len(loaded.features) == best["n_features"]
+    assert {n.partition(":")[0] for n in loaded.features} - {"energy", "mean"}  # rich candidates by default

@@ -38,7 +38,14 @@ from proprioterrain.evaluation import classification_metrics, expected_calibrati
 from proprioterrain.features import FeatureSpec, Windows, families_spec, window_features
 from proprioterrain.model import PAPER, TerrainClassifier
 from proprioterrain.signals import Recording, RecordingMeta
-from proprioterrain.tuning import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid, search_heads
+from proprioterrain.tuning import (
+    DEFAULT_NEIGHBORS,
+    DEFAULT_VARIANCES,
+    HYPER_KEYS,
+    parse_knob,
+    score_grid,
+    search_heads,
+)
 
 __all__ = [
     "BorealRun",
@@ -253,7 +260,7 @@ def _searched_heads(classifiers: Sequence[str], seed: int) -> Callable[..., Any]
             classifiers=classifiers,
         )
         best = search.best()
-        hyper = {k: v for k, v in best.items() if k in ("C", "gamma", "learning_rate", "num_leaves", "n_rounds")}
+        hyper = {k: v for k, v in best.items() if k in HYPER_KEYS}
         est = TerrainClassifier(n_features=best["n_features"], variance=0.99, classifier=best["classifier"], **hyper)
         est.fit(train.X, train.labels, groups=train.groups, feature_names=train.names)
         return est.predict(test.X), {

@@ -503,7 +503,53 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the split (0)")
     p.add_argument("--workers", type=_positive_int, help="processes (default: one per core)")
     p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
+    p.add_argument(
+        "--classifier",
+        default="knn",
+        help="knn (the grid above, default) or the heads to search, comma-separated among svm,gbt: FCQ K 30/60, "
+        "SVM C 1/10 × γ 0.25/0.5 per K, LightGBM lr 0.1, 15 leaves, ≤ 600 rounds early-stopped, at each window",
+    )
+    p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
     p.set_defaults(run=_run_tune)
+
+
+def _run_tune_heads(args: argparse.Namespace, classifiers: list[str]) -> int:
+    from proprioterrain import tuning
+    from proprioterrain.io import save_model, write_json
+    from proprioterrain.model import candidate_spec, common_rate, train
+
+    recs = _read_all(args.recordings)
+    spec = candidate_spec(recs, args.families or "rich")
+    rate = common_rate(recs)
+    windows = [int(w) for w in tuning.parse_knob(args.windows or "9", "windows", rate_hz=rate)]
+    out.print(f"searching {', '.join(classifiers)} at windows {windows} over {len(spec.names)} candidates")
+    found = tuning.tune_heads(
+        recs,
+        windows,
+        spec=spec,
+        classifiers=classifiers,
+        split=args.split,
+        block_seconds=args.block,
+        validation=args.validation,
+        seed=args.seed,
+    )
+    best = found.best()
+    hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
+    out.print(f"best on the {args.split} split: {best}", highlight=False, soft_wrap=True)
+    model = train(
+        recs,
+        window=best["window"],
+        n_features=best["n_features"],
+        variance=0.99,
+        spec=spec,
+        classifier=best["classifier"],
+        classifier_params=hyper,
+    )
+    save_model(model, args.model)
+    out.print(f"{model.classifier} model written to {args.model}", highlight=False)
+    if args.json:
+        write_json({"best": best, "configurations": found.rows, "model": _model_summary(model)}, args.json)
+    return 0
 
 
 def _run_tune(args: argparse.Namespace) -> int:
@@ -517,8 +563,14 @@ def _run_tune(args: argparse.Namespace) -> int:
     from proprioterrain.plots import knob_figures, save_figure
     from proprioterrain.progress import progress_bar
 
+    classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
+    if classifiers != ["knn"]:
+        bad = [c for c in classifiers if c not in ("svm", "gbt")]
+        if bad:
+            raise InputError(f"--classifier: {bad[0]!r} is not knn (alone), svm or gbt")
+        return _run_tune_heads(args, classifiers)
     recs = _read_all(args.recordings)
-    spec = candidate_spec(recs)
+    spec = candidate_spec(recs, args.families or "paper")
     rate = common_rate(recs)
     grid = tuning.Grid.parse(
         rate_hz=rate,

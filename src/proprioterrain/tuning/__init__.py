@@ -16,7 +16,7 @@ each recording into contiguous time blocks, puts whole blocks on one side (strat
 windows that straddle a fit/validation boundary; ``split="random"`` is the paper's.
 """
 
-from proprioterrain.tuning.heads import DEFAULT_HEAD_GRID, HeadSearch, search_heads
+from proprioterrain.tuning.heads import DEFAULT_HEAD_GRID, HYPER_KEYS, HeadSearch, search_heads, tune_heads
 from proprioterrain.tuning.neighbours import prefix_neighbours
 from proprioterrain.tuning.search import (
     DEFAULT_FEATURES,
@@ -50,6 +50,7 @@ __all__ = [
     "DEFAULT_WINDOWS",
     "DROPPED",
     "FIT",
+    "HYPER_KEYS",
     "SPLITS",
     "VALIDATION",
     "Grid",
@@ -66,4 +67,5 @@ __all__ = [
     "split_windows",
     "time_blocks",
     "tune",
+    "tune_heads",
 ]

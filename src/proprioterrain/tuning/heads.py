@@ -18,10 +18,13 @@ from numpy.typing import NDArray
 
 from proprioterrain.classifiers import fit_gbt, fit_svm
 from proprioterrain.errors import InputError
-from proprioterrain.model import log_columns, log_mask
+from proprioterrain.features import FeatureSpec
+from proprioterrain.model import common_rate, log_columns, log_mask
 from proprioterrain.selection import fcq_ranking
+from proprioterrain.signals import Recording
+from proprioterrain.tuning.splits import FIT, VALIDATION, split_windows, time_blocks
 
-__all__ = ["DEFAULT_HEAD_GRID", "HeadSearch", "search_heads"]
+__all__ = ["DEFAULT_HEAD_GRID", "HYPER_KEYS", "HeadSearch", "search_heads", "tune_heads"]
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
     "features": (30, 60),
@@ -92,4 +95,41 @@ def search_heads(
                              "num_leaves": int(leaves), "n_rounds": int(rounds), "rounds_used": used,
                              "validation_accuracy": acc}
                         )  # fmt: skip
+    return HeadSearch(rows)
+
+
+HYPER_KEYS = ("C", "gamma", "learning_rate", "num_leaves", "n_rounds")
+
+
+def tune_heads(
+    recordings: Sequence[Recording],
+    windows: Sequence[int],
+    *,
+    spec: FeatureSpec,
+    classifiers: Sequence[str] = ("svm", "gbt"),
+    split: str = "grouped",
+    block_seconds: float = 5.0,
+    validation: float = 0.2,
+    seed: int = 0,
+    grid: dict[str, Any] | None = None,
+) -> HeadSearch:
+    """:func:`search_heads` at every window N, on the tune command's validation split of the recordings.
+
+    Each row also carries its ``window``; :meth:`HeadSearch.best` is the configuration to train.
+    """
+    rate = common_rate(recordings)
+    blocks = None
+    if split == "grouped":
+        if round(block_seconds * rate) < max(windows):
+            raise InputError(f"time blocks of {block_seconds:g} s are shorter than the {max(windows)}-sample window")
+        blocks = time_blocks(recordings, block_seconds, validation=validation, seed=seed)
+    rows: list[dict[str, Any]] = []
+    for N in windows:
+        win, sides = split_windows(recordings, spec, N, split=split, blocks=blocks, validation=validation, seed=seed)
+        fit, val = sides == FIT, sides == VALIDATION
+        found = search_heads(
+            win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names, classifiers=classifiers,
+            grid=grid,
+        )  # fmt: skip
+        rows += [{"window": int(N), **row} for row in found.rows]
     return HeadSearch(rows)
