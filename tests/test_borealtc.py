@@ -118,7 +118,8 @@ def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:
 def test_real_borealtc_reaches_the_paper_pipeline_target(tmp_path: Path) -> None:
     root = shared_data("borealtc")
     out = tmp_path / "boreal.json"
-    assert main(["benchmark", "borealtc", "--data", str(root), "--json", str(out)]) == 0
+    # the paper pipeline alone: the rich SVM search would add ~20 min of CI for a figure this test does not check
+    assert main(["benchmark", "borealtc", "--data", str(root), "--json", str(out), "--pipelines", "paper"]) == 0
     import json
 
     result = json.loads(out.read_text())

@@ -32,6 +32,7 @@ share 0; a window with a single non-DC bin has entropy 0.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -241,6 +242,16 @@ def energy_and_mean(
     return energy, mean
 
 
+@functools.lru_cache(maxsize=64)
+def _band_bins(n: int) -> tuple[NDArray[np.float64], tuple[int, ...]]:
+    """Relative frequency of each rFFT bin of an ``n``-sample window and the bin index bounds of the bands
+    (the bins are in increasing frequency, so each band (lo, hi] is one contiguous run of them)."""
+    rel = np.arange(n // 2 + 1) / (n / 2.0)
+    rel.setflags(write=False)
+    bounds = tuple(int(np.searchsorted(rel, edge, side="right")) for edge in BAND_EDGES)
+    return rel, bounds
+
+
 def _rich_block(block: NDArray[np.float64], kinds: Sequence[str]) -> dict[str, NDArray[np.float64]]:
     """The rich ``kinds`` of windows ``block`` (windows × signals × N), each windows × signals."""
     n = block.shape[-1]
@@ -281,12 +292,12 @@ def _rich_block(block: NDArray[np.float64], kinds: Sequence[str]) -> dict[str, N
         if n % 2 == 0:
             weight[-1] = 1.0 / n
         power = (spectrum.real**2 + spectrum.imag**2) * weight  # sums to the energy over the bins
-        rel = np.arange(spectrum.shape[-1]) / (n / 2.0)
+        rel, bounds = _band_bins(n)
         total = power.sum(axis=-1)
         flat = const | (total <= 0)
         tsafe = np.where(flat, 1.0, total)
-        for i, (lo_f, hi_f) in enumerate(itertools.pairwise(BAND_EDGES)):
-            band = power[..., (rel > lo_f) & (rel <= hi_f)].sum(axis=-1)
+        for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+            band = power[..., a:b].sum(axis=-1)
             out[_BANDS[i]] = band
             out[_SHARES[i]] = np.where(flat, 0.0, band / tsafe)
         share = power[..., 1:] / tsafe[..., None]
