@@ -170,3 +170,18 @@ def test_estimator_heads_fit_on_a_matrix() -> None:
         assert est.model_.classifier == classifier and len(est.model_.features) == 6
         assert np.mean(est.predict(X) == y) > 0.7
         np.testing.assert_allclose(est.predict_proba(X).sum(axis=1), 1.0)
+
+
+def test_extend_keeps_the_head_and_its_hyperparameters(head_model: TerrainModel) -> None:
+    from proprioterrain.model import extend
+
+    new = [synthetic_recording(["concrete"], seed=30), synthetic_recording(["grass"], seed=31)]
+    grown = extend(head_model, new)
+    assert grown.classifier == head_model.classifier and grown.features == head_model.features
+    assert {k: v for k, v in grown.params.items() if k != "rounds_used"} == {
+        k: v for k, v in head_model.params.items() if k != "rounds_used"
+    }
+    assert grown.info["n_train_windows"] > head_model.info["n_train_windows"]
+    win = grown.windows(new).training()
+    labels, _ = grown.predict_windows(win)
+    assert np.mean(labels == win.labels) > 0.9

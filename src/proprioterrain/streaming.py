@@ -4,7 +4,9 @@
 ``N`` samples whose per-signal mean and energy (eq. 1 and 2) come from running sums, recomputed exactly every
 ``recompute_every`` samples so rounding never accumulates. Each accepted sample, once the window is full, is
 classified exactly as the offline pipeline classifies the same window (``model.windows(rec, stride=1)`` then
-``model.predict_windows``): same features, same projection, same k-d tree, so the same labels.
+``model.predict_windows``): same features, same projection, same k-d tree, so the same labels. Kinds other than
+energy and mean are recomputed on the buffered window each sample by the offline code (vectorised over the
+signals); an SVM or LightGBM model gives its calibrated probabilities, with novelty still from the neighbour index.
 
 Bad input never raises. A sample with a NaN/inf or missing signal, an unreadable value or a stamp that is not
 after the last accepted one is skipped; a stamp more than ``max_gap_periods`` model periods after the last one
@@ -246,9 +248,9 @@ class Prediction:
     ``label`` is the terrain, or ``"unknown"`` when the window is unlike the training set (``novelty`` above the
     threshold) or when this sample could not be classified (then ``reason`` says why). ``probabilities`` are
     the neighbours' vote fractions (smoothed when smoothing is on), ``weighted_probabilities`` the
-    inverse-distance-weighted votes; ``novelty`` is the mean neighbour distance over its training-set 99th
+    inverse-distance-weighted votes (for an SVM/GBT model both are its calibrated probabilities); ``novelty`` is the mean neighbour distance over its training-set 99th
     percentile (> 1 = unusual, NaN when nothing was classified); ``cost`` the traversability cost of ``label``.
-    ``knn_label`` is the neighbours' majority before the unknown rule ("" when nothing was classified).
+    ``knn_label`` is the classifier's label before the unknown rule ("" when nothing was classified).
     """
 
     time: float
