@@ -248,8 +248,9 @@ class Prediction:
     ``label`` is the terrain, or ``"unknown"`` when the window is unlike the training set (``novelty`` above the
     threshold) or when this sample could not be classified (then ``reason`` says why). ``probabilities`` are
     the neighbours' vote fractions (smoothed when smoothing is on), ``weighted_probabilities`` the
-    inverse-distance-weighted votes (for an SVM/GBT model both are its calibrated probabilities); ``novelty`` is the mean neighbour distance over its training-set 99th
-    percentile (> 1 = unusual, NaN when nothing was classified); ``cost`` the traversability cost of ``label``.
+    inverse-distance-weighted votes (for an SVM/GBT model both are its calibrated probabilities); ``novelty``
+    is the mean neighbour distance over its training-set 99th percentile (> 1 = unusual, NaN when nothing was
+    classified); ``cost`` the traversability cost of ``label``.
     ``knn_label`` is the classifier's label before the unknown rule ("" when nothing was classified).
     """
 
