@@ -185,3 +185,19 @@ def test_extend_keeps_the_head_and_its_hyperparameters(head_model: TerrainModel)
     win = grown.windows(new).training()
     labels, _ = grown.predict_windows(win)
     assert np.mean(labels == win.labels) > 0.9
+
+
+def test_inner_split_keeps_groups_whole_or_falls_back_to_rows() -> None:
+    from proprioterrain.model import inner_split
+
+    y = np.repeat([0, 1, 2], 40)
+    groups = np.repeat(np.arange(12), 10)  # four groups per class
+    mask = inner_split(y, groups)
+    assert mask is not None and 0 < (~mask).sum() < mask.sum()
+    for g in np.unique(groups):
+        assert len(set(mask[groups == g].tolist())) == 1  # a group is wholly on one side
+    assert set(y[mask].tolist()) == {0, 1, 2}
+    one_each = np.repeat([0, 1, 2], 40)  # one group per class: rows split instead, still stratified
+    rows = inner_split(y, one_each)
+    assert rows is not None and set(y[~rows].tolist()) == {0, 1, 2}
+    assert inner_split(np.array([0, 0, 1, 1])) is None  # too small to hold anything out

@@ -299,26 +299,29 @@ def fit_projection(
 
 
 def inner_split(y_idx: NDArray[np.intp], groups: ArrayLike | None = None, seed: int = 21) -> NDArray[np.bool_] | None:
-    """Fit-side mask of a stratified 80/20 split of the training rows (by whole ``groups`` if given), or None
-    when the classes are too small to hold any out (then nothing is calibrated)."""
+    """Fit-side mask of a stratified 80/20 split of the training rows, by whole ``groups`` when every class has
+    at least two (else by rows: adjacent windows are near-duplicates, so a temperature learnt there is somewhat
+    overconfident); None when a class is too small to hold any row out (then nothing is calibrated)."""
     from sklearn.model_selection import StratifiedGroupKFold, StratifiedShuffleSplit
 
     counts = np.bincount(y_idx)
-    try:
-        if groups is not None:
-            g = np.asarray(groups)
-            per_class = [np.unique(g[y_idx == c]).size for c in range(counts.size)]
-            if min(per_class) < 2:
-                return None
-            split = StratifiedGroupKFold(n_splits=5, shuffle=True, random_state=seed)
-            fit_idx, _ = next(split.split(np.zeros(y_idx.size), y_idx, g))
-        else:
-            if counts.min() < 5:
-                return None
-            sss = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
-            fit_idx, _ = next(sss.split(np.zeros(y_idx.size), y_idx))
-    except ValueError:
-        return None
+    fit_idx: NDArray[np.intp] | None = None
+    if groups is not None:
+        g = np.asarray(groups)
+        per_class = min(np.unique(g[y_idx == c]).size for c in range(counts.size))
+        if per_class >= 2:
+            split = StratifiedGroupKFold(n_splits=min(5, max(2, np.unique(g).size)), shuffle=True, random_state=seed)
+            try:
+                fit_idx, _ = next(split.split(np.zeros(y_idx.size), y_idx, g))
+            except ValueError:
+                fit_idx = None
+            if fit_idx is not None and np.unique(y_idx[fit_idx]).size < counts.size:
+                fit_idx = None
+    if fit_idx is None:
+        if counts.min() < 5:
+            return None
+        sss = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
+        fit_idx, _ = next(sss.split(np.zeros(y_idx.size), y_idx))
     mask = np.zeros(y_idx.size, dtype=bool)
     mask[fit_idx] = True
     if np.unique(y_idx[mask]).size < counts.size or mask.all():
