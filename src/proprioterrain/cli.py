@@ -238,8 +238,33 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="candidate features: a preset (paper: energy + penetration mean; rich: every kind) "
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
+    _add_classifier_options(p)
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
+
+
+def _add_classifier_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--classifier",
+        choices=["knn", "svm", "gbt"],
+        default="knn",
+        help="the head after FCQ → standardise: the paper's KNN, an RBF-SVM or LightGBM trees (knn)",
+    )
+    p.add_argument("--C", type=float, default=10.0, dest="svm_C", help="SVM regularisation C (10)")
+    p.add_argument("--gamma", type=float, default=0.25, help="SVM RBF γ in units of 1/K (0.25)")
+    p.add_argument("--learning-rate", type=float, default=0.1, help="LightGBM learning rate (0.1)")
+    p.add_argument("--leaves", type=_positive_int, default=15, help="LightGBM leaves per tree (15)")
+    p.add_argument(
+        "--rounds", type=_positive_int, default=600, help="LightGBM rounds at most (600; early-stopped inside)"
+    )
+
+
+def _classifier_params(args: argparse.Namespace) -> dict[str, Any]:
+    if args.classifier == "svm":
+        return {"C": args.svm_C, "gamma": args.gamma}
+    if args.classifier == "gbt":
+        return {"learning_rate": args.learning_rate, "num_leaves": args.leaves, "n_rounds": args.rounds}
+    return {}
 
 
 def _model_summary(model: object) -> dict[str, Any]:
@@ -255,6 +280,8 @@ def _model_summary(model: object) -> dict[str, Any]:
         "signals": model.signals,
         "n_components": model.n_components,
         "params": dict(model.params),
+        "classifier": model.classifier,
+        "temperature": model.temperature,
         "n_train_windows": model.info.get("n_train_windows"),
     }
 
@@ -272,6 +299,8 @@ def _run_train(args: argparse.Namespace) -> int:
         n_neighbors=args.neighbors,
         scale=not args.no_scale,
         families=args.families,
+        classifier=args.classifier,
+        classifier_params=_classifier_params(args),
     )
     save_model(model, args.model)
     summary = _model_summary(model)
@@ -279,7 +308,12 @@ def _run_train(args: argparse.Namespace) -> int:
         f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
         f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
         f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
-        f"{len(model.signals)} signals → {model.n_components} principal components; k = {model.n_neighbors}",
+        f"{len(model.signals)} signals → "
+        + (
+            f"{model.n_components} principal components; k = {model.n_neighbors}"
+            if model.head is None
+            else f"{model.classifier} (calibration temperature {model.temperature:.3f})"
+        ),
         highlight=False,
     )
     out.print(f"model written to {args.model}", highlight=False)
@@ -381,11 +415,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
     from rich.table import Table
 
-    from proprioterrain.evaluation import classification_metrics
+    from proprioterrain.evaluation import classification_metrics, expected_calibration_error
     from proprioterrain.io import load_model, write_json
-    from proprioterrain.plots import plot_confusion
+    from proprioterrain.plots import plot_confusion, plot_reliability
 
     model = load_model(args.model)
     recs = _read_all(args.recordings)
@@ -394,11 +429,16 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         from proprioterrain.errors import InputError
 
         raise InputError("no labelled windows in the recordings to evaluate on")
-    pred, _ = model.predict_windows(win)
+    pred, proba = model.predict_windows(win)
     metrics = classification_metrics(win.labels, pred, labels=model.classes)
+    # calibration is measured on the windows of terrains the model knows
+    known = np.isin(win.labels, model.classes)
+    y_idx = np.searchsorted(np.asarray(model.classes), win.labels[known])
+    metrics["ece"] = expected_calibration_error(proba[known], y_idx) if known.any() else float("nan")
+    metrics["classifier"] = model.classifier
     metrics["model"] = str(args.model)
     metrics["recordings"] = [r.meta.source for r in recs]
-    table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows")
+    table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows, ECE {metrics['ece']:.3f}")
     for col in ("terrain", "precision", "recall", "F1", "windows"):
         table.add_column(col, justify="right" if col != "terrain" else "left")
     for lab, m in metrics["per_class"].items():
@@ -406,8 +446,9 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     out.print(table)
     if args.report:
         png = plot_confusion(metrics, args.report / "confusion.png", title="proprioterrain evaluate")
+        rel = plot_reliability(proba[known], y_idx, args.report / "reliability.png", title=model.classifier)
         write_json(metrics, args.report / "metrics.json")
-        out.print(f"report written to {args.report} ({png.name}, metrics.json)", highlight=False)
+        out.print(f"report written to {args.report} ({png.name}, {rel.name}, metrics.json)", highlight=False)
     if args.json:
         write_json(metrics, args.json)
     return 0
@@ -462,7 +503,53 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the split (0)")
     p.add_argument("--workers", type=_positive_int, help="processes (default: one per core)")
     p.add_argument("--no-scale", action="store_true", help="do not standardise features before PCA")
+    p.add_argument(
+        "--classifier",
+        default="knn",
+        help="knn (the grid above, default) or the heads to search, comma-separated among svm,gbt: FCQ K 30/60, "
+        "SVM C 1/10 × γ 0.25/0.5 per K, LightGBM lr 0.1, 15 leaves, ≤ 600 rounds early-stopped, at each window",
+    )
+    p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
     p.set_defaults(run=_run_tune)
+
+
+def _run_tune_heads(args: argparse.Namespace, classifiers: list[str]) -> int:
+    from proprioterrain import tuning
+    from proprioterrain.io import save_model, write_json
+    from proprioterrain.model import candidate_spec, common_rate, train
+
+    recs = _read_all(args.recordings)
+    spec = candidate_spec(recs, args.families or "rich")
+    rate = common_rate(recs)
+    windows = [int(w) for w in tuning.parse_knob(args.windows or "9", "windows", rate_hz=rate)]
+    out.print(f"searching {', '.join(classifiers)} at windows {windows} over {len(spec.names)} candidates")
+    found = tuning.tune_heads(
+        recs,
+        windows,
+        spec=spec,
+        classifiers=classifiers,
+        split=args.split,
+        block_seconds=args.block,
+        validation=args.validation,
+        seed=args.seed,
+    )
+    best = found.best()
+    hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
+    out.print(f"best on the {args.split} split: {best}", highlight=False, soft_wrap=True)
+    model = train(
+        recs,
+        window=best["window"],
+        n_features=best["n_features"],
+        variance=0.99,
+        spec=spec,
+        classifier=best["classifier"],
+        classifier_params=hyper,
+    )
+    save_model(model, args.model)
+    out.print(f"{model.classifier} model written to {args.model}", highlight=False)
+    if args.json:
+        write_json({"best": best, "configurations": found.rows, "model": _model_summary(model)}, args.json)
+    return 0
 
 
 def _run_tune(args: argparse.Namespace) -> int:
@@ -476,8 +563,14 @@ def _run_tune(args: argparse.Namespace) -> int:
     from proprioterrain.plots import knob_figures, save_figure
     from proprioterrain.progress import progress_bar
 
+    classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
+    if classifiers != ["knn"]:
+        bad = [c for c in classifiers if c not in ("svm", "gbt")]
+        if bad:
+            raise InputError(f"--classifier: {bad[0]!r} is not knn (alone), svm or gbt")
+        return _run_tune_heads(args, classifiers)
     recs = _read_all(args.recordings)
-    spec = candidate_spec(recs)
+    spec = candidate_spec(recs, args.families or "paper")
     rate = common_rate(recs)
     grid = tuning.Grid.parse(
         rate_hz=rate,
@@ -593,6 +686,15 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         default="published",
         help="split by 5 s partitions as published, or keep whole runs together (a run not seen) (published)",
     )
+    p.add_argument(
+        "--classifier",
+        default="svm,gbt",
+        help="heads the rich pipeline searches, comma-separated among svm,gbt (knn alone: no such pipeline)",
+    )
+    p.add_argument(
+        "--pipelines",
+        help="only these pipelines, comma-separated (paper, paper-unscaled, validated, tuned, rich-knn, rich; all)",
+    )
     p.add_argument("--json", type=Path, help="write the results as JSON")
     p.add_argument(
         "--export", type=Path, help="also write each run as a labelled recording (.parquet) here, for train/tune"
@@ -624,7 +726,20 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             bar.console.print(msg, highlight=False)
             bar.advance(task)
 
-        result = run_benchmark(data, folds=args.folds, progress=step, protocol=args.protocol)
+        from proprioterrain.errors import InputError
+
+        classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
+        bad = [c for c in classifiers if c not in ("knn", "svm", "gbt")]
+        if bad:
+            raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt)")
+        result = run_benchmark(
+            data,
+            folds=args.folds,
+            progress=step,
+            protocol=args.protocol,
+            classifiers=classifiers,
+            pipelines=None if not args.pipelines else [p.strip() for p in args.pipelines.split(",") if p.strip()],
+        )
     split = "stratified 5-fold" if args.protocol == "published" else "whole runs, stratified group 5-fold"
     table = Table(title=f"BorealTC, {args.protocol} protocol (5 s partitions, {split}, 1.7 s windows)")
     table.add_column("pipeline")
@@ -632,6 +747,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         table.add_column(f"fold {f + 1}", justify="right")
     table.add_column("mean", justify="right", style="bold")
     table.add_column("macro-F1", justify="right")
+    table.add_column("ECE", justify="right")
+    table.add_column("µs/window", justify="right")
     table.add_column("F1 per class", justify="left")
     for res in result["pipelines"]:
         f1 = " ".join(f"{t} {v:.3f}" for t, v in res["f1"].items())
@@ -640,11 +757,13 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             *[f"{x['accuracy']:.4f}" for x in res["folds"]],
             f"{res['accuracy']:.4f}",
             f"{res['macro_f1']:.4f}",
+            f"{res['ece']:.3f}" if "ece" in res else "",
+            f"{res['us_per_window']:.0f}" if "us_per_window" in res else "",
             f1,
         )
     if args.protocol == "published":
         for name, acc in result["published"].items():
-            table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}", "", "")
+            table.add_row(f"{name} (published)", *[""] * args.folds, f"{acc:.4f}", "", "", "", "")
     out.print(table)
     if args.json:
         write_json(result, args.json)
