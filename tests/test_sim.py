@@ -23,7 +23,7 @@ from proprioterrain.signals import Recording
 from proprioterrain.sim import SimJob, SimOptions, simulate, simulate_many
 from proprioterrain.sim import model as sim_model
 from proprioterrain.sim import run as sim_run
-from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, leg_fk, leg_ik
+from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, TrotController, leg_fk, leg_ik
 from proprioterrain.sim.terrain import TerrainWorld, Uniform
 from proprioterrain.spot.bags import write_spot_bag
 
@@ -214,7 +214,9 @@ def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
     gait = GaitParams(**WIDE_GAIT)
     assert gait.at_speed(1.0) == pytest.approx((0.35, 0.6))
     assert gait.at_speed(0.5) == pytest.approx((0.35 * 2**0.3, 0.64))
-    assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.56))
+    # above 1 m/s the duty falls faster, towards the flying trot near Spot's 1.6 m/s
+    assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.5))
+    assert gait.at_speed(1.6) == pytest.approx((0.35 / 1.6**0.3, 0.48))
 
     def stride_hz(rec: Recording) -> float:
         x = rec.signal("joint.fl_hy.position")[20:]
@@ -230,6 +232,29 @@ def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
     assert stride_hz(runs[1.6]) == pytest.approx(1.6**0.3 / 0.35, abs=0.25)  # 3.29 Hz
     narrow = [stride_hz(simulate("concrete", v, 8.0, seed=2, options=NARROW)) for v in (0.5, 1.6)]
     assert narrow[0] == pytest.approx(narrow[1], abs=0.2)  # the first simulator's fixed cadence
+
+
+def test_tilt_reflex_steps_towards_the_fall_beyond_its_dead_band() -> None:
+    geo = sim_model.leg_geometry(sim_model.robot_spec().compile())
+
+    def footholds(params: GaitParams, roll_deg: float, pitch_deg: float) -> np.ndarray:
+        ctrl = TrotController(geo, params, 0.01, [0.04] * 12)
+        ctrl.reset(0.0, 0.0, stand=0.0, ramp=0.0)
+        for tick in range(12):  # 0.12 s: fr and hl are in swing, fl and hr in stance
+            ctrl.step(tick * 0.01, (1.0, 0.0, 0.0), (1.0, 0.0), 0.0, math.radians(roll_deg), math.radians(pitch_deg))
+        assert ctrl.in_stance == [True, False, False, True]
+        return np.array(ctrl.target)
+
+    wide, narrow = GaitParams(**WIDE_GAIT), GaitParams()
+    level = footholds(wide, 0.0, 0.0)
+    inside = footholds(wide, 5.0, -5.0)  # inside the 8° dead band: nothing but the usual levelling
+    np.testing.assert_array_equal(inside, level)
+    rolled = footholds(wide, 15.0, 0.0)  # rolling onto the right side (−y): swing feet land to the right
+    assert np.all(rolled[[1, 2], 1] < level[[1, 2], 1] - 0.02)
+    np.testing.assert_array_equal(rolled[[0, 3]], level[[0, 3]])  # stance feet stay where they are
+    pitched = footholds(wide, 0.0, 15.0)  # nose down: swing feet land further forward
+    assert np.all(pitched[[1, 2], 0] > level[[1, 2], 0] + 0.02)
+    np.testing.assert_array_equal(footholds(narrow, 15.0, 0.0), footholds(narrow, 0.0, 0.0))  # no reflex
 
 
 def test_payload_rides_on_the_trunk() -> None:

@@ -54,7 +54,17 @@ JOINT_LOW = (-0.785398, -0.898845, -2.7929)
 JOINT_HIGH = (0.785398, 2.24363, -0.255648)
 PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
 MIN_GAIT_SPEED = 0.3  # m/s: below it (standing up, ramping in) the cadence stays that of 0.3 m/s
-WIDE_GAIT = {"cadence_exponent": 0.3, "duty_slope": 0.08}
+FAST_DUTY_SLOPE = 0.2
+DUTY_RANGE = (0.45, 0.7)  # the duty factor stays within this at any speed
+REFLEX_STEP_LIMIT = 0.12  # m: the reflex's largest foothold shift (within the leg's reach)
+WIDE_GAIT = {
+    "cadence_exponent": 0.3,
+    "duty_slope": 0.08,
+    "fast_duty_slope": FAST_DUTY_SLOPE,
+    "reflex_deadband": math.radians(8.0),
+    "reflex_step": 0.5,
+    "reflex_level": 0.5,
+}
 
 
 @dataclass(frozen=True)
@@ -72,16 +82,26 @@ class GaitParams:
     yaw_ki: float = 0.5
     integral_limit: float = 0.6
     level_gain: float = 0.3
+    #: the tilt reflex (0, 0: off, the narrow variety): beyond ``reflex_deadband`` rad of roll or pitch, swing feet
+    #: land ``reflex_step`` m per rad of the excess towards the fall and stance legs level the excess ``reflex_level``
+    reflex_deadband: float = 0.0
+    reflex_step: float = 0.0
+    reflex_level: float = 0.0
     #: cadence and stride with speed (0 and 0: the narrow variety's fixed trot): period ∝ (1 m/s ÷ v)^exponent
     #: and duty + slope·(1 m/s − v), v the commanded speed (≥ MIN_GAIT_SPEED)
     cadence_exponent: float = 0.0
     duty_slope: float = 0.0
+    #: above 1 m/s the duty falls by this per m/s instead (towards the flying trot); 0: ``duty_slope`` throughout
+    fast_duty_slope: float = 0.0
 
     def at_speed(self, v: float) -> tuple[float, float]:
         """(period, duty) at commanded speed ``v`` (m/s)."""
         v = max(v, MIN_GAIT_SPEED)
-        duty = min(max(self.duty + self.duty_slope * (1.0 - v), 0.5), 0.7)
-        return self.period * v**-self.cadence_exponent, duty
+        if v > 1.0 and self.fast_duty_slope:
+            duty = self.duty - self.fast_duty_slope * (v - 1.0)
+        else:
+            duty = self.duty + self.duty_slope * (1.0 - v)
+        return self.period * v**-self.cadence_exponent, min(max(duty, DUTY_RANGE[0]), DUTY_RANGE[1])
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
         return replace(
@@ -227,6 +247,11 @@ class TrotController:
             base = self.phase
         t_stance = duty * period
         h, lift = p.height, p.swing_height
+        ex_roll, ex_pitch = self._tilt_excess(roll), self._tilt_excess(pitch)
+        if ex_roll or ex_pitch:  # the tilt reflex: step towards the fall (roll > 0 falls to −y, pitch > 0 to +x)
+            lim = REFLEX_STEP_LIMIT
+            fb_x += min(max(p.reflex_step * ex_pitch, -lim), lim)
+            fb_y -= min(max(p.reflex_step * ex_roll, -lim), lim)
         for k in range(4):
             hx, hy = self.hip_xy[k]
             vhx, vhy = vx - wz * hy, vy + wz * hx  # the hip's velocity over the ground
@@ -250,7 +275,17 @@ class TrotController:
                 tgt[0] = lo[0] + (aim_x - lo[0]) * blend
                 tgt[1] = lo[1] + (aim_y - lo[1]) * blend
                 tgt[2] = -h + lift * math.sin(math.pi * s)
+        if ex_roll or ex_pitch:
+            roll += p.reflex_level / p.level_gain * ex_roll
+            pitch += p.reflex_level / p.level_gain * ex_pitch
         return self._servo(self._ik_levelled(self.target, roll, pitch))
+
+    def _tilt_excess(self, angle: float) -> float:
+        """How far ``angle`` (rad) is beyond the reflex's dead band, signed; 0 inside it or with the reflex off."""
+        dead = self.p.reflex_deadband
+        if not dead or abs(angle) <= dead:
+            return 0.0
+        return angle - math.copysign(dead, angle)
 
     def _ik_levelled(self, targets: Sequence[Sequence[float]], roll: float, pitch: float) -> list[float]:
         """Joint angles for the foot targets rotated by −level_gain × (roll, pitch): partial levelling, so that
