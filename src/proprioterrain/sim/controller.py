@@ -13,6 +13,12 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   0.3 m/s): at 0.5 / 1.0 / 1.5 m/s, 2.32 / 2.86 / 3.22 strides/s, strides of 0.22 / 0.35 / 0.47 m, duty
   0.64 / 0.60 / 0.56. The 1 m/s trot is the one tuned above; the gait clock integrates the phase, so the cadence
   follows speed changes on the operator course without a jump.
+- **Towards the flying trot.** Above 1 m/s the duty factor falls faster, 0.2 per m/s: 0.50 at 1.5 m/s and 0.48 at
+  1.6 m/s (Spot's top speed), where the two diagonal pairs no longer overlap. A trotting quadruped's duty factor
+  keeps falling with speed until its feet leave the ground together (dogs: Maes et al. 2008, J. Exp. Biol. 211,
+  138–149); the same weight on a shorter stance means higher peak foot forces and faster joint motion, which is
+  how speed moves the windowed energy features away from those of the 1 m/s training walk (the paper's
+  explanation of its fast-speed loss). Below 1 m/s the gait is the one above, unchanged.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk
@@ -27,6 +33,12 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated).
 - **Servo feed-forward.** Set points carry the IK joint velocity (``ctrl = q + kv/kp·q̇``), so the PD servos track
   a moving target instead of dragging behind it.
+- **Tilt reflex** (wide variety). Beyond a dead band of 8° of roll or pitch (a normal trot over rubble stays
+  within it) the swing feet land 0.5 m per rad of the excess towards the side the trunk falls to (at most 12 cm:
+  a capture step, what a legged robot does when pushed) and the stance legs level half the excess (the low side
+  extends). Without it a trunk rolling over the top of a rock or sinking into soft grass on one diagonal kept
+  rolling at ~50°/s through several steps and tipped over. Inside the dead band the controller is exactly the
+  one above.
 - **Start.** Standing still for 0.5 s, then the command ramps in over 1 s (at the start and after a fall).
 
 Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
@@ -180,6 +192,7 @@ class TrotController:
         self.legs = [_Leg(geo, k) for k in range(4)]
         self.hip_xy = [(float(h[0]), float(h[1])) for h in geo.hip]
         self.neutral = [(0.0, float(geo.abduction[k]), -params.height) for k in range(4)]
+        self.reflex_ticks = 0  # ticks with the tilt reflex active (over the whole run, falls included)
         self.q_neutral = [q for k in range(4) for q in self.legs[k].ik(*self.neutral[k])]
         self.reset(0.0, 0.0)
 
@@ -249,6 +262,7 @@ class TrotController:
         h, lift = p.height, p.swing_height
         ex_roll, ex_pitch = self._tilt_excess(roll), self._tilt_excess(pitch)
         if ex_roll or ex_pitch:  # the tilt reflex: step towards the fall (roll > 0 falls to −y, pitch > 0 to +x)
+            self.reflex_ticks += 1
             lim = REFLEX_STEP_LIMIT
             fb_x += min(max(p.reflex_step * ex_pitch, -lim), lim)
             fb_y -= min(max(p.reflex_step * ex_roll, -lim), lim)

@@ -585,6 +585,7 @@ class _Run:
             "payload_kg": round(self.payload, 2),
             "terrain_families": self.world.describe(),
             "falls": falls,
+            "tilt_reflex_s": round(self.controller.reflex_ticks * self.dt_ctrl, 2),
             "mean_forward_speed": round(float(dist / span), 4) if span > 0 else None,
             "rock_contact_fraction": (
                 round(self.rock_touch_contacts / self.rock_cell_contacts, 4) if self.rock_cell_contacts else None
