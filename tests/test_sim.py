@@ -214,9 +214,10 @@ def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
     gait = GaitParams(**WIDE_GAIT)
     assert gait.at_speed(1.0) == pytest.approx((0.35, 0.6))
     assert gait.at_speed(0.5) == pytest.approx((0.35 * 2**0.3, 0.64))
-    # above 1 m/s the duty falls faster, towards the flying trot near Spot's 1.6 m/s
+    # above 1.1 m/s the duty falls faster, towards the flying trot near Spot's 1.6 m/s
+    assert gait.at_speed(1.1) == pytest.approx((0.35 / 1.1**0.3, 0.592))
     assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.5))
-    assert gait.at_speed(1.6) == pytest.approx((0.35 / 1.6**0.3, 0.48))
+    assert gait.at_speed(1.6) == pytest.approx((0.35 / 1.6**0.3, 0.477))
 
     def stride_hz(rec: Recording) -> float:
         x = rec.signal("joint.fl_hy.position")[20:]
@@ -247,14 +248,14 @@ def test_tilt_reflex_steps_towards_the_fall_beyond_its_dead_band() -> None:
 
     wide, narrow = GaitParams(**WIDE_GAIT), GaitParams()
     level = footholds(wide, 0.0, 0.0)
-    inside = footholds(wide, 5.0, -5.0)  # inside the 8° dead band: nothing but the usual levelling
+    inside = footholds(wide, 10.0, -10.0)  # inside the 12° dead band: nothing but the usual levelling
     np.testing.assert_array_equal(inside, level)
-    rolled = footholds(wide, 15.0, 0.0)  # rolling onto the right side (−y): swing feet land to the right
+    rolled = footholds(wide, 20.0, 0.0)  # rolling onto the right side (−y): swing feet land to the right
     assert np.all(rolled[[1, 2], 1] < level[[1, 2], 1] - 0.02)
     np.testing.assert_array_equal(rolled[[0, 3]], level[[0, 3]])  # stance feet stay where they are
-    pitched = footholds(wide, 0.0, 15.0)  # nose down: swing feet land further forward
+    pitched = footholds(wide, 0.0, 20.0)  # nose down: swing feet land further forward
     assert np.all(pitched[[1, 2], 0] > level[[1, 2], 0] + 0.02)
-    np.testing.assert_array_equal(footholds(narrow, 15.0, 0.0), footholds(narrow, 0.0, 0.0))  # no reflex
+    np.testing.assert_array_equal(footholds(narrow, 20.0, 0.0), footholds(narrow, 0.0, 0.0))  # no reflex
 
 
 def test_payload_rides_on_the_trunk() -> None:

@@ -13,12 +13,13 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   0.3 m/s): at 0.5 / 1.0 / 1.5 m/s, 2.32 / 2.86 / 3.22 strides/s, strides of 0.22 / 0.35 / 0.47 m, duty
   0.64 / 0.60 / 0.56. The 1 m/s trot is the one tuned above; the gait clock integrates the phase, so the cadence
   follows speed changes on the operator course without a jump.
-- **Towards the flying trot.** Above 1 m/s the duty factor falls faster, 0.2 per m/s: 0.50 at 1.5 m/s and 0.48 at
-  1.6 m/s (Spot's top speed), where the two diagonal pairs no longer overlap. A trotting quadruped's duty factor
+- **Towards the flying trot.** Above 1.1 m/s the duty factor falls a further 0.15 per m/s: 0.50 at 1.5 m/s and
+  0.48 at 1.6 m/s (Spot's top speed), where the two diagonal pairs no longer overlap. A trotting quadruped's duty factor
   keeps falling with speed until its feet leave the ground together (dogs: Maes et al. 2008, J. Exp. Biol. 211,
   138–149); the same weight on a shorter stance means higher peak foot forces and faster joint motion, which is
   how speed moves the windowed energy features away from those of the 1 m/s training walk (the paper's
-  explanation of its fast-speed loss). Below 1 m/s the gait is the one above, unchanged.
+  explanation of its fast-speed loss). Up to 1.1 m/s (a 1 m/s command and the operator's wobble) the gait is the
+  one above, unchanged.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk
@@ -33,12 +34,11 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated).
 - **Servo feed-forward.** Set points carry the IK joint velocity (``ctrl = q + kv/kp·q̇``), so the PD servos track
   a moving target instead of dragging behind it.
-- **Tilt reflex** (wide variety). Beyond a dead band of 8° of roll or pitch (a normal trot over rubble stays
-  within it) the swing feet land 0.5 m per rad of the excess towards the side the trunk falls to (at most 12 cm:
-  a capture step, what a legged robot does when pushed) and the stance legs level half the excess (the low side
-  extends). Without it a trunk rolling over the top of a rock or sinking into soft grass on one diagonal kept
-  rolling at ~50°/s through several steps and tipped over. Inside the dead band the controller is exactly the
-  one above.
+- **Tilt reflex** (wide variety). Beyond a dead band of 12° of roll or pitch (a normal trot over rubble stays
+  within it: up to ~11°) the swing feet land 1 m per rad of the excess towards the side the trunk falls to (at
+  most 12 cm: a capture step, what a legged robot does when pushed) and the stance legs level half the excess (the
+  low side extends). Without it a trunk rolling off the top of a rock kept rolling at ~50°/s through several
+  steps and tipped over. Inside the dead band the controller is exactly the one above.
 - **Start.** Standing still for 0.5 s, then the command ramps in over 1 s (at the start and after a fall).
 
 Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
@@ -66,15 +66,17 @@ JOINT_LOW = (-0.785398, -0.898845, -2.7929)
 JOINT_HIGH = (0.785398, 2.24363, -0.255648)
 PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
 MIN_GAIT_SPEED = 0.3  # m/s: below it (standing up, ramping in) the cadence stays that of 0.3 m/s
-FAST_DUTY_SLOPE = 0.2
+FAST_SPEED = 1.1  # m/s: above it the duty factor falls faster (beyond the 1 m/s command plus the operator's wobble)
+FAST_DUTY_SLOPE = 0.15  # per m/s, on top of duty_slope
 DUTY_RANGE = (0.45, 0.7)  # the duty factor stays within this at any speed
 REFLEX_STEP_LIMIT = 0.12  # m: the reflex's largest foothold shift (within the leg's reach)
 WIDE_GAIT = {
     "cadence_exponent": 0.3,
     "duty_slope": 0.08,
+    "fast_speed": FAST_SPEED,
     "fast_duty_slope": FAST_DUTY_SLOPE,
-    "reflex_deadband": math.radians(8.0),
-    "reflex_step": 0.5,
+    "reflex_deadband": math.radians(12.0),
+    "reflex_step": 1.0,
     "reflex_level": 0.5,
 }
 
@@ -103,16 +105,16 @@ class GaitParams:
     #: and duty + slope·(1 m/s − v), v the commanded speed (≥ MIN_GAIT_SPEED)
     cadence_exponent: float = 0.0
     duty_slope: float = 0.0
-    #: above 1 m/s the duty falls by this per m/s instead (towards the flying trot); 0: ``duty_slope`` throughout
+    #: above ``fast_speed`` (m/s) the duty falls by ``fast_duty_slope`` per m/s more (towards the flying trot)
+    fast_speed: float = 0.0
     fast_duty_slope: float = 0.0
 
     def at_speed(self, v: float) -> tuple[float, float]:
         """(period, duty) at commanded speed ``v`` (m/s)."""
         v = max(v, MIN_GAIT_SPEED)
-        if v > 1.0 and self.fast_duty_slope:
-            duty = self.duty - self.fast_duty_slope * (v - 1.0)
-        else:
-            duty = self.duty + self.duty_slope * (1.0 - v)
+        duty = self.duty + self.duty_slope * (1.0 - v)
+        if self.fast_speed and v > self.fast_speed:
+            duty -= self.fast_duty_slope * (v - self.fast_speed)
         return self.period * v**-self.cadence_exponent, min(max(duty, DUTY_RANGE[0]), DUTY_RANGE[1])
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
