@@ -4,7 +4,8 @@ For each terrain, one run of ``--duration`` simulated seconds (default 30, plus 
 process, timed as a whole: building the model, physics at 500 Hz, controller and foot estimator at 100 Hz,
 driver-like sampling at 16.7 Hz, the recording. In the same run the baselines:
 
-- real time: the figure of merit is simulated seconds per second (goal ≥ 10× on one core);
+- real time: the figure of merit is simulated seconds per CPU second of this process (goal ≥ 10× on one core,
+  i.e. at most 0.1 CPU s per simulated s; both are printed);
 - physics alone: MuJoCo's own ``mj_step`` timer inside that run, i.e. what the loop would cost with a free
   controller — the ratio shows how much the Python side adds.
 
@@ -57,6 +58,7 @@ def one_run(what: str, duration: float, seed: int, variety: str = "wide") -> dic
         "wall_s": round(wall, 3),
         "cpu_s": round(cpu, 3),
         "physics_wall_s": round(physics, 3),
+        "cpu_s_per_simulated_s": round(cpu / simulated, 4),
         "realtime_factor_cpu": round(simulated / cpu, 2),
         "realtime_factor_wall": round(simulated / wall, 2),
         "physics_only_factor": round(simulated / physics, 2) if physics > 0 else None,
@@ -75,11 +77,21 @@ def main(argv: list[str] | None = None) -> int:
     console = Console()
     runs = [one_run(what, args.duration, args.seed, args.variety) for what in args.terrains]
     table = Table(title=f"simulation loop ({args.variety} variety), {args.duration:g} s per run, one process")
-    for col in ("run", "× real time (CPU)", "× real time (wall)", "physics alone ×", "Python share", "falls"):
+    columns = (
+        "run",
+        "CPU s per sim s",
+        "× real time (CPU)",
+        "× real time (wall)",
+        "physics alone ×",
+        "Python share",
+        "falls",
+    )
+    for col in columns:
         table.add_column(col, justify="right")
     for r in runs:
         table.add_row(
             r["terrain"],
+            f"{r['cpu_s_per_simulated_s']:.3f}",
             f"{r['realtime_factor_cpu']:.1f}",
             f"{r['realtime_factor_wall']:.1f}",
             f"{r['physics_only_factor']:.1f}" if r["physics_only_factor"] else "—",
