@@ -13,6 +13,13 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   0.3 m/s): at 0.5 / 1.0 / 1.5 m/s, 2.32 / 2.86 / 3.22 strides/s, strides of 0.22 / 0.35 / 0.47 m, duty
   0.64 / 0.60 / 0.56. The 1 m/s trot is the one tuned above; the gait clock integrates the phase, so the cadence
   follows speed changes on the operator course without a jump.
+- **Towards the flying trot.** Above 1.1 m/s the duty factor falls a further 0.15 per m/s: 0.50 at 1.5 m/s and
+  0.48 at 1.6 m/s (Spot's top speed), where the two diagonal pairs no longer overlap. A trotting quadruped's duty factor
+  keeps falling with speed until its feet leave the ground together (dogs: Maes et al. 2008, J. Exp. Biol. 211,
+  138–149); the same weight on a shorter stance means higher peak foot forces and faster joint motion, which is
+  how speed moves the windowed energy features away from those of the 1 m/s training walk (the paper's
+  explanation of its fast-speed loss). Up to 1.1 m/s (a 1 m/s command and the operator's wobble) the gait is the
+  one above, unchanged.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk
@@ -27,6 +34,11 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   makes 72–77 % of the command); heading held by a PI on the yaw error (the commanded yaw rate integrated).
 - **Servo feed-forward.** Set points carry the IK joint velocity (``ctrl = q + kv/kp·q̇``), so the PD servos track
   a moving target instead of dragging behind it.
+- **Tilt reflex** (wide variety). Beyond a dead band of 12° of roll or pitch (a normal trot over rubble stays
+  within it: up to ~11°) the swing feet land 1 m per rad of the excess towards the side the trunk falls to (at
+  most 12 cm: a capture step, what a legged robot does when pushed) and the stance legs level half the excess (the
+  low side extends). Without it a trunk rolling off the top of a rock kept rolling at ~50°/s through several
+  steps and tipped over. Inside the dead band the controller is exactly the one above.
 - **Start.** Standing still for 0.5 s, then the command ramps in over 1 s (at the start and after a fall).
 
 Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
@@ -54,7 +66,19 @@ JOINT_LOW = (-0.785398, -0.898845, -2.7929)
 JOINT_HIGH = (0.785398, 2.24363, -0.255648)
 PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
 MIN_GAIT_SPEED = 0.3  # m/s: below it (standing up, ramping in) the cadence stays that of 0.3 m/s
-WIDE_GAIT = {"cadence_exponent": 0.3, "duty_slope": 0.08}
+FAST_SPEED = 1.1  # m/s: above it the duty factor falls faster (beyond the 1 m/s command plus the operator's wobble)
+FAST_DUTY_SLOPE = 0.15  # per m/s, on top of duty_slope
+DUTY_RANGE = (0.45, 0.7)  # the duty factor stays within this at any speed
+REFLEX_STEP_LIMIT = 0.12  # m: the reflex's largest foothold shift (within the leg's reach)
+WIDE_GAIT = {
+    "cadence_exponent": 0.3,
+    "duty_slope": 0.08,
+    "fast_speed": FAST_SPEED,
+    "fast_duty_slope": FAST_DUTY_SLOPE,
+    "reflex_deadband": math.radians(12.0),
+    "reflex_step": 1.0,
+    "reflex_level": 0.5,
+}
 
 
 @dataclass(frozen=True)
@@ -72,16 +96,26 @@ class GaitParams:
     yaw_ki: float = 0.5
     integral_limit: float = 0.6
     level_gain: float = 0.3
+    #: the tilt reflex (0, 0: off, the narrow variety): beyond ``reflex_deadband`` rad of roll or pitch, swing feet
+    #: land ``reflex_step`` m per rad of the excess towards the fall and stance legs level the excess ``reflex_level``
+    reflex_deadband: float = 0.0
+    reflex_step: float = 0.0
+    reflex_level: float = 0.0
     #: cadence and stride with speed (0 and 0: the narrow variety's fixed trot): period ∝ (1 m/s ÷ v)^exponent
     #: and duty + slope·(1 m/s − v), v the commanded speed (≥ MIN_GAIT_SPEED)
     cadence_exponent: float = 0.0
     duty_slope: float = 0.0
+    #: above ``fast_speed`` (m/s) the duty falls by ``fast_duty_slope`` per m/s more (towards the flying trot)
+    fast_speed: float = 0.0
+    fast_duty_slope: float = 0.0
 
     def at_speed(self, v: float) -> tuple[float, float]:
         """(period, duty) at commanded speed ``v`` (m/s)."""
         v = max(v, MIN_GAIT_SPEED)
-        duty = min(max(self.duty + self.duty_slope * (1.0 - v), 0.5), 0.7)
-        return self.period * v**-self.cadence_exponent, duty
+        duty = self.duty + self.duty_slope * (1.0 - v)
+        if self.fast_speed and v > self.fast_speed:
+            duty -= self.fast_duty_slope * (v - self.fast_speed)
+        return self.period * v**-self.cadence_exponent, min(max(duty, DUTY_RANGE[0]), DUTY_RANGE[1])
 
     def perturbed(self, rng: np.random.Generator) -> GaitParams:
         return replace(
@@ -160,6 +194,7 @@ class TrotController:
         self.legs = [_Leg(geo, k) for k in range(4)]
         self.hip_xy = [(float(h[0]), float(h[1])) for h in geo.hip]
         self.neutral = [(0.0, float(geo.abduction[k]), -params.height) for k in range(4)]
+        self.reflex_ticks = 0  # ticks with the tilt reflex active (over the whole run, falls included)
         self.q_neutral = [q for k in range(4) for q in self.legs[k].ik(*self.neutral[k])]
         self.reset(0.0, 0.0)
 
@@ -227,6 +262,12 @@ class TrotController:
             base = self.phase
         t_stance = duty * period
         h, lift = p.height, p.swing_height
+        ex_roll, ex_pitch = self._tilt_excess(roll), self._tilt_excess(pitch)
+        if ex_roll or ex_pitch:  # the tilt reflex: step towards the fall (roll > 0 falls to −y, pitch > 0 to +x)
+            self.reflex_ticks += 1
+            lim = REFLEX_STEP_LIMIT
+            fb_x += min(max(p.reflex_step * ex_pitch, -lim), lim)
+            fb_y -= min(max(p.reflex_step * ex_roll, -lim), lim)
         for k in range(4):
             hx, hy = self.hip_xy[k]
             vhx, vhy = vx - wz * hy, vy + wz * hx  # the hip's velocity over the ground
@@ -250,7 +291,17 @@ class TrotController:
                 tgt[0] = lo[0] + (aim_x - lo[0]) * blend
                 tgt[1] = lo[1] + (aim_y - lo[1]) * blend
                 tgt[2] = -h + lift * math.sin(math.pi * s)
+        if ex_roll or ex_pitch:
+            roll += p.reflex_level / p.level_gain * ex_roll
+            pitch += p.reflex_level / p.level_gain * ex_pitch
         return self._servo(self._ik_levelled(self.target, roll, pitch))
+
+    def _tilt_excess(self, angle: float) -> float:
+        """How far ``angle`` (rad) is beyond the reflex's dead band, signed; 0 inside it or with the reflex off."""
+        dead = self.p.reflex_deadband
+        if not dead or abs(angle) <= dead:
+            return 0.0
+        return angle - math.copysign(dead, angle)
 
     def _ik_levelled(self, targets: Sequence[Sequence[float]], roll: float, pitch: float) -> list[float]:
         """Joint angles for the foot targets rotated by −level_gain × (roll, pitch): partial levelling, so that
