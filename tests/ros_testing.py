@@ -277,3 +277,23 @@ def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
             proc.kill()
             proc.wait()
     return proc.returncode
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def walking_recording(driver: Driver, speed: float = 1.0) -> Recording:
+    """:func:`replay_recording` with an odometry pose: walking along x at ``speed`` from (2, -1), yawed 30°, so
+    the map's origin, rotation and cells are all exercised."""
+    rec = replay_recording(driver)
+    yaw = math.radians(30.0)
+    dist = speed * (rec.time - rec.time[0])
+    pose = {
+        "body.odom.position.x": 2.0 + dist * math.cos(yaw),
+        "body.odom.position.y": -1.0 + dist * math.sin(yaw),
+        "body.odom.position.z": np.full(len(rec), 0.5),
+        "body.odom.orientation.x": np.zeros(len(rec)),
+        "body.odom.orientation.y": np.zeros(len(rec)),
+        "body.odom.orientation.z": np.full(len(rec), math.sin(yaw / 2)),
+        "body.odom.orientation.w": np.full(len(rec), math.cos(yaw / 2)),
+    }
+    signals = {n: rec.values[:, i] for i, n in enumerate(rec.names)} | pose
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)

@@ -11,6 +11,7 @@ import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -398,3 +399,102 @@ def test_the_exit_summary_counts_each_kind_of_problem() -> None:
     core.problem(Problem("feet.count", "y"))
     core.problem(Problem("feet.count", "z"))
     assert core.summary() == "problems seen: feet.count ×2, twist.frame ×1"
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def _feed_bag(core: NodeCore, node_map: Any, bag: Path) -> list[Any]:
+    """Every message of ``bag`` into ``core`` (and the odometry into ``node_map``) in bag order at bag pace."""
+    from rosbags.highlevel import AnyReader
+
+    handler = {
+        "/joint_states": core.on_joint_states,
+        "/spot/status/feet": core.on_feet,
+        "/spot/odometry/twist": core.on_twist,
+        "/spot/odometry": lambda msg, _now: node_map.on_odometry(msg) or [],
+    }
+    outputs: list[Any] = []
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in handler]
+        for conn, stamp, raw in reader.messages(connections=conns):
+            now = stamp * 1e-9
+            outputs += core.poll(now)
+            outputs += handler[conn.topic](reader.deserialize(raw, conn.msgtype), now)
+    return outputs + core.poll(math.inf)
+
+
+def test_the_node_map_is_the_offline_map_of_the_same_bag(tmp_path: Path) -> None:
+    """A driver bag of a walk through the node's core with the map on, against ``replay``'s map of the recording."""
+    from proprioterrain.replay import map_timeline, replay
+    from proprioterrain.spot.bags import write_spot_bag
+    from proprioterrain.spot.ros.common import MapConfig, NodeMap
+    from proprioterrain.streaming import StreamingClassifier
+    from ros_testing import walking_recording
+
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec = walking_recording("ros1")
+    bag = write_spot_bag(rec, tmp_path / "walk.bag", driver="ros1")
+    node_map = NodeMap(MapConfig(resolution=0.5, extent=20.0, frame="odom"))
+    core = NodeCore(node_map.wrap(StreamingClassifier.load(model)), lambda _: None, burst_window=0.03)
+    outputs = _feed_bag(core, node_map, bag)
+    assert len(outputs) == len(rec)
+    got = node_map.layers()
+    assert got is not None
+
+    clf = StreamingClassifier.load(model)
+    offline, _ = map_timeline(replay(clf, rec), rec, clf, resolution=0.5, width=20.0, height=20.0)
+    want = offline.layers()
+    assert got.origin == pytest.approx(want.origin)
+    assert got.visited.sum() >= 10  # 7 s at 1 m/s on 0.5 m cells
+    assert np.array_equal(got.visited, want.visited)
+    assert np.array_equal(got.class_layer, want.class_layer)
+    assert np.array_equal(got.cost_layer, want.cost_layer)
+    assert {"concrete", "grass"} <= {got.classes[k] for k in got.class_layer[got.visited]}
+
+    grids = node_map.grids()
+    assert grids is not None
+    cost, klass = grids
+    assert (cost.width, cost.height, cost.resolution, cost.frame) == (40, 40, 0.5, "odom")
+    assert cost.origin == got.origin and klass.origin == got.origin
+    assert cost.data == got.cost_layer.reshape(-1).tolist() and klass.data == got.class_layer.reshape(-1).tolist()
+    assert cost.stamp == pytest.approx(float(rec.time[-1]), abs=1e-6)
+
+
+def test_a_node_map_with_no_odometry_maps_nothing_and_a_reset_forgets_the_window() -> None:
+    from proprioterrain.spot.ros.common import MapConfig, NodeMap
+
+    class Fixed:
+        """A two-class classifier that is always sure of "a" (window 1)."""
+
+        signals = ("foot.fl.contact",)
+        classes = ("a", "b")
+        costs = {"a": 0.3, "b": 0.9, "unknown": 1.0}
+        window = 1
+        status = ""
+
+        def update(self, t: float, sample: Mapping[str, float]) -> Any:
+            return SimpleNamespace(label="a", reason="", probabilities={"a": 1.0, "b": 0.0}, cost=0.3, time=t)
+
+        def require(self, available: Any, *, source: str = "") -> None:
+            pass
+
+        def reset(self) -> None:
+            pass
+
+    node_map = NodeMap(MapConfig(resolution=1.0, extent=4.0))
+    clf = node_map.wrap(Fixed())  # type: ignore[arg-type]
+    clf.update(1.0, {"foot.fl.contact": 1.0})
+    assert node_map.grids() is None  # no pose yet
+    odom = SimpleNamespace(
+        header=SimpleNamespace(frame_id="vision"),
+        pose=SimpleNamespace(pose=SimpleNamespace(position=vec(5.0, 5.0, 0.5, "Point"),
+                                                  orientation=SimpleNamespace(x=0.0, y=0.0, z=0.0, w=1.0))),
+    )  # fmt: skip
+    node_map.on_odometry(odom)
+    clf.update(2.0, {"foot.fl.contact": 1.0})
+    grids = node_map.grids()
+    assert grids is not None
+    cost, klass = grids
+    # the body stands in for the feet (no foot positions): the centre cell (2, 2) of a map centred on (5, 5)
+    assert cost.frame == "vision" and cost.origin == (3.0, 3.0)
+    assert klass.data[2 * 4 + 2] == 0 and cost.data[2 * 4 + 2] == round(100 * (0.95 * 0.3 + 0.05 * 0.9))
+    assert sum(v >= 0 for v in cost.data) == 1

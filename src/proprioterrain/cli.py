@@ -665,7 +665,26 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--unknown-threshold", type=float, default=1.0, help="novelty above which the label is unknown (1; inf: never)"
     )
+    _map_options(p)
     p.set_defaults(run=_run_replay)
+
+
+def _map_options(p: argparse.ArgumentParser) -> None:
+    """The terrain map's outputs and grid (see proprioterrain.terrain_map)."""
+    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
+
+    g = p.add_argument_group("terrain map")
+    g.add_argument("--map", type=Path, metavar="PNG", help="write the terrain map (class layer and path) as a PNG")
+    g.add_argument("--map-out", type=Path, metavar="NPZ", help="write the map's layers and grid metadata as .npz")
+    g.add_argument(
+        "--map-resolution", type=float, default=DEFAULT_RESOLUTION, help=f"cell side in m ({DEFAULT_RESOLUTION})"
+    )
+    g.add_argument(
+        "--map-extent", type=float, default=DEFAULT_EXTENT, help=f"side of the square map in m ({DEFAULT_EXTENT:g})"
+    )
+    g.add_argument(
+        "--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)"
+    )
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -709,9 +728,42 @@ def _run_replay(args: argparse.Namespace) -> int:
     if args.out:
         result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
         out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
+    result.update(_replay_map(args, clf, rec, timeline))
     if args.json:
         write_json(result, args.json)
     return 0
+
+
+def _replay_map(args: argparse.Namespace, clf: Any, rec: Any, timeline: Any) -> dict[str, Any]:
+    """Build the terrain map when asked for (--map, --map-out) or when the recording is labelled (for
+    map_cell_accuracy); write and report it."""
+    from proprioterrain.errors import InputError
+    from proprioterrain.replay import map_accuracy, map_timeline, write_map_npz, write_map_png
+
+    wanted = args.map is not None or args.map_out is not None
+    if not (wanted or rec.is_labelled):
+        return {}
+    needed = [f"body.{args.map_frame}.position.{a}" for a in "xy"]
+    if any(name not in rec.names for name in needed):
+        if wanted:
+            raise InputError(f"{args.source}: the terrain map needs the body position ({', '.join(needed)})")
+        return {"map_cell_accuracy": None}
+    tmap, feet = map_timeline(
+        timeline, rec, clf, resolution=args.map_resolution, width=args.map_extent, height=args.map_extent,
+        frame=args.map_frame,
+    )  # fmt: skip
+    layers = tmap.layers()
+    acc = map_accuracy(layers, feet, timeline)
+    result: dict[str, Any] = {"map_cell_accuracy": acc, "map_cells_visited": int(layers.visited.sum())}
+    cells = f"terrain map: {result['map_cells_visited']} cells of {layers.resolution:g} m visited"
+    out.print(cells + ("" if acc is None else f", cell accuracy {acc:.3f}"), highlight=False)
+    if args.map is not None:
+        write_map_png(layers, feet, args.map, title=Path(args.source).name)
+        result["map_png"] = str(args.map)
+    if args.map_out is not None:
+        write_map_npz(layers, args.map_out)
+        result["map_npz"] = str(args.map_out)
+    return result
 
 
 def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
@@ -754,9 +806,51 @@ def _ros_node_config(args: argparse.Namespace) -> Any:
     )
 
 
+def _ros_map_options(p: argparse.ArgumentParser) -> None:
+    """The nodes' terrain map (see proprioterrain.spot.ros.common.MapConfig)."""
+    from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE, MAP_TOPICS
+    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
+
+    g = p.add_argument_group("terrain map (nav_msgs/OccupancyGrid of the cost, and of the class)")
+    g.add_argument("--no-map", action="store_true", help="do not build or publish the terrain map")
+    g.add_argument("--map-resolution", type=float, default=DEFAULT_RESOLUTION, help="cell side in m")
+    g.add_argument("--map-extent", type=float, default=DEFAULT_EXTENT, help="side of the square map in m")
+    g.add_argument("--map-frame", help="frame_id of the grids (default: the odometry's frame)")
+    g.add_argument("--map-origin", type=_xy, metavar="X,Y", help="map centre in the frame (default: the start)")
+    g.add_argument("--map-rate", type=float, default=DEFAULT_MAP_RATE, help="grids published per second")
+    g.add_argument("--odometry-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['odometry']}")
+    g.add_argument("--map-cost-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['cost']}")
+    g.add_argument("--map-class-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['class']}")
+
+
+def _xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in metres, got {text!r}") from None
+    return (x, y)
+
+
+def _ros_map_config(args: argparse.Namespace) -> Any:
+    from proprioterrain.spot.ros.common import MapConfig
+
+    return MapConfig(
+        enabled=not args.no_map,
+        resolution=args.map_resolution,
+        extent=args.map_extent,
+        frame=args.map_frame,
+        origin=args.map_origin,
+        rate=args.map_rate,
+        odometry_topic=args.odometry_topic,
+        cost_topic=args.map_cost_topic,
+        class_topic=args.map_class_topic,
+    )
+
+
 def _add_ros2(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ros2", help="run the ROS 2 terrain node on the spot_ros2 driver's topics")
     _ros_node_options(p, "the root, as spot_ros2 without a spot_name")
+    _ros_map_options(p)
     p.add_argument(
         "--ros-args",
         nargs=argparse.REMAINDER,
@@ -769,19 +863,20 @@ def _add_ros2(sub: argparse._SubParsersAction) -> None:
 def _run_ros2(args: argparse.Namespace) -> int:
     from proprioterrain.spot.ros import ros2_node
 
-    return ros2_node.main(_ros_node_config(args), args.ros_args)
+    return ros2_node.main(_ros_node_config(args), args.ros_args, map_config=_ros_map_config(args))
 
 
 def _add_ros1(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ros1", help="run the ROS 1 terrain node on the spot_ros driver's topics")
     _ros_node_options(p, "/spot; joint_states stays at the root")
+    _ros_map_options(p)
     p.set_defaults(run=_run_ros1)
 
 
 def _run_ros1(args: argparse.Namespace) -> int:
     from proprioterrain.spot.ros import ros1_node
 
-    return ros1_node.main(_ros_node_config(args))
+    return ros1_node.main(_ros_node_config(args), map_config=_ros_map_config(args))
 
 
 # ---------------------------------------------------------------------------------------------------- main

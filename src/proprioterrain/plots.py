@@ -21,6 +21,7 @@ from proprioterrain.signals import UNLABELLED
 
 if TYPE_CHECKING:
     from proprioterrain.model import TerrainModel
+    from proprioterrain.terrain_map import MapLayers
     from proprioterrain.signals import Recording
     from proprioterrain.tuning import TuneResult
 
@@ -28,7 +29,9 @@ __all__ = [
     "cluster_figure",
     "confusion_figure",
     "knob_figures",
+    "map_figure",
     "plot_confusion",
+    "plot_map",
     "plot_timeline",
     "save_figure",
     "timeline_figure",
@@ -193,3 +196,51 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
     fig.tight_layout()
     figures["heatmap_features_variance.png"] = fig
     return figures
+
+
+def map_figure(layers: MapLayers, path_xy: ArrayLike | None = None, *, title: str = "") -> Figure:
+    """The terrain map's class layer (one colour per terrain, unvisited cells white) with the robot's path.
+
+    Cropped to the visited cells plus a margin so a person sees the course, not an empty grid; axes in metres of
+    the map's frame.
+    """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    colours = [f"C{k % 10}" for k in range(len(layers.classes))]
+    klass = np.ma.masked_less(layers.class_layer.astype(float), 0)
+    rows, cols = layers.shape
+    res, (x0, y0) = layers.resolution, layers.origin
+    fig = Figure(figsize=(7.0, 6.0), dpi=120)
+    ax = fig.subplots()
+    ax.imshow(
+        klass, origin="lower", cmap=ListedColormap(colours), vmin=-0.5, vmax=len(colours) - 0.5,
+        extent=(x0, x0 + cols * res, y0, y0 + rows * res), interpolation="nearest",
+    )  # fmt: skip
+    handles: list[Any] = [Patch(color=c, label=name) for c, name in zip(colours, layers.classes, strict=True)]
+    if path_xy is not None:
+        xy = np.asarray(path_xy, dtype=float).reshape(-1, 2)
+        (line,) = ax.plot(xy[:, 0], xy[:, 1], "-", color="black", lw=1.0, label="path")
+        ax.plot(xy[:1, 0], xy[:1, 1], "o", color="black", ms=5)
+        handles.append(line)
+    seen_r, seen_c = np.nonzero(layers.visited)
+    if seen_r.size:
+        margin = 4
+        ax.set_xlim(x0 + (seen_c.min() - margin) * res, x0 + (seen_c.max() + 1 + margin) * res)
+        ax.set_ylim(y0 + (seen_r.min() - margin) * res, y0 + (seen_r.max() + 1 + margin) * res)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x in {layers.frame} (m)")
+    ax.set_ylabel(f"y in {layers.frame} (m)")
+    head = f"terrain map, {int(layers.visited.sum())} cells of {res:g} m visited"
+    ax.set_title(f"{title}\n{head}" if title else head)
+    ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_map(
+    layers: MapLayers, path: str | os.PathLike[str], path_xy: ArrayLike | None = None, *, title: str = ""
+) -> Path:
+    """:func:`map_figure` written as a PNG at ``path``."""
+    return save_figure(map_figure(layers, path_xy, title=title), path)

@@ -29,8 +29,31 @@ from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.terrain_map import (
+    DEFAULT_EXTENT,
+    DEFAULT_FLOOR,
+    DEFAULT_RESOLUTION,
+    Footprints,
+    MapLayers,
+    TerrainMap,
+    footprints,
+    fuse_series,
+    map_cell_accuracy,
+)
 
-__all__ = ["Timeline", "read_source", "replay", "summarize", "write_outputs", "write_timeline_csv"]
+__all__ = [
+    "Timeline",
+    "map_accuracy",
+    "map_timeline",
+    "read_map_npz",
+    "read_source",
+    "replay",
+    "summarize",
+    "write_map_npz",
+    "write_map_png",
+    "write_outputs",
+    "write_timeline_csv",
+]
 
 NO_PREDICTION = ""
 _PROGRESS_STEP = 1000
@@ -195,3 +218,58 @@ def write_outputs(tl: Timeline, out: str | os.PathLike[str], *, title: str = "")
     got = tl.predicted  # as the printed accuracy: over the samples that got a prediction
     plot_timeline(tl.time[got], tl.truth[got], tl.label[got], png, labels=tl.classes, title=title)
     return {"timeline_csv": str(csv_path), "timeline_png": str(png)}
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def map_timeline(
+    tl: Timeline,
+    rec: Recording,
+    clf: StreamingClassifier,
+    *,
+    resolution: float = DEFAULT_RESOLUTION,
+    width: float = DEFAULT_EXTENT,
+    height: float = DEFAULT_EXTENT,
+    origin: tuple[float, float] | None = None,
+    frame: str = "odom",
+    floor: float = DEFAULT_FLOOR,
+) -> tuple[TerrainMap, Footprints]:
+    """The terrain map of a replay: each window ``clf`` classified (not "unknown", no problem) fused into the
+    cells under its stance feet (:mod:`proprioterrain.terrain_map`), with ``clf``'s cost map. Also returns the
+    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path."""
+    feet = footprints(rec.names, rec.values, frame=frame)
+    tmap = TerrainMap(
+        clf.classes, clf.costs, window=clf.window, resolution=resolution, width=width, height=height,
+        origin=origin, floor=floor, frame=frame,
+    )  # fmt: skip
+    use = tl.predicted & (tl.reason == "") & (tl.label != UNKNOWN)
+    resets = np.char.find(tl.reason.astype(np.str_), "buffer reset") >= 0
+    return fuse_series(tmap, feet, tl.probabilities, use, resets=resets), feet
+
+
+def map_accuracy(layers: MapLayers, feet: Footprints, tl: Timeline) -> float | None:
+    """:func:`~proprioterrain.terrain_map.map_cell_accuracy` against the replay's true labels (None unlabelled)."""
+    return map_cell_accuracy(layers, feet, tl.truth)
+
+
+def write_map_npz(layers: MapLayers, path: str | os.PathLike[str]) -> Path:
+    """The map's layers and grid metadata (:meth:`MapLayers.to_arrays`) as an ``.npz``, atomically."""
+    target = Path(path)
+    with atomic_path(target) as tmp, tmp.open("wb") as fh:
+        np.savez_compressed(fh, **layers.to_arrays())
+    return target
+
+
+def read_map_npz(path: str | os.PathLike[str]) -> MapLayers:
+    """A map written by :func:`write_map_npz`."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        return MapLayers.from_arrays({k: data[k] for k in data.files})
+
+
+def write_map_png(layers: MapLayers, feet: Footprints, path: str | os.PathLike[str], *, title: str = "") -> Path:
+    """The class layer with the path walked (the mean stance-foot position of each sample) as a PNG."""
+    from proprioterrain.plots import plot_map
+
+    has = feet.stance.any(axis=1)
+    centre = np.where(feet.stance[..., None], feet.points, 0.0).sum(axis=1)
+    path_xy = centre[has] / feet.stance[has].sum(axis=1, keepdims=True)
+    return plot_map(layers, path, path_xy, title=title)

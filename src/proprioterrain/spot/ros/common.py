@@ -34,7 +34,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from proprioterrain.errors import first_line
+from proprioterrain.errors import InputError, first_line
 from proprioterrain.schema import (
     AXES,
     DRIVER_JOINTS,
@@ -47,21 +47,34 @@ from proprioterrain.schema import (
     group_signals,
 )
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.terrain_map import (
+    DEFAULT_EXTENT,
+    DEFAULT_RESOLUTION,
+    MapLayers,
+    TerrainMap,
+    footprint_signals,
+    footprints,
+)
 
 __all__ = [
     "BURST_LENGTH",
     "DEFAULT_BURST_WINDOW",
     "DEFAULT_JUMP_BACK",
+    "DEFAULT_MAP_RATE",
     "DEFAULT_NAMESPACE",
     "DEFAULT_SILENCE",
+    "MAP_TOPICS",
     "MODEL_CHECK_PERIOD",
     "OUTPUT_TOPICS",
     "UNKNOWN",
     "WARMING_UP",
     "BadMessageError",
     "ClassifierLike",
+    "Grid",
+    "MapConfig",
     "NodeConfig",
     "NodeCore",
+    "NodeMap",
     "Output",
     "PredictionLike",
     "Problem",
@@ -699,3 +712,206 @@ def with_overrides(config: NodeConfig, overrides: Mapping[str, Any]) -> NodeConf
             value = float(value)
         changes[name] = value
     return replace(config, **changes)
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+MAP_TOPICS = {"odometry": "odometry", "cost": "terrain/map/cost", "class": "terrain/map/class"}
+"""The map's topics relative to the namespace: the driver's odometry in (``nav_msgs/Odometry``, for the pose), the
+traversability cost grid and the class grid out (``nav_msgs/OccupancyGrid``)."""
+DEFAULT_MAP_RATE = 1.0
+"""Hz at which the node publishes the two grids."""
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """The node's terrain map (:mod:`proprioterrain.terrain_map`): grid, frame, publishing rate and topics.
+
+    ``frame`` is the grids' ``header.frame_id`` (None = the odometry's own frame, ``odom`` until one arrived);
+    ``origin`` the frame position of the map's centre (None = where the robot starts); topics default to
+    :data:`MAP_TOPICS` under the namespace.
+    """
+
+    enabled: bool = True
+    resolution: float = DEFAULT_RESOLUTION
+    extent: float = DEFAULT_EXTENT
+    frame: str | None = None
+    origin: tuple[float, float] | None = None
+    rate: float = DEFAULT_MAP_RATE
+    odometry_topic: str | None = None
+    cost_topic: str | None = None
+    class_topic: str | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise InputError(f"map rate must be a positive number of Hz, got {self.rate}")
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise InputError(f"map resolution must be a positive number of metres, got {self.resolution}")
+        if not (math.isfinite(self.extent) and self.extent >= self.resolution):
+            raise InputError(f"map extent must be at least one cell ({self.resolution} m), got {self.extent}")
+
+    def topics(self, driver: Driver, namespace: str | None) -> tuple[str, str, str]:
+        """(odometry in, cost grid out, class grid out), resolved under ``namespace`` (None: the driver's)."""
+        ns = DEFAULT_NAMESPACE[driver] if namespace is None else namespace
+        return (
+            self.odometry_topic or _join(ns, MAP_TOPICS["odometry"]),
+            self.cost_topic or _join(ns, MAP_TOPICS["cost"]),
+            self.class_topic or _join(ns, MAP_TOPICS["class"]),
+        )
+
+    def to_argv(self) -> list[str]:
+        """The ``ros1``/``ros2`` sub-command options that rebuild this configuration."""
+        if not self.enabled:
+            return ["--no-map"]
+        argv = ["--map-resolution", repr(self.resolution), "--map-extent", repr(self.extent)]
+        argv += ["--map-rate", repr(self.rate)]
+        if self.frame:
+            argv += ["--map-frame", self.frame]
+        if self.origin is not None:
+            argv += ["--map-origin", f"{self.origin[0]!r},{self.origin[1]!r}"]
+        for name in ("odometry_topic", "cost_topic", "class_topic"):
+            value = getattr(self, name)
+            if value:
+                argv += [f"--map-{name.replace('_', '-')}" if name != "odometry_topic" else "--odometry-topic", value]
+        return argv
+
+
+@dataclass(frozen=True)
+class Grid:
+    """What a ``nav_msgs/OccupancyGrid`` carries: ``data`` row-major from the cell at ``origin`` (its lower-left
+    corner in ``frame``), ``stamp`` the time (s) of the last window fused."""
+
+    frame: str
+    stamp: float
+    resolution: float
+    width: int
+    height: int
+    origin: tuple[float, float]
+    data: list[int]
+
+
+_POSE_NAMES = tuple(footprint_signals("odom")[:7])
+
+
+class NodeMap:
+    """The node's terrain map: the latest odometry pose, the stance feet of each sample the classifier took, each
+    classified window fused; the grids on request (:meth:`grids`). Thread-safe.
+
+    :meth:`wrap` puts it between :class:`NodeCore` and the classifier, so the node's logic stays as it is: every
+    sample and its prediction pass through. A sample the classifier skipped (its reason says so) is not pushed;
+    a buffer reset also resets the map's window. Samples before the first odometry message are not mapped.
+    """
+
+    def __init__(self, config: MapConfig) -> None:
+        self.config = config
+        self._lock = threading.Lock()
+        self._pose: list[float] | None = None
+        self._odom_frame = "odom"
+        self._map: TerrainMap | None = None
+        self._stamp = math.nan
+
+    def on_odometry(self, msg: Any) -> None:
+        """A ``nav_msgs/Odometry``: keep its pose (and frame) for the next samples."""
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        pose = [float(p.x), float(p.y), float(p.z), float(q.x), float(q.y), float(q.z), float(q.w)]
+        if not all(math.isfinite(v) for v in pose):
+            return
+        with self._lock:
+            self._pose = pose
+            self._odom_frame = str(msg.header.frame_id) or self._odom_frame
+
+    def wrap(self, classifier: ClassifierLike) -> ClassifierLike:
+        """``classifier`` with every sample and prediction also going into this map."""
+        return _MappingClassifier(classifier, self)
+
+    def _bind(self, classifier: ClassifierLike) -> None:
+        """Use the classes, costs and window of ``classifier`` (a new, empty map when they change)."""
+        classes = tuple(getattr(classifier, "classes", ()))
+        costs = dict(getattr(classifier, "costs", {}) or {})
+        window = int(getattr(classifier, "window", 1))
+        with self._lock:
+            old = self._map
+            if old is not None and old.classes == classes and old.window == window:
+                return
+            c = self.config
+            self._map = TerrainMap(
+                classes, costs, window=window, resolution=c.resolution, width=c.extent, height=c.extent,
+                origin=c.origin, frame=c.frame or self._odom_frame,
+            )  # fmt: skip
+
+    def _observe(self, t: float, sample: Mapping[str, float], prediction: PredictionLike | None) -> None:
+        with self._lock:
+            tmap, pose = self._map, self._pose
+            if tmap is None or pose is None:
+                return
+            reason = "" if prediction is None else str(prediction.reason)
+            if "buffer reset" in reason:
+                tmap.reset_window()
+            elif reason.endswith("skipped"):
+                return
+            names = [*_POSE_NAMES, *sample]
+            feet = footprints(names, [[*pose, *(float(v) for v in sample.values())]])
+            tmap.push(feet.at(0))
+            if prediction is not None and not reason and prediction.label != UNKNOWN:
+                probabilities = prediction.probabilities
+                if tmap.fuse([float(probabilities.get(c, 0.0)) for c in tmap.classes]):
+                    self._stamp = t
+
+    def reset_window(self) -> None:
+        with self._lock:
+            if self._map is not None:
+                self._map.reset_window()
+
+    def layers(self) -> MapLayers | None:
+        """A snapshot of the map (None before the first sample was mapped)."""
+        with self._lock:
+            if self._map is None or self._map.origin is None:
+                return None
+            return replace(self._map.layers(), frame=self.config.frame or self._odom_frame)
+
+    def grids(self) -> tuple[Grid, Grid] | None:
+        """(traversability cost, class) grids of the current map, None while nothing was mapped. The class grid's
+        cells hold the index of the terrain in the model's classes (−1 unvisited)."""
+        layers = self.layers()
+        if layers is None:
+            return None
+        rows, cols = layers.shape
+
+        def grid(data: Any) -> Grid:
+            return Grid(layers.frame, self._stamp, layers.resolution, cols, rows, layers.origin, data.reshape(-1).tolist())
+
+        return grid(layers.cost_layer), grid(layers.class_layer)
+
+
+class _MappingClassifier:
+    """A classifier whose samples and predictions also feed a :class:`NodeMap` (see :meth:`NodeMap.wrap`)."""
+
+    def __init__(self, inner: ClassifierLike, node_map: NodeMap) -> None:
+        self.inner = inner
+        self.node_map = node_map
+        node_map._bind(inner)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    @property
+    def signals(self) -> Sequence[str]:
+        return self.inner.signals
+
+    @property
+    def status(self) -> str:
+        return self.inner.status
+
+    def update(self, t: float, sample: Mapping[str, float]) -> PredictionLike | None:
+        prediction = self.inner.update(t, sample)
+        try:
+            self.node_map._observe(t, sample, prediction)
+        except Exception:  # noqa: BLE001 - the map must never stop the classification; a bad sample is not mapped
+            pass
+        return prediction
+
+    def require(self, available: Iterable[str], *, source: str = "input") -> None:
+        self.inner.require(available, source=source)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.node_map.reset_window()

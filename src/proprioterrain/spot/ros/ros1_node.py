@@ -5,6 +5,9 @@ Subscribes to ``/joint_states`` (``sensor_msgs/JointState``, at the root as ``sp
 (``geometry_msgs/TwistWithCovarianceStamped``), ``<ns>`` = ``/spot`` by default; publishes the same four topics
 as the ROS 2 node (:mod:`proprioterrain.spot.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
 ``<ns>/terrain/cost``, ``<ns>/terrain/reason``. Topic names and the namespace are command-line options.
+The terrain map (:class:`~proprioterrain.spot.ros.common.NodeMap`, off with ``--no-map``) takes the pose from
+``<ns>/odometry`` (``nav_msgs/Odometry``) and publishes ``<ns>/terrain/map/cost`` and ``<ns>/terrain/map/class``
+(``nav_msgs/OccupancyGrid``, latched) at ``--map-rate`` Hz, as the ROS 2 node does.
 The service ``~reload_model`` (``std_srvs/Trigger``) and SIGHUP load the model file again; a replaced file is
 loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
 
@@ -33,8 +36,11 @@ from typing import Any
 from proprioterrain.errors import InputError
 from proprioterrain.spot.ros.common import (
     BadMessageError,
+    Grid,
+    MapConfig,
     NodeConfig,
     NodeCore,
+    NodeMap,
     Output,
     Problem,
     load_classifier,
@@ -82,13 +88,13 @@ def ros1_environment(env: Mapping[str, str] | None = None, prefix: str | None = 
     return env
 
 
-def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
+def main(config: NodeConfig, ros_args: Sequence[str] = (), *, map_config: MapConfig | None = None) -> int:
     """Run the node here if rospy imports, else re-execute the sub-command under the ROS 1 interpreter.
 
     ``ros_args`` are ROS 1 remapping arguments (``name:=value``), given to ``rospy.init_node``.
     """
     if have_rospy():
-        return _run(config, ros_args)
+        return _run(config, ros_args, map_config)
     if ros_args:
         raise InputError("ROS 1 remapping arguments need Debian's rospy in this Python (run under .venv-ros1)")
     python = find_ros1_python()
@@ -99,7 +105,7 @@ def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
         )
     env = ros1_environment()
     env[_REEXEC_GUARD] = "1"
-    argv = [str(python), "-c", _LAUNCH, "ros1", *config.to_argv()]
+    argv = [str(python), "-c", _LAUNCH, "ros1", *config.to_argv(), *(map_config or MapConfig()).to_argv()]
     sys.stdout.flush()
     sys.stderr.flush()
     os.execve(str(python), argv, env)
@@ -136,7 +142,7 @@ def decode_feet(raw: Any, classes: Mapping[str, Any]) -> Any:
 class _Node:
     """Wires rospy subscriptions and publishers to a :class:`NodeCore`."""
 
-    def __init__(self, config: NodeConfig, classifier: Any) -> None:
+    def __init__(self, config: NodeConfig, classifier: Any, map_config: MapConfig | None = None) -> None:
         import rospy
         from geometry_msgs.msg import TwistWithCovarianceStamped
         from sensor_msgs.msg import JointState
@@ -147,12 +153,15 @@ class _Node:
         self._types = (Float32, Float32MultiArray, MultiArrayDimension, String)
         self.config = config
         self.topics = t = config.topics("ros1")
+        map_config = map_config or MapConfig()
+        self.map = NodeMap(map_config) if map_config.enabled else None
+        wrap = self.map.wrap if self.map is not None else (lambda c: c)
         self.core = NodeCore(
-            classifier,
+            wrap(classifier),
             rospy.logwarn,
             config.burst_window,
             model=config.model,
-            loader=lambda path: load_classifier(path, "ros1"),
+            loader=lambda path: wrap(load_classifier(path, "ros1")),
         )
         self._feet_classes = feet_classes()
         self._label = rospy.Publisher(t.label, String, queue_size=10)
@@ -174,6 +183,8 @@ class _Node:
             return TriggerResponse(*self.core.reload("on request"))
 
         self._service = rospy.Service("~reload_model", Trigger, reload)
+        if self.map is not None:
+            self._start_map(map_config)
         signal.signal(signal.SIGHUP, lambda *_: self.core.request_reload())
         self._poller = threading.Thread(target=self._poll, name="burst-window", daemon=True)
         self._poller.start()
@@ -182,6 +193,49 @@ class _Node:
             f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
             f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
         )
+
+    # ------------------------------------------------------------------ terrain map
+    def _start_map(self, map_config: MapConfig) -> None:
+        from nav_msgs.msg import OccupancyGrid, Odometry
+
+        rospy, node_map = self._rospy, self.map
+        assert node_map is not None
+        odometry, cost, klass = map_config.topics("ros1", self.config.namespace)
+        self._grid_type = OccupancyGrid
+        self._map_cost = rospy.Publisher(cost, OccupancyGrid, queue_size=1, latch=True)
+        self._map_class = rospy.Publisher(klass, OccupancyGrid, queue_size=1, latch=True)
+        self._odometry = rospy.Subscriber(
+            odometry, Odometry, self.core.guard(odometry, node_map.on_odometry), queue_size=20, tcp_nodelay=True
+        )
+        self._map_timer = rospy.Timer(
+            rospy.Duration(1.0 / map_config.rate), self.core.guard("map", lambda _event: self._publish_map())
+        )
+        rospy.loginfo(
+            f"terrain map: {map_config.resolution:g} m cells, {map_config.extent:g} m; pose from {odometry}; "
+            f"publishing {cost}, {klass} at {map_config.rate:g} Hz"
+        )
+
+    def _grid_message(self, grid: Grid) -> Any:
+        rospy = self._rospy
+        msg = self._grid_type()
+        stamp = grid.stamp if grid.stamp == grid.stamp else time.time()
+        msg.header.stamp = rospy.Time.from_sec(stamp)
+        msg.header.frame_id = grid.frame
+        msg.info.map_load_time = msg.header.stamp
+        msg.info.resolution = float(grid.resolution)
+        msg.info.width, msg.info.height = grid.width, grid.height
+        msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
+        msg.info.origin.orientation.w = 1.0
+        msg.data = grid.data
+        return msg
+
+    def _publish_map(self) -> None:
+        assert self.map is not None
+        grids = self.map.grids()
+        if grids is None:
+            return
+        self._map_cost.publish(self._grid_message(grids[0]))
+        self._map_class.publish(self._grid_message(grids[1]))
 
     def _on_joint_states(self, msg: Any) -> None:
         self._publish(self.core.on_joint_states(msg, time.monotonic()))
@@ -232,13 +286,13 @@ class _Node:
                 self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
 
-def _run(config: NodeConfig, ros_args: Sequence[str]) -> int:
+def _run(config: NodeConfig, ros_args: Sequence[str], map_config: MapConfig | None = None) -> int:
     """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
     classifier = load_classifier(config.model, "ros1")
     import rospy
 
     rospy.init_node(NODE_NAME, argv=[sys.argv[0], *ros_args])
-    node = _Node(config, classifier)
+    node = _Node(config, classifier, map_config)
     rospy.spin()
     print(f"[{NODE_NAME}] {node.core.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now
     return 0

@@ -11,6 +11,11 @@ ROS parameters (initialised from the command line, overridable with ``--ros-args
 ``namespace``, ``joint_states_topic``, ``feet_topic``, ``twist_topic``, ``label_topic``, ``probabilities_topic``,
 ``cost_topic``, ``reason_topic`` (empty = the default under the namespace) and ``burst_window`` (s).
 
+The terrain map (:class:`~proprioterrain.spot.ros.common.NodeMap`, off with ``--no-map``): the pose comes from
+``<ns>/odometry`` (``nav_msgs/Odometry``); ``<ns>/terrain/map/cost`` (traversability 0–100, −1 unknown) and
+``<ns>/terrain/map/class`` (index of the terrain in the model's classes, −1 unvisited) are published as
+``nav_msgs/OccupancyGrid`` (reliable, transient local: a late subscriber gets the last grid) at ``--map-rate`` Hz.
+
 The service ``~/reload_model`` (``std_srvs/srv/Trigger``) and SIGHUP load the model file again; a replaced file
 is loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
 
@@ -22,14 +27,18 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from array import array
 from collections.abc import Sequence
 from dataclasses import fields
 from typing import Any
 
 from proprioterrain.errors import InputError
 from proprioterrain.spot.ros.common import (
+    Grid,
+    MapConfig,
     NodeConfig,
     NodeCore,
+    NodeMap,
     Output,
     Problem,
     load_classifier,
@@ -53,7 +62,7 @@ def _import_ros() -> Any:
     return rclpy
 
 
-def _make_node(rclpy: Any, config: NodeConfig) -> Any:
+def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = None) -> Any:
     """Create the node (a subclass of rclpy's ``Node``, defined here so the module imports without ROS)."""
     from geometry_msgs.msg import TwistWithCovarianceStamped
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -67,7 +76,7 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
     class TerrainNode(Node):
         """Streams the driver's messages through the classifier and publishes label, probabilities, cost."""
 
-        def __init__(self, config: NodeConfig) -> None:
+        def __init__(self, config: NodeConfig, map_config: MapConfig) -> None:
             super().__init__(NODE_NAME)
             params: dict[str, Any] = {}
             for f in fields(config):
@@ -78,12 +87,14 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             self.topics = self.config.topics("ros2")
             self.classifier = load_classifier(self.config.model, "ros2")
             log = self.get_logger()
+            self.map = NodeMap(map_config) if map_config.enabled else None
+            wrap = self.map.wrap if self.map is not None else (lambda c: c)
             self.core = NodeCore(
-                self.classifier,
+                wrap(self.classifier),
                 log.warning,
                 self.config.burst_window,
                 model=self.config.model,
-                loader=lambda path: load_classifier(path, "ros2"),
+                loader=lambda path: wrap(load_classifier(path, "ros2")),
             )
             t = self.topics
 
@@ -105,6 +116,8 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
             self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
             self.create_service(Trigger, "~/reload_model", self._on_reload)
+            if self.map is not None:
+                self._start_map(map_config, subscribe)
             log.info(
                 f"model {self.config.model} ({len(self.classifier.signals)} signals); "
                 f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
@@ -134,6 +147,49 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
         def _on_timer(self) -> None:
             self._publish(self.core.poll(time.monotonic()))
 
+        # -------------------------------------------------------------- terrain map
+        def _start_map(self, map_config: MapConfig, subscribe: Any) -> None:
+            from nav_msgs.msg import OccupancyGrid, Odometry
+            from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+            odometry, cost, klass = map_config.topics("ros2", self.config.namespace)
+            node_map = self.map
+            assert node_map is not None
+            subscribe(Odometry, odometry, node_map.on_odometry)
+            latched = QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+            )
+            self._grid_type = OccupancyGrid
+            self._map_cost = self.create_publisher(OccupancyGrid, cost, latched)
+            self._map_class = self.create_publisher(OccupancyGrid, klass, latched)
+            self.create_timer(1.0 / map_config.rate, self.core.guard("map", self._publish_map))
+            self.get_logger().info(
+                f"terrain map: {map_config.resolution:g} m cells, {map_config.extent:g} m; pose from {odometry}; "
+                f"publishing {cost}, {klass} at {map_config.rate:g} Hz"
+            )
+
+        def _grid_message(self, grid: Grid) -> Any:
+            msg = self._grid_type()
+            stamp = grid.stamp if grid.stamp == grid.stamp else time.time()
+            sec = int(stamp // 1)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, min(round((stamp - sec) * 1e9), 999_999_999)
+            msg.header.frame_id = grid.frame
+            msg.info.map_load_time = msg.header.stamp
+            msg.info.resolution = float(grid.resolution)
+            msg.info.width, msg.info.height = grid.width, grid.height
+            msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
+            msg.info.origin.orientation.w = 1.0
+            msg.data = array("b", grid.data)
+            return msg
+
+        def _publish_map(self) -> None:
+            assert self.map is not None
+            grids = self.map.grids()
+            if grids is None:
+                return
+            self._map_cost.publish(self._grid_message(grids[0]))
+            self._map_class.publish(self._grid_message(grids[1]))
+
         def _on_reload(self, _request: Any, response: Any) -> Any:
             response.success, response.message = self.core.reload("on request")
             return response
@@ -156,10 +212,10 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
                 except Exception as err:  # e.g. during shutdown: log, keep going
                     self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
-    return TerrainNode(config)
+    return TerrainNode(config, map_config or MapConfig())
 
 
-def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
+def main(config: NodeConfig, ros_args: Sequence[str] = (), *, map_config: MapConfig | None = None) -> int:
     """Run the node until interrupted (Ctrl-C or SIGTERM); the model is loaded once, before spinning."""
     rclpy = _import_ros()
     from rclpy.executors import ExternalShutdownException
@@ -167,7 +223,7 @@ def main(config: NodeConfig, ros_args: Sequence[str] = ()) -> int:
     rclpy.init(args=["proprioterrain", "--ros-args", *ros_args] if ros_args else None)
     node = None
     try:
-        node = _make_node(rclpy, config)
+        node = _make_node(rclpy, config, map_config)
         signal.signal(signal.SIGHUP, lambda *_: node.core.request_reload())
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
