@@ -1,7 +1,7 @@
 """Play a Spot driver bag into ROS 2 as the driver would: its stored CDR bytes on the driver's topics, with the
 driver's message types, at the recorded pace (sensor-data QoS). Run by tests/test_ros2.py in its own process:
 
-    python tests/ros2_player.py BAG [--wait S] [--repeat N] [--pause S] [--burst]
+    python tests/ros2_player.py BAG [--wait S] [--repeat N] [--pause S] [--burst] [--odometry]
 
 Once every topic has a matched subscription (bounded by ``--wait``; exit status 3 if that never happens) it
 prints ``READY`` and starts publishing when a line arrives on its standard input: matching is not symmetric in
@@ -11,6 +11,7 @@ Faults of a driver (tests/test_ros2.py): ``--repeat`` plays the bag again with t
 loop: the clock jumps back) after ``--pause`` s of silence (a driver restart); ``--burst`` publishes the first
 play 50 times faster than recorded (a queue released at once: ~1 ms between messages stamped 60 ms apart; with
 no pacing at all best-effort QoS may hand the node only the last 5 messages, and then nothing looks like a burst).
+``--odometry`` also plays the ``nav_msgs/Odometry`` topic (the terrain map's pose).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import rclpy
 from geometry_msgs.msg import TwistWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
@@ -43,13 +45,15 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="plays of the bag")
     parser.add_argument("--pause", type=float, default=0.0, help="seconds of silence between plays")
     parser.add_argument("--burst", action="store_true", help=f"first play {BURST_SPEEDUP:g}x faster than recorded")
+    parser.add_argument("--odometry", action="store_true", help="also play the odometry (nav_msgs/Odometry)")
     args = parser.parse_args()
+    types = {**TYPES, "nav_msgs/msg/Odometry": Odometry} if args.odometry else TYPES
     rclpy.init()
     node = rclpy.create_node("bag_player")
     try:
         with AnyReader([args.bag]) as reader:
-            conns = [c for c in reader.connections if c.msgtype in TYPES]
-            pubs = {c.topic: node.create_publisher(TYPES[c.msgtype], c.topic, qos_profile_sensor_data) for c in conns}
+            conns = [c for c in reader.connections if c.msgtype in types]
+            pubs = {c.topic: node.create_publisher(types[c.msgtype], c.topic, qos_profile_sensor_data) for c in conns}
             deadline = time.monotonic() + args.wait
             while not all(p.get_subscription_count() > 0 for p in pubs.values()):
                 if time.monotonic() > deadline:

@@ -399,3 +399,78 @@ def _window_7_model(path: Path) -> Path:
     recs = [terrain_recording((t,), 200, seed=10 + i) for i, t in enumerate(STYLE)]
     spec = FEATURES["ros1"]
     return save_model(train(recs, window=7, n_features=len(spec.names), spec=spec), path)
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
+    tmp_path: Path, roscore: dict[str, str]
+) -> None:
+    """A walk (odometry pose along a 30° heading) played by Debian's rosbag with the odometry: both latched
+    nav_msgs/OccupancyGrid topics carry the configured grid, the odometry frame and the offline map's cells."""
+    import numpy as np
+
+    from proprioterrain.replay import map_timeline, replay
+    from proprioterrain.spot.bags import write_spot_bag
+    from proprioterrain.streaming import StreamingClassifier
+    from ros_testing import walking_recording
+
+    python = _ros1_python()
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec = walking_recording("ros1")
+    bag = write_spot_bag(rec, tmp_path / "walk.bag", driver="ros1")
+    log, heard = tmp_path / "node.log", tmp_path / "grids.jsonl"
+    argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03",
+            "--map-resolution", "0.5", "--map-extent", "20", "--map-rate", "5"]  # fmt: skip
+    with log.open("wb") as fh:
+        node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
+    listener = subprocess.Popen(
+        [str(python), str(HERE / "ros1_map_listener.py"), str(heard), "/spot"], env=roscore, stdout=subprocess.PIPE
+    )
+    last = float(rec.time[-1])
+
+    def grids() -> dict[str, list[Any]]:
+        out: dict[str, list[Any]] = {"cost": [], "class": []}
+        if heard.exists():
+            for line in heard.read_text().splitlines():
+                if line.endswith("}"):
+                    msg = json.loads(line)
+                    out[msg["topic"]].append(msg["value"])
+        return out
+
+    try:
+        assert listener.stdout is not None
+        assert listener.stdout.readline().strip() == b"READY", "the map listener never connected to the node"
+        play = subprocess.run(
+            ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *TOPICS, "/spot/odometry"],
+            env=roscore,
+            capture_output=True,
+            timeout=60,
+        )
+        assert play.returncode == 0, play.stderr.decode()
+        _wait(lambda: all(g and g[-1]["stamp"] >= last - 1e-3 for g in grids().values()), 20, "the final grids",
+              node, listener)  # fmt: skip
+    finally:
+        stop_process(listener)
+        status = stop_process(node)
+    text = log.read_text()
+    assert status == 0, text
+    assert "terrain map: 0.5 m cells, 20 m; pose from /spot/odometry" in text
+
+    clf = StreamingClassifier.load(model)
+    offline = map_timeline(replay(clf, rec), rec, clf, resolution=0.5, width=20.0, height=20.0)[0].layers()
+    got = grids()
+    cost, klass = got["cost"][-1], got["class"][-1]
+    for msg in (cost, klass):
+        assert msg["frame"] == "odom" and msg["resolution"] == pytest.approx(0.5)
+        assert (msg["width"], msg["height"]) == (40, 40)
+        assert msg["origin"] == pytest.approx([*offline.origin, 1.0])
+    class_cells = np.array(klass["data"]).reshape(40, 40)
+    cost_cells = np.array(cost["data"]).reshape(40, 40)
+    visited = cost_cells >= 0
+    assert np.array_equal(visited, class_cells >= 0) and offline.visited.sum() >= 10
+    # the offline map of the same samples; the odometry travels on its own connection, so a sample may take the
+    # previous pose (6 cm back) and move a foot across a cell border: a cell or two may differ
+    assert np.mean(class_cells[offline.visited] == offline.class_layer[offline.visited]) >= 0.9
+    assert abs(int(visited.sum()) - int(offline.visited.sum())) <= 2
+    assert cost_cells[visited].min() >= 20 and cost_cells[visited].max() <= 40  # concrete 0.2 … grass 0.4
+    assert {"concrete", "grass"} <= {offline.classes[k] for k in offline.class_layer[offline.visited]}

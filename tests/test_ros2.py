@@ -395,3 +395,76 @@ def _window_7_model(path: Path) -> Path:
     recs = [terrain_recording((t,), 200, seed=10 + i, terrain_block=False) for i, t in enumerate(STYLE)]
     spec = FEATURES["ros2"]
     return save_model(train(recs, window=7, n_features=len(spec.names), spec=spec), path)
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
+    tmp_path: Path, ros_env: dict[str, str], listener: Listener
+) -> None:
+    """A walk (odometry pose along a 30° heading) through the node: both nav_msgs/OccupancyGrid topics arrive with
+    the configured grid, the odometry frame, and the cells of the offline map of the same recording."""
+    import numpy as np
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from proprioterrain.replay import map_timeline, replay
+    from proprioterrain.spot.bags import write_spot_bag
+    from proprioterrain.streaming import StreamingClassifier
+    from ros_testing import walking_recording
+
+    model = trained_model("ros2", tmp_path / "model.npz")
+    rec = walking_recording("ros2")
+    bag = write_spot_bag(rec, tmp_path / "walk", driver="ros2", namespace="spot")
+    grids: dict[str, list[Any]] = {"cost": [], "class": []}
+    qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    map_subs = [
+        listener.node.create_subscription(OccupancyGrid, f"/spot/terrain/map/{k}", grids[k].append, qos) for k in grids
+    ]
+    log = tmp_path / "node.log"
+    argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03",
+            "--map-resolution", "0.5", "--map-extent", "20", "--map-rate", "5"]  # fmt: skip
+    with log.open("wb") as fh:
+        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+    last = float(rec.time[-1])
+
+    def stamp(msg: Any) -> float:
+        return float(msg.header.stamp.sec) + float(msg.header.stamp.nanosec) * 1e-9
+
+    try:
+        outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in ("label", "reason", "probabilities", "cost")]
+        listener.spin_until(
+            lambda: all(s.get_publisher_count() > 0 for s in [*listener.subs, *map_subs]) and _logged(log, outputs),
+            60,
+            "the node and the listener to match",
+            node,
+        )
+        _play(bag, ros_env, log, listener, node, "--odometry")
+        # the last window fused is stamped with the last sample; allow a few lost best-effort samples at the end
+        listener.spin_until(
+            lambda: all(g and stamp(g[-1]) >= last - 0.5 for g in grids.values()), 20, "the final grids", node
+        )
+    finally:
+        status = stop_process(node)
+    assert status == 0, log.read_text()
+    assert "terrain map: 0.5 m cells, 20 m; pose from /spot/odometry" in log.read_text()
+
+    cost, klass = grids["cost"][-1], grids["class"][-1]
+    clf = StreamingClassifier.load(model)
+    offline = map_timeline(replay(clf, rec), rec, clf, resolution=0.5, width=20.0, height=20.0)[0].layers()
+    for msg in (cost, klass):
+        assert msg.header.frame_id == "odom"
+        assert msg.info.resolution == pytest.approx(0.5)
+        assert (msg.info.width, msg.info.height) == (40, 40)
+        assert (msg.info.origin.position.x, msg.info.origin.position.y) == pytest.approx(offline.origin)
+        assert msg.info.origin.orientation.w == 1.0
+    cost_cells = np.array(cost.data, dtype=np.int16).reshape(40, 40)
+    class_cells = np.array(klass.data, dtype=np.int16).reshape(40, 40)
+    visited = cost_cells >= 0
+    assert np.array_equal(visited, class_cells >= 0)
+    assert visited.sum() >= 10  # ~7 s at 1 m/s on 0.5 m cells
+    # the node's map is the offline map of the same samples (a lost best-effort sample may change a cell or two)
+    same = np.mean(class_cells[offline.visited] == offline.class_layer[offline.visited])
+    assert same >= 0.9 and abs(int(visited.sum()) - int(offline.visited.sum())) <= 2
+    assert set(np.unique(class_cells[visited]).tolist()) == {0, 1}  # concrete and grass both mapped
+    # the cost is the expected cost of the classes (concrete 0.2, grass 0.4 by default), 0-100
+    assert cost_cells[visited].min() >= 20 and cost_cells[visited].max() <= 40

@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -467,7 +467,7 @@ def test_a_node_map_with_no_odometry_maps_nothing_and_a_reset_forgets_the_window
 
         signals = ("foot.fl.contact",)
         classes = ("a", "b")
-        costs = {"a": 0.3, "b": 0.9, "unknown": 1.0}
+        costs: ClassVar[dict[str, float]] = {"a": 0.3, "b": 0.9, "unknown": 1.0}
         window = 1
         status = ""
 

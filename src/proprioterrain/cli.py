@@ -682,9 +682,7 @@ def _map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--map-extent", type=float, default=DEFAULT_EXTENT, help=f"side of the square map in m ({DEFAULT_EXTENT:g})"
     )
-    g.add_argument(
-        "--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)"
-    )
+    g.add_argument("--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)")
 
 
 def _run_replay(args: argparse.Namespace) -> int:

@@ -21,8 +21,8 @@ from proprioterrain.signals import UNLABELLED
 
 if TYPE_CHECKING:
     from proprioterrain.model import TerrainModel
-    from proprioterrain.terrain_map import MapLayers
     from proprioterrain.signals import Recording
+    from proprioterrain.terrain_map import MapLayers
     from proprioterrain.tuning import TuneResult
 
 __all__ = [

@@ -255,7 +255,8 @@ def write_map_npz(layers: MapLayers, path: str | os.PathLike[str]) -> Path:
     """The map's layers and grid metadata (:meth:`MapLayers.to_arrays`) as an ``.npz``, atomically."""
     target = Path(path)
     with atomic_path(target) as tmp, tmp.open("wb") as fh:
-        np.savez_compressed(fh, **layers.to_arrays())
+        arrays: dict[str, Any] = layers.to_arrays()
+        np.savez_compressed(fh, **arrays)
     return target
 
 

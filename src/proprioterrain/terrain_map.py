@@ -322,7 +322,9 @@ def fuse_series(
     return tmap
 
 
-def map_cell_accuracy(layers: MapLayers, feet: Footprints, true_labels: Sequence[str] | NDArray[np.str_]) -> float | None:
+def map_cell_accuracy(
+    layers: MapLayers, feet: Footprints, true_labels: Sequence[str] | NDArray[np.str_]
+) -> float | None:
     """Share of the visited cells whose fused class equals the majority true label of the samples that stood
     in the cell (each stance foot of a labelled sample is one vote for its label); None when no visited cell
     holds a labelled sample. Ties go to the class listed first."""

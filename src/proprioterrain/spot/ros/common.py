@@ -801,8 +801,10 @@ class NodeMap:
     a buffer reset also resets the map's window. Samples before the first odometry message are not mapped.
     """
 
-    def __init__(self, config: MapConfig) -> None:
+    def __init__(self, config: MapConfig, warn: Callable[[str], object] | None = None) -> None:
         self.config = config
+        self.warn = warn
+        self.failures = 0
         self._lock = threading.Lock()
         self._pose: list[float] | None = None
         self._odom_frame = "odom"
@@ -856,6 +858,12 @@ class NodeMap:
                 if tmap.fuse([float(probabilities.get(c, 0.0)) for c in tmap.classes]):
                     self._stamp = t
 
+    def failed(self, err: BaseException) -> None:
+        """A sample that could not be mapped: counted, reported through ``warn`` the first time."""
+        self.failures += 1
+        if self.failures == 1 and self.warn is not None:
+            self.warn(f"terrain map: a sample could not be mapped ({first_line(err)}); further failures are counted")
+
     def reset_window(self) -> None:
         with self._lock:
             if self._map is not None:
@@ -877,7 +885,9 @@ class NodeMap:
         rows, cols = layers.shape
 
         def grid(data: Any) -> Grid:
-            return Grid(layers.frame, self._stamp, layers.resolution, cols, rows, layers.origin, data.reshape(-1).tolist())
+            return Grid(
+                layers.frame, self._stamp, layers.resolution, cols, rows, layers.origin, data.reshape(-1).tolist()
+            )
 
         return grid(layers.cost_layer), grid(layers.class_layer)
 
@@ -905,8 +915,8 @@ class _MappingClassifier:
         prediction = self.inner.update(t, sample)
         try:
             self.node_map._observe(t, sample, prediction)
-        except Exception:  # noqa: BLE001 - the map must never stop the classification; a bad sample is not mapped
-            pass
+        except Exception as err:  # the map must never stop the classification: the sample is not mapped
+            self.node_map.failed(err)
         return prediction
 
     def require(self, available: Iterable[str], *, source: str = "input") -> None:

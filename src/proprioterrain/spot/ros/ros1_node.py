@@ -154,7 +154,7 @@ class _Node:
         self.config = config
         self.topics = t = config.topics("ros1")
         map_config = map_config or MapConfig()
-        self.map = NodeMap(map_config) if map_config.enabled else None
+        self.map = NodeMap(map_config, rospy.logwarn) if map_config.enabled else None
         wrap = self.map.wrap if self.map is not None else (lambda c: c)
         self.core = NodeCore(
             wrap(classifier),

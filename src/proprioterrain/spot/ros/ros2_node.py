@@ -87,7 +87,7 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self.topics = self.config.topics("ros2")
             self.classifier = load_classifier(self.config.model, "ros2")
             log = self.get_logger()
-            self.map = NodeMap(map_config) if map_config.enabled else None
+            self.map = NodeMap(map_config, log.warning) if map_config.enabled else None
             wrap = self.map.wrap if self.map is not None else (lambda c: c)
             self.core = NodeCore(
                 wrap(self.classifier),
