@@ -185,3 +185,66 @@ def test_summary_of_an_unlabelled_replay(files: dict[str, Path]) -> None:
     tl = replay(StreamingClassifier.load(files["model"]), rec.with_labels(None))
     s = summarize(tl)
     assert s["accuracy"] is None and s["lag_s"] is None and s["transitions"] == [] and s["n_predictions"] == 32
+
+
+# ---------------------------------------------------------------------------------------------------- terrain map
+def _walked(rec: Recording) -> Recording:
+    """``rec`` walked along x at 1 m/s from x = 5 m (body position only: the map falls back to it)."""
+    x = 5.0 + (rec.time - rec.time[0])
+    signals = {n: rec.values[:, i] for i, n in enumerate(rec.names)}
+    signals |= {"body.odom.position.x": x, "body.odom.position.y": np.full(len(rec), -3.0)}
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)
+
+
+def test_replay_map_png_npz_and_cell_accuracy(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from matplotlib.image import imread
+
+    from proprioterrain.replay import read_map_npz
+
+    rec = _walked(read_source(files["parquet"]))
+    src = write_recording(rec, tmp_path / "walk.parquet")
+    png, npz, js = tmp_path / "map.png", tmp_path / "map.npz", tmp_path / "walk.json"
+    args = ["replay", "--model", str(files["model"]), str(src), "--json", str(js), "--map", str(png)]
+    args += ["--map-out", str(npz), "--map-resolution", "1", "--map-extent", "200"]
+    assert main(args) == 0
+    result = json.loads(js.read_text())
+    assert "cell accuracy" in capsys.readouterr().out
+
+    image = imread(png)
+    assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 300
+    layers = read_map_npz(npz)
+    assert layers.resolution == 1.0 and layers.frame == "odom" and layers.shape == (200, 200)
+    assert layers.origin == (5.0 - 100.0, -3.0 - 100.0)  # centred on the start
+    # a 75 s walk at 1 m/s along y = -3: cells 100 … 174 of row 100, nothing else
+    row, cols = 100, np.flatnonzero(layers.visited[100])
+    assert layers.visited.sum() == layers.visited[row].sum() and cols[0] == 100 and cols[-1] in (174, 175)
+    # the true terrain of a column is that of the 15 s (15 m) segment its x falls in (boundary cells: either)
+    n_each = len(rec) // len(MIXED)
+    segment_of = np.clip(((rec.time - rec.time[0]) // (n_each / rec.rate)).astype(int), 0, len(MIXED) - 1)
+    hits, total = 0, 0
+    for c in cols:
+        here = (c - 100 <= rec.time - rec.time[0]) & (rec.time - rec.time[0] < c - 99)
+        truth = {MIXED[k] for k in np.unique(segment_of[here])}
+        total += 1
+        hits += layers.classes[layers.class_layer[row, c]] in truth
+    assert result["map_cells_visited"] == total
+    assert hits / total >= result["map_cell_accuracy"] > 0.85  # the majority rule is stricter at a boundary cell
+    assert result["map_cell_accuracy"] >= hits / total - 4 / total  # at most the 4 boundary cells differ
+    # costs: the expected cost of DEFAULT_COSTS' terrains (0.2, 0.4, 0.7) on visited cells, -1 elsewhere
+    assert layers.cost_layer[row, cols].min() >= 20 and layers.cost_layer[row, cols].max() <= 70
+    assert (layers.cost_layer[~layers.visited] == -1).all() and (layers.class_layer[~layers.visited] == -1).all()
+
+
+def test_replay_map_needs_a_body_position(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    js = tmp_path / "r.json"
+    assert main(["replay", "--model", str(files["model"]), str(files["parquet"]), "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["map_cell_accuracy"] is None  # labelled, but nowhere to put the map
+    capsys.readouterr()
+    args = ["replay", "--model", str(files["model"]), str(files["parquet"]), "--map", str(tmp_path / "m.png")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "needs the body position" in err and len(err.splitlines()) == 1 and not (tmp_path / "m.png").exists()
