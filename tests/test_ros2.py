@@ -455,7 +455,8 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
         assert msg.header.frame_id == "odom"
         assert msg.info.resolution == pytest.approx(0.5)
         assert (msg.info.width, msg.info.height) == (40, 40)
-        assert (msg.info.origin.position.x, msg.info.origin.position.y) == pytest.approx(offline.origin)
+        # centred on the start: the first mapped sample (its odometry may come a sample late over DDS)
+        assert (msg.info.origin.position.x, msg.info.origin.position.y) == pytest.approx(offline.origin, abs=0.1)
         assert msg.info.origin.orientation.w == 1.0
     cost_cells = np.array(cost.data, dtype=np.int16).reshape(40, 40)
     class_cells = np.array(klass.data, dtype=np.int16).reshape(40, 40)

@@ -498,3 +498,25 @@ def test_a_node_map_with_no_odometry_maps_nothing_and_a_reset_forgets_the_window
     assert cost.frame == "vision" and cost.origin == (3.0, 3.0)
     assert klass.data[2 * 4 + 2] == 0 and cost.data[2 * 4 + 2] == round(100 * (0.95 * 0.3 + 0.05 * 0.9))
     assert sum(v >= 0 for v in cost.data) == 1
+
+
+@pytest.mark.parametrize("command", ["ros1", "ros2"])
+def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command: str) -> None:
+    from proprioterrain.cli import _ros_map_config
+    from proprioterrain.errors import InputError
+    from proprioterrain.spot.ros.common import MapConfig
+
+    config = MapConfig(resolution=0.25, extent=30.0, frame="map", origin=(-1.5, 2.0), rate=2.0, cost_topic="/c")
+    base = NodeConfig(Path("m.npz")).to_argv()
+    assert _ros_map_config(build_parser().parse_args([command, *base, *config.to_argv()])) == config
+    assert _ros_map_config(build_parser().parse_args([command, *base])) == MapConfig()
+    assert not _ros_map_config(build_parser().parse_args([command, *base, "--no-map"])).enabled
+    assert MapConfig().topics("ros1", None) == ("/spot/odometry", "/spot/terrain/map/cost", "/spot/terrain/map/class")
+    assert MapConfig(odometry_topic="/o").topics("ros2", "/r1") == (
+        "/o",
+        "/r1/terrain/map/cost",
+        "/r1/terrain/map/class",
+    )
+    for bad, needle in (({"rate": 0.0}, "rate"), ({"resolution": -1.0}, "resolution"), ({"extent": 0.1}, "extent")):
+        with pytest.raises(InputError, match=needle):
+            MapConfig(**bad)  # type: ignore[arg-type]

@@ -806,19 +806,17 @@ def _ros_node_config(args: argparse.Namespace) -> Any:
 
 def _ros_map_options(p: argparse.ArgumentParser) -> None:
     """The nodes' terrain map (see proprioterrain.spot.ros.common.MapConfig)."""
-    from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE, MAP_TOPICS
-    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
-
+    # the defaults are MapConfig's (not imported here: the ROS adapter would load the classifier at parser build)
     g = p.add_argument_group("terrain map (nav_msgs/OccupancyGrid of the cost, and of the class)")
     g.add_argument("--no-map", action="store_true", help="do not build or publish the terrain map")
-    g.add_argument("--map-resolution", type=float, default=DEFAULT_RESOLUTION, help="cell side in m")
-    g.add_argument("--map-extent", type=float, default=DEFAULT_EXTENT, help="side of the square map in m")
+    g.add_argument("--map-resolution", type=float, help="cell side in m (0.5)")
+    g.add_argument("--map-extent", type=float, help="side of the square map in m (60)")
     g.add_argument("--map-frame", help="frame_id of the grids (default: the odometry's frame)")
     g.add_argument("--map-origin", type=_xy, metavar="X,Y", help="map centre in the frame (default: the start)")
-    g.add_argument("--map-rate", type=float, default=DEFAULT_MAP_RATE, help="grids published per second")
-    g.add_argument("--odometry-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['odometry']}")
-    g.add_argument("--map-cost-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['cost']}")
-    g.add_argument("--map-class-topic", metavar="TOPIC", help=f"default <namespace>/{MAP_TOPICS['class']}")
+    g.add_argument("--map-rate", type=float, help="grids published per second (1)")
+    g.add_argument("--odometry-topic", metavar="TOPIC", help="default <namespace>/odometry")
+    g.add_argument("--map-cost-topic", metavar="TOPIC", help="default <namespace>/terrain/map/cost")
+    g.add_argument("--map-class-topic", metavar="TOPIC", help="default <namespace>/terrain/map/class")
 
 
 def _xy(text: str) -> tuple[float, float]:
@@ -832,17 +830,17 @@ def _xy(text: str) -> tuple[float, float]:
 def _ros_map_config(args: argparse.Namespace) -> Any:
     from proprioterrain.spot.ros.common import MapConfig
 
-    return MapConfig(
-        enabled=not args.no_map,
-        resolution=args.map_resolution,
-        extent=args.map_extent,
-        frame=args.map_frame,
-        origin=args.map_origin,
-        rate=args.map_rate,
-        odometry_topic=args.odometry_topic,
-        cost_topic=args.map_cost_topic,
-        class_topic=args.map_class_topic,
-    )
+    given = {
+        "resolution": args.map_resolution,
+        "extent": args.map_extent,
+        "frame": args.map_frame,
+        "origin": args.map_origin,
+        "rate": args.map_rate,
+        "odometry_topic": args.odometry_topic,
+        "cost_topic": args.map_cost_topic,
+        "class_topic": args.map_class_topic,
+    }
+    return MapConfig(enabled=not args.no_map, **{k: v for k, v in given.items() if v is not None})
 
 
 def _add_ros2(sub: argparse._SubParsersAction) -> None:

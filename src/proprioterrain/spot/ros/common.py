@@ -767,7 +767,7 @@ class MapConfig:
         if self.frame:
             argv += ["--map-frame", self.frame]
         if self.origin is not None:
-            argv += ["--map-origin", f"{self.origin[0]!r},{self.origin[1]!r}"]
+            argv.append(f"--map-origin={self.origin[0]!r},{self.origin[1]!r}")  # "=": X may be negative
         for name in ("odometry_topic", "cost_topic", "class_topic"):
             value = getattr(self, name)
             if value:
