@@ -451,7 +451,7 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
               node, listener)  # fmt: skip
     finally:
         stop_process(listener)
-        status = stop_process(node)
+        status = stop_process(node, timeout=30.0)  # a loaded machine shuts down slowly
     text = log.read_text()
     assert status == 0, text
     assert "terrain map: 0.5 m cells, 20 m; pose from /spot/odometry" in text

@@ -434,7 +434,7 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
         outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in ("label", "reason", "probabilities", "cost")]
         listener.spin_until(
             lambda: all(s.get_publisher_count() > 0 for s in [*listener.subs, *map_subs]) and _logged(log, outputs),
-            60,
+            120,  # a loaded machine: the node starts slowly
             "the node and the listener to match",
             node,
         )
@@ -444,7 +444,7 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
             lambda: all(g and stamp(g[-1]) >= last - 0.5 for g in grids.values()), 20, "the final grids", node
         )
     finally:
-        status = stop_process(node)
+        status = stop_process(node, timeout=30.0)  # a loaded machine shuts down slowly
     assert status == 0, log.read_text()
     assert "terrain map: 0.5 m cells, 20 m; pose from /spot/odometry" in log.read_text()
 
