@@ -211,7 +211,15 @@ def map_figure(layers: MapLayers, path_xy: ArrayLike | None = None, *, title: st
     klass = np.ma.masked_less(layers.class_layer.astype(float), 0)
     rows, cols = layers.shape
     res, (x0, y0) = layers.resolution, layers.origin
-    fig = Figure(figsize=(7.0, 6.0), dpi=120)
+    seen_r, seen_c = np.nonzero(layers.visited)
+    margin = 4
+    if seen_r.size:
+        c_lo, c_hi = seen_c.min() - margin, seen_c.max() + 1 + margin
+        r_lo, r_hi = seen_r.min() - margin, seen_r.max() + 1 + margin
+    else:
+        c_lo, c_hi, r_lo, r_hi = 0, cols, 0, rows
+    aspect = (r_hi - r_lo) / max(c_hi - c_lo, 1)  # the figure follows the course's shape (axes stay equal)
+    fig = Figure(figsize=(9.0, float(np.clip(9.0 * aspect + 2.0, 3.5, 10.0))), dpi=120)
     ax = fig.subplots()
     ax.imshow(
         klass, origin="lower", cmap=ListedColormap(colours), vmin=-0.5, vmax=len(colours) - 0.5,
@@ -223,19 +231,16 @@ def map_figure(layers: MapLayers, path_xy: ArrayLike | None = None, *, title: st
         (line,) = ax.plot(xy[:, 0], xy[:, 1], "-", color="black", lw=1.0, label="path")
         ax.plot(xy[:1, 0], xy[:1, 1], "o", color="black", ms=5)
         handles.append(line)
-    seen_r, seen_c = np.nonzero(layers.visited)
-    if seen_r.size:
-        margin = 4
-        ax.set_xlim(x0 + (seen_c.min() - margin) * res, x0 + (seen_c.max() + 1 + margin) * res)
-        ax.set_ylim(y0 + (seen_r.min() - margin) * res, y0 + (seen_r.max() + 1 + margin) * res)
+    ax.set_xlim(x0 + c_lo * res, x0 + c_hi * res)
+    ax.set_ylim(y0 + r_lo * res, y0 + r_hi * res)
     ax.set_aspect("equal")
     ax.set_xlabel(f"x in {layers.frame} (m)")
     ax.set_ylabel(f"y in {layers.frame} (m)")
     head = f"terrain map, {int(layers.visited.sum())} cells of {res:g} m visited"
     ax.set_title(f"{title}\n{head}" if title else head)
-    ax.legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     return fig
 
 
