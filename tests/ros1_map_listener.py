@@ -3,7 +3,7 @@ by tests/test_ros1.py under the ROS 1 interpreter (Debian's rospy):
 
     python tests/ros1_map_listener.py OUT.jsonl NAMESPACE
 
-Prints ``READY`` once both subscriptions are connected to the node's publishers (bounded: exit status 3).
+Prints ``READY`` once both subscriptions are connected to the node's publishers (bounded, 120 s: exit status 3).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/map/{layer}", OccupancyGrid, record(layer), queue_size=50)
         for layer in ("cost", "class")
     ]
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 120  # a loaded machine: the node starts slowly
     while not all(s.get_num_connections() > 0 for s in subs):
         if time.monotonic() > deadline or rospy.is_shutdown():
             return 3
