@@ -22,13 +22,16 @@ from proprioterrain.signals import UNLABELLED
 if TYPE_CHECKING:
     from proprioterrain.model import TerrainModel
     from proprioterrain.signals import Recording
+    from proprioterrain.terrain_map import MapLayers
     from proprioterrain.tuning import TuneResult
 
 __all__ = [
     "cluster_figure",
     "confusion_figure",
     "knob_figures",
+    "map_figure",
     "plot_confusion",
+    "plot_map",
     "plot_reliability",
     "plot_timeline",
     "reliability_figure",
@@ -224,3 +227,56 @@ def knob_figures(result: TuneResult) -> dict[str, Figure]:
     fig.tight_layout()
     figures["heatmap_features_variance.png"] = fig
     return figures
+
+
+def map_figure(layers: MapLayers, path_xy: ArrayLike | None = None, *, title: str = "") -> Figure:
+    """The terrain map's class layer (one colour per terrain, unvisited cells white) with the robot's path.
+
+    Cropped to the visited cells plus a margin so a person sees the course, not an empty grid; axes in metres of
+    the map's frame.
+    """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    colours = [f"C{k % 10}" for k in range(len(layers.classes))]
+    klass = np.ma.masked_less(layers.class_layer.astype(float), 0)
+    rows, cols = layers.shape
+    res, (x0, y0) = layers.resolution, layers.origin
+    seen_r, seen_c = np.nonzero(layers.visited)
+    margin = 4
+    if seen_r.size:
+        c_lo, c_hi = seen_c.min() - margin, seen_c.max() + 1 + margin
+        r_lo, r_hi = seen_r.min() - margin, seen_r.max() + 1 + margin
+    else:
+        c_lo, c_hi, r_lo, r_hi = 0, cols, 0, rows
+    aspect = (r_hi - r_lo) / max(c_hi - c_lo, 1)  # the figure follows the course's shape (axes stay equal)
+    fig = Figure(figsize=(9.0, float(np.clip(9.0 * aspect + 2.0, 3.5, 10.0))), dpi=120)
+    ax = fig.subplots()
+    ax.imshow(
+        klass, origin="lower", cmap=ListedColormap(colours), vmin=-0.5, vmax=len(colours) - 0.5,
+        extent=(x0, x0 + cols * res, y0, y0 + rows * res), interpolation="nearest",
+    )  # fmt: skip
+    handles: list[Any] = [Patch(color=c, label=name) for c, name in zip(colours, layers.classes, strict=True)]
+    if path_xy is not None:
+        xy = np.asarray(path_xy, dtype=float).reshape(-1, 2)
+        (line,) = ax.plot(xy[:, 0], xy[:, 1], "-", color="black", lw=1.0, label="path")
+        ax.plot(xy[:1, 0], xy[:1, 1], "o", color="black", ms=5)
+        handles.append(line)
+    ax.set_xlim(x0 + c_lo * res, x0 + c_hi * res)
+    ax.set_ylim(y0 + r_lo * res, y0 + r_hi * res)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x in {layers.frame} (m)")
+    ax.set_ylabel(f"y in {layers.frame} (m)")
+    head = f"terrain map, {int(layers.visited.sum())} cells of {res:g} m visited"
+    ax.set_title(f"{title}\n{head}" if title else head)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
+    return fig
+
+
+def plot_map(
+    layers: MapLayers, path: str | os.PathLike[str], path_xy: ArrayLike | None = None, *, title: str = ""
+) -> Path:
+    """:func:`map_figure` written as a PNG at ``path``."""
+    return save_figure(map_figure(layers, path_xy, title=title), path)
