@@ -18,6 +18,7 @@ $(BIN)/.installed: pyproject.toml
 # ROS 2 Kilted wheels (pinned) and the spot_msgs interface package, built with CMake, into $(VENV).
 $(BIN)/.ros2-installed: $(BIN)/.installed tools/setup_ros2.sh tools/ros2-requirements.txt \
 		tools/spot_msgs_ros2/package.xml tools/spot_msgs_ros2/CMakeLists.txt \
+		tools/nav2_msgs_ros2/package.xml tools/nav2_msgs_ros2/CMakeLists.txt \
 		src/proprioterrain/spot/msgs.py src/proprioterrain/spot/ros/interfaces.py
 	tools/setup_ros2.sh $(VENV)
 	touch $@
@@ -47,4 +48,4 @@ test: $(BIN)/.installed $(BIN)/.ros2-installed ros1 lint typecheck
 	$(BIN)/pytest -v -rs
 
 clean:
-	rm -rf $(VENV) $(VENV_ROS1) build/spot_msgs_ros2 report
+	rm -rf $(VENV) $(VENV_ROS1) build/spot_msgs_ros2 build/nav2_msgs_ros2 report

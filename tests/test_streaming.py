@@ -17,10 +17,10 @@ from numpy.typing import NDArray
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, energy_and_mean
 from proprioterrain.io import save_model
+from proprioterrain.mobility import default_profiles
 from proprioterrain.model import TerrainClassifier, TerrainModel, train
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import (
-    DEFAULT_COSTS,
     UNKNOWN,
     EnergyMean,
     ExponentialSmoothing,
@@ -32,6 +32,8 @@ from proprioterrain.streaming import (
 )
 
 from conftest import TERRAIN_STYLE, synthetic_recording
+
+DEFAULT_COSTS = default_profiles().costs()  # the streaming classifier's default: the shipped profiles' costs
 
 ROOT = Path(__file__).resolve().parents[1]
 ODOM = "body.odom.position.x"

@@ -23,6 +23,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from proprioterrain.errors import InputError, ModelError, first_line
+from proprioterrain.mobility import Profiles, default_profiles, parse_profiles
 from proprioterrain.model import TerrainModel
 from proprioterrain.signals import Recording, RecordingError, RecordingMeta
 
@@ -31,6 +32,7 @@ __all__ = [
     "atomic_path",
     "expand_paths",
     "load_model",
+    "load_profiles",
     "read_recording",
     "read_recordings",
     "save_model",
@@ -294,3 +296,18 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
     ):
         raise ModelError(f"{src}: model arrays are inconsistent with its manifest")
     return model
+
+
+def load_profiles(path: str | os.PathLike[str] | None = None) -> Profiles:
+    """Terrain profiles from a YAML file (:func:`proprioterrain.mobility.parse_profiles`); None: the shipped ones.
+
+    An unreadable or invalid file is one :class:`InputError` line naming it.
+    """
+    if path is None:
+        return default_profiles()
+    src = Path(path)
+    try:
+        text = src.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{src}: cannot read terrain profiles: {first_line(err)}") from None
+    return parse_profiles(text, str(src))

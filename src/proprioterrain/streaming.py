@@ -34,10 +34,10 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import PAPER_KINDS, parse_feature_name
+from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel
 
 __all__ = [
-    "DEFAULT_COSTS",
     "UNKNOWN",
     "EnergyMean",
     "ExponentialSmoothing",
@@ -49,9 +49,6 @@ __all__ = [
     "parse_smoothing",
 ]
 
-UNKNOWN = "unknown"
-DEFAULT_COSTS: Mapping[str, float] = {"concrete": 0.2, "grass": 0.4, "rocks": 0.7, UNKNOWN: 1.0}
-"""Traversability cost per terrain (0 = easiest, 1 = avoid); terrains not listed cost as much as ``unknown``."""
 
 
 # ---------------------------------------------------------------------------------------------------- window
@@ -290,8 +287,9 @@ class StreamingClassifier:
     model : TerrainModel
         A trained model (window and rate known).
     cost_map : mapping, optional
-        Terrain → traversability cost, merged over :data:`DEFAULT_COSTS`; key ``"unknown"`` sets the cost of
-        unknown and unlisted terrains.
+        Terrain → traversability cost (0 = easiest, 1 = avoid), merged over the shipped profiles' costs
+        (:func:`proprioterrain.mobility.default_profiles`); key ``"unknown"`` sets the cost of unknown and
+        unlisted terrains.
     unknown_threshold : float
         Novelty above which the label is ``"unknown"`` (1.0 = the training set's 99th percentile; ``inf`` or
         None = never).
@@ -329,7 +327,7 @@ class StreamingClassifier:
         if not self.max_gap_periods > 0:
             raise InputError(f"max_gap_periods must be positive, got {max_gap_periods}")
         self.max_gap = self.max_gap_periods / self.rate_hz
-        costs = {**DEFAULT_COSTS, **(cost_map or {})}
+        costs = {**default_profiles().costs(), **(cost_map or {})}
         for name, value in costs.items():
             if not (isinstance(value, numbers.Real) and math.isfinite(value) and value >= 0):
                 raise InputError(f"cost of {name!r} must be a finite number ≥ 0, got {value!r}")

@@ -10,6 +10,10 @@ format, so the texts follow the drivers field for field:
 
 A typestore holds one definition per type name, so each layout is registered into its own store
 (:func:`typestore_for`).
+
+The mobility outputs (issue 13) need three more types, kept here as the one copy of their text too: the ROS 1
+driver's ``spot_msgs/TerrainParams`` and the request and response of its ``spot_msgs/SetTerrainParams`` service
+(``/spot/terrain_params``), and Nav2's ``nav2_msgs/SpeedLimit``, which no wheel provides (:func:`mobility_typestore`).
 """
 
 from __future__ import annotations
@@ -24,9 +28,14 @@ __all__ = [
     "FOOT_STATE_ARRAY",
     "FOOT_STATE_LEGACY",
     "FOOT_STATE_ROS2",
+    "MOBILITY_DEFINITIONS",
+    "NAV2_DEFINITIONS",
+    "SPEED_LIMIT",
+    "TERRAIN_PARAMS",
     "TERRAIN_STATE",
     "FootStateLayout",
     "definitions",
+    "mobility_typestore",
     "register_spot_msgs",
     "typestore_for",
 ]
@@ -74,6 +83,45 @@ spot_msgs/FootState[] states
 """
 
 
+TERRAIN_PARAMS = """\
+uint8 GRATED_SURFACES_MODE_UNKNOWN=0
+uint8 GRATED_SURFACES_MODE_OFF=1
+uint8 GRATED_SURFACES_MODE_ON=2
+uint8 GRATED_SURFACES_MODE_AUTO=3
+float32 ground_mu_hint
+uint8 grated_surfaces_mode
+"""
+"""``spot_msgs/TerrainParams`` of ``spot_ros`` (ROS 1), the request of ``spot_msgs/SetTerrainParams``."""
+
+SET_TERRAIN_PARAMS_REQUEST = """\
+spot_msgs/TerrainParams terrain_params
+"""
+
+SET_TERRAIN_PARAMS_RESPONSE = """\
+bool success
+string message
+"""
+
+SPEED_LIMIT = """\
+std_msgs/Header header
+bool percentage
+float64 speed_limit
+"""
+"""Nav2's ``nav2_msgs/msg/SpeedLimit``: ``speed_limit`` in percent of the maximum if ``percentage``, else m/s;
+0 means no limit."""
+
+NAV2_DEFINITIONS = {"nav2_msgs/msg/SpeedLimit": SPEED_LIMIT}
+"""The ``nav2_msgs`` interface package the project builds for ROS 2: SpeedLimit only."""
+
+MOBILITY_DEFINITIONS = {
+    "spot_msgs/msg/TerrainParams": TERRAIN_PARAMS,
+    "spot_msgs/msg/SetTerrainParamsRequest": SET_TERRAIN_PARAMS_REQUEST,
+    "spot_msgs/msg/SetTerrainParamsResponse": SET_TERRAIN_PARAMS_RESPONSE,
+    **NAV2_DEFINITIONS,
+}
+"""Every type of the mobility outputs, by ROS 2 style name (the service's halves as messages)."""
+
+
 def definitions(layout: FootStateLayout) -> dict[str, str]:
     """Message type name (ROS 2 style, ``spot_msgs/msg/X``) → definition text for ``layout``."""
     defs = {"spot_msgs/msg/FootStateArray": FOOT_STATE_ARRAY}
@@ -104,3 +152,13 @@ def typestore_for(layout: FootStateLayout) -> Typestore:
     """
     store = get_typestore(Stores.ROS2_HUMBLE if layout == "ros2" else Stores.ROS1_NOETIC)
     return register_spot_msgs(store, layout)
+
+
+def mobility_typestore() -> Typestore:
+    """The ROS 1 (Noetic) store with :data:`MOBILITY_DEFINITIONS` registered."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    types = {}
+    for name, text in MOBILITY_DEFINITIONS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
