@@ -111,10 +111,9 @@ def test_bad_profiles_are_one_line_naming_the_source(data: Any, message: str) ->
 
 
 def test_yaml_booleans_on_off_are_the_modes() -> None:
-    got = parse_profiles("terrains:\n  unknown: {cost: 1, ground_mu_hint: 0.4, grated_surfaces_mode: on, speed_limit: 1}")
-    assert got.terrains[UNKNOWN].grated_surfaces_mode == "on"
-    got = parse_profiles("terrains:\n  unknown: {cost: 1, ground_mu_hint: 0.4, grated_surfaces_mode: off, speed_limit: 1}")
-    assert got.terrains[UNKNOWN].grated_surfaces_mode == "off"
+    text = "terrains:\n  unknown: {cost: 1, ground_mu_hint: 0.4, grated_surfaces_mode: %s, speed_limit: 1}"
+    assert parse_profiles(text % "on").terrains[UNKNOWN].grated_surfaces_mode == "on"
+    assert parse_profiles(text % "off").terrains[UNKNOWN].grated_surfaces_mode == "off"
 
 
 def test_profile_files_bad_yaml_or_unreadable_are_one_line_naming_the_file(tmp_path: Path) -> None:
@@ -126,7 +125,9 @@ def test_profile_files_bad_yaml_or_unreadable_are_one_line_naming_the_file(tmp_p
     with pytest.raises(InputError, match=r"missing\.yaml: cannot read terrain profiles"):
         load_profiles(tmp_path / "missing.yaml")
     good = tmp_path / "good.yaml"
-    good.write_text("terrains:\n  unknown: {cost: 0.9, ground_mu_hint: 0.3, grated_surfaces_mode: auto, speed_limit: 0.2}\n")
+    good.write_text(
+        "terrains:\n  unknown: {cost: 0.9, ground_mu_hint: 0.3, grated_surfaces_mode: auto, speed_limit: 0.2}"
+    )
     assert load_profiles(good).terrains[UNKNOWN] == TerrainProfile(UNKNOWN, 0.9, 0.3, "auto", 0.2)
     assert load_profiles(good).source == str(good)
 

@@ -665,20 +665,81 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--unknown-threshold", type=float, default=1.0, help="novelty above which the label is unknown (1; inf: never)"
     )
+    _mobility_options(p)
     p.set_defaults(run=_run_replay)
+
+
+def _mobility_options(p: argparse.ArgumentParser) -> None:
+    """Terrain profiles and the hysteresis of the mobility decisions (see proprioterrain.mobility)."""
+    from proprioterrain.mobility import DEFAULT_MIN_DURATION, DEFAULT_MIN_INTERVAL, DEFAULT_MIN_PROBABILITY
+
+    p.add_argument(
+        "--profiles",
+        type=Path,
+        metavar="FILE",
+        help="terrain profiles YAML (cost, ground_mu_hint, grated_surfaces_mode, speed_limit per terrain; "
+        "default: the shipped profiles)",
+    )
+    p.add_argument(
+        "--min-probability",
+        type=float,
+        default=DEFAULT_MIN_PROBABILITY,
+        metavar="P",
+        help=f"a terrain change is acted on once its vote share is ≥ P ... ({DEFAULT_MIN_PROBABILITY:g})",
+    )
+    p.add_argument(
+        "--min-duration",
+        type=float,
+        default=DEFAULT_MIN_DURATION,
+        metavar="S",
+        help=f"... for ≥ S seconds ({DEFAULT_MIN_DURATION:g})",
+    )
+    p.add_argument(
+        "--min-interval",
+        type=float,
+        default=DEFAULT_MIN_INTERVAL,
+        metavar="S",
+        help=f"at most one mobility decision per S seconds ({DEFAULT_MIN_INTERVAL:g})",
+    )
+
+
+def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[dict[str, Any]]:
+    """The mobility decisions over the replayed predictions, as the nodes would take them."""
+    from proprioterrain.mobility import HintDecider, default_profiles
+    from proprioterrain.replay import decisions
+
+    if profiles is None:
+        shipped = default_profiles()
+        profiles = shipped.select([c for c in timeline.classes if c in shipped.terrains])
+    else:
+        profiles = profiles.select(timeline.classes)
+    decider = HintDecider(
+        profiles,
+        min_probability=args.min_probability,
+        min_duration=args.min_duration,
+        min_interval=args.min_interval,
+    )
+    return [d.as_dict() for d in decisions(timeline, decider)]
 
 
 def _run_replay(args: argparse.Namespace) -> int:
     import math
 
-    from proprioterrain.io import write_json
+    from proprioterrain.io import load_profiles, write_json
     from proprioterrain.replay import read_source, replay, summarize, write_outputs
     from proprioterrain.streaming import StreamingClassifier
 
-    clf = StreamingClassifier.load(args.model, smoothing=args.smoothing, unknown_threshold=args.unknown_threshold)
+    profiles = None if args.profiles is None else load_profiles(args.profiles)
+    cost_map = None if profiles is None else profiles.costs()
+    clf = StreamingClassifier.load(
+        args.model, smoothing=args.smoothing, unknown_threshold=args.unknown_threshold, cost_map=cost_map
+    )
+    if profiles is not None:
+        profiles.require(clf.classes)
     rec = read_source(args.source, labels=args.labels)
     timeline = replay(clf, rec, realtime=args.realtime, progress=True)
     summary = summarize(timeline)
+    summary["decisions"] = _replay_decisions(args, timeline, profiles)
     threshold = args.unknown_threshold if math.isfinite(args.unknown_threshold) else None
     result = {
         "source": str(args.source),
@@ -706,6 +767,11 @@ def _run_replay(args: argparse.Namespace) -> int:
             f"mean transition lag {lag} ({found} of {len(lags)} transitions recognised)",
             highlight=False,
         )
+    out.print(
+        f"{len(summary['decisions'])} mobility decisions (terrain changes acted on: "
+        f"p ≥ {args.min_probability:g} for ≥ {args.min_duration:g} s, at most one per {args.min_interval:g} s)",
+        highlight=False,
+    )
     if args.out:
         result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
         out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
@@ -735,6 +801,9 @@ def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
         metavar="S",
         help="seconds within which one robot state's joint states, feet and twist arrive (0.01)",
     )
+    _mobility_options(p)
+    p.add_argument("--mobility-hint-topic", metavar="TOPIC", help="topic (default <namespace>/terrain/mobility_hint)")
+    p.add_argument("--speed-limit-topic", metavar="TOPIC", help="nav2_msgs/SpeedLimit topic (default /speed_limit)")
 
 
 def _ros_node_config(args: argparse.Namespace) -> Any:
@@ -751,6 +820,14 @@ def _ros_node_config(args: argparse.Namespace) -> Any:
         cost_topic=args.cost_topic,
         reason_topic=args.reason_topic,
         burst_window=args.burst_window,
+        profiles=args.profiles,
+        set_terrain_params=getattr(args, "set_terrain_params", False),
+        mobility_hint_topic=args.mobility_hint_topic,
+        speed_limit_topic=args.speed_limit_topic,
+        terrain_params_service=getattr(args, "terrain_params_service", None),
+        min_probability=args.min_probability,
+        min_duration=args.min_duration,
+        min_interval=args.min_interval,
     )
 
 
@@ -775,6 +852,12 @@ def _run_ros2(args: argparse.Namespace) -> int:
 def _add_ros1(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ros1", help="run the ROS 1 terrain node on the spot_ros driver's topics")
     _ros_node_options(p, "/spot; joint_states stays at the root")
+    p.add_argument(
+        "--set-terrain-params",
+        action="store_true",
+        help="call the driver's terrain_params service (spot_msgs/SetTerrainParams) on each decided terrain change",
+    )
+    p.add_argument("--terrain-params-service", metavar="NAME", help="service (default <namespace>/terrain_params)")
     p.set_defaults(run=_run_ros1)
 
 

@@ -96,7 +96,7 @@ def _mode(value: Any, where: str) -> GratedSurfacesMode:
     if isinstance(value, bool):  # YAML 1.1 reads unquoted on/off as booleans
         return "on" if value else "off"
     if value == "off" or value == "on" or value == "auto":
-        return value  # type: ignore[no-any-return]
+        return value
     raise InputError(f"{where} must be one of off, on, auto, got {value!r}")
 
 
@@ -296,9 +296,7 @@ class HintDecider:
         return Decision(t, run, self.profiles.profile(run))
 
 
-def decide(
-    decider: HintDecider, samples: Iterable[tuple[float, str, Mapping[str, float]]]
-) -> list[Decision]:
+def decide(decider: HintDecider, samples: Iterable[tuple[float, str, Mapping[str, float]]]) -> list[Decision]:
     """Every decision of ``decider`` over (time, label, probabilities) samples, in order (offline use)."""
     out = []
     for t, label, probabilities in samples:

@@ -25,12 +25,13 @@ from numpy.typing import NDArray
 
 from proprioterrain.evaluation import classification_metrics, mean_lag, transition_lags
 from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
+from proprioterrain.mobility import Decision, HintDecider, decide
 from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
 from proprioterrain.streaming import UNKNOWN, StreamingClassifier
 
-__all__ = ["Timeline", "read_source", "replay", "summarize", "write_outputs", "write_timeline_csv"]
+__all__ = ["Timeline", "decisions", "read_source", "replay", "summarize", "write_outputs", "write_timeline_csv"]
 
 NO_PREDICTION = ""
 _PROGRESS_STEP = 1000
@@ -133,6 +134,17 @@ def replay(
         rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
         reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
     )  # fmt: skip
+
+
+def decisions(tl: Timeline, decider: HintDecider) -> list[Decision]:
+    """The mobility decisions ``decider`` takes over the samples of ``tl`` that got a prediction, as a node would
+    (:func:`proprioterrain.mobility.decide`)."""
+    rows = np.flatnonzero(tl.predicted)
+    samples = (
+        (float(tl.time[i]), str(tl.label[i]), dict(zip(tl.classes, tl.probabilities[i].tolist(), strict=True)))
+        for i in rows
+    )
+    return decide(decider, samples)
 
 
 def summarize(tl: Timeline) -> dict[str, Any]:

@@ -50,7 +50,6 @@ __all__ = [
 ]
 
 
-
 # ---------------------------------------------------------------------------------------------------- window
 class EnergyMean:
     """Mean and energy Σ(x − x̄)² of a multiset of vectors under ``update``/``revert``, from running sums.

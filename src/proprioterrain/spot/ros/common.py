@@ -21,10 +21,16 @@ repeated stamps or more than one publisher on a topic, a burst of queued message
 model file replaced on disk or a reload request (:meth:`NodeCore.reload`: the new model is loaded completely
 before it replaces the old one, under the lock; a file that does not load is refused and the old model keeps
 running).
+
+Mobility (issue 13): every prediction is also fed to a :class:`~proprioterrain.mobility.HintDecider`; an
+:class:`Output` carrying a ``decision`` is a terrain change to act on — the nodes publish it as the mobility hint
+(:func:`mobility_hint_json`) and a ``nav2_msgs/SpeedLimit``, and the ROS 1 node may call the driver's
+``/spot/terrain_params`` with it.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import threading
@@ -35,6 +41,16 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from proprioterrain.errors import first_line
+from proprioterrain.mobility import (
+    DEFAULT_MIN_DURATION,
+    DEFAULT_MIN_INTERVAL,
+    DEFAULT_MIN_PROBABILITY,
+    Decision,
+    HintDecider,
+    Profiles,
+    default_profiles,
+    label_probability,
+)
 from proprioterrain.schema import (
     AXES,
     DRIVER_JOINTS,
@@ -71,6 +87,8 @@ __all__ = [
     "foot_signals",
     "joint_signals",
     "load_classifier",
+    "make_decider",
+    "mobility_hint_json",
     "probability_layout",
     "stamp_seconds",
     "twist_signals",
@@ -110,6 +128,12 @@ OUTPUT_TOPICS = {
 probabilities (``std_msgs/Float32MultiArray``, see :func:`probability_layout`), the traversability cost
 (``std_msgs/Float32``) and why there is no confident label (``std_msgs/String``, empty when fine)."""
 
+MOBILITY_TOPICS = {"mobility_hint": "terrain/mobility_hint", "terrain_params": "terrain_params"}
+"""The mobility hint (``std_msgs/String``, JSON: :func:`mobility_hint_json`) and the ROS 1 driver's terrain
+parameters service (``spot_msgs/SetTerrainParams``), relative to the namespace."""
+DEFAULT_SPEED_LIMIT_TOPIC = "/speed_limit"
+"""Where Nav2's controller server (in the root namespace) listens for ``nav2_msgs/SpeedLimit``."""
+
 _TWIST_FRAMES = {"": "vel_odom", "odom": "vel_odom", "vision": "vel_vision", "body": "vel_body"}
 
 
@@ -135,6 +159,8 @@ class ClassifierLike(Protocol):
     @property
     def signals(self) -> Sequence[str]: ...
     @property
+    def classes(self) -> Sequence[str]: ...
+    @property
     def status(self) -> str: ...
     def update(self, t: float, sample: Mapping[str, float]) -> PredictionLike | None: ...
     def require(self, available: Iterable[str], *, source: str = ...) -> None: ...
@@ -153,6 +179,9 @@ class Topics:
     probabilities: str
     cost: str
     reason: str
+    mobility_hint: str = ""
+    speed_limit: str = ""
+    terrain_params: str = ""
 
 
 def _join(namespace: str, name: str) -> str:
@@ -178,6 +207,14 @@ class NodeConfig:
     cost_topic: str | None = None
     reason_topic: str | None = None
     burst_window: float = DEFAULT_BURST_WINDOW
+    profiles: Path | None = None
+    set_terrain_params: bool = False
+    mobility_hint_topic: str | None = None
+    speed_limit_topic: str | None = None
+    terrain_params_service: str | None = None
+    min_probability: float = DEFAULT_MIN_PROBABILITY
+    min_duration: float = DEFAULT_MIN_DURATION
+    min_interval: float = DEFAULT_MIN_INTERVAL
 
     def topics(self, driver: Driver) -> Topics:
         ns = DEFAULT_NAMESPACE[driver] if self.namespace is None else self.namespace
@@ -190,6 +227,9 @@ class NodeConfig:
             probabilities=self.probabilities_topic or _join(ns, OUTPUT_TOPICS["probabilities"]),
             cost=self.cost_topic or _join(ns, OUTPUT_TOPICS["cost"]),
             reason=self.reason_topic or _join(ns, OUTPUT_TOPICS["reason"]),
+            mobility_hint=self.mobility_hint_topic or _join(ns, MOBILITY_TOPICS["mobility_hint"]),
+            speed_limit=self.speed_limit_topic or DEFAULT_SPEED_LIMIT_TOPIC,
+            terrain_params=self.terrain_params_service or _join(ns, MOBILITY_TOPICS["terrain_params"]),
         )
 
     def to_argv(self) -> list[str]:
@@ -198,6 +238,9 @@ class NodeConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "model" or value is None or (f.name == "burst_window" and value == DEFAULT_BURST_WINDOW):
+                continue
+            if isinstance(value, bool):  # a flag
+                argv += [f"--{f.name.replace('_', '-')}"] if value else []
                 continue
             argv += [f"--{f.name.replace('_', '-')}", str(value)]
         return argv
@@ -333,11 +376,47 @@ def check_model(classifier: ClassifierLike, driver: Driver, model: Path) -> None
     classifier.require(available_signals(driver), source=f"{model} on the {source} topics")
 
 
-def load_classifier(model: Path, driver: Driver) -> ClassifierLike:
-    """Load the streaming classifier from ``model`` once, at start-up, and refuse a model the driver can't feed."""
-    classifier: ClassifierLike = StreamingClassifier.load(model)
+def load_classifier(model: Path, driver: Driver, profiles: Profiles | None = None) -> ClassifierLike:
+    """Load the streaming classifier from ``model`` once, at start-up, and refuse a model the driver can't feed.
+
+    ``profiles`` (a user's file) give the costs and must cover every terrain of the model; without, the shipped
+    profiles' costs apply (terrains they lack cost as ``unknown``).
+    """
+    cost_map = None if profiles is None else profiles.costs()
+    classifier = StreamingClassifier.load(model, cost_map=cost_map)
+    if profiles is not None:
+        profiles.require(classifier.classes)
     check_model(classifier, driver, model)
     return classifier
+
+
+def make_decider(config: NodeConfig, classes: Iterable[str], profiles: Profiles | None = None) -> HintDecider:
+    """The node's decider with ``config``'s hysteresis: over ``profiles`` (a user's file, covering every terrain
+    of the model), else the shipped profiles (terrains they lack use the cautious profile)."""
+    wanted = list(classes)
+    if profiles is None:
+        shipped = default_profiles()
+        profiles = shipped.select([c for c in wanted if c in shipped.terrains])
+    else:
+        profiles = profiles.select(wanted)
+    return HintDecider(
+        profiles,
+        min_probability=config.min_probability,
+        min_duration=config.min_duration,
+        min_interval=config.min_interval,
+    )
+
+
+def mobility_hint_json(decision: Decision, terrain_params: str | None = None) -> str:
+    """The mobility hint's text: the decision's fields (:meth:`~proprioterrain.mobility.Decision.as_dict`), the
+    ``spot_msgs/TerrainParams`` code of the grated-surfaces mode, and the service called with it (null: none,
+    the values are what would have been sent)."""
+    data = {
+        **decision.as_dict(),
+        "grated_surfaces_code": decision.profile.grated_surfaces_code,
+        "terrain_params_service": terrain_params,
+    }
+    return json.dumps(data)
 
 
 def probability_layout(classes: Iterable[str]) -> str:
@@ -355,6 +434,7 @@ class Output:
     reason: str
     probabilities: Mapping[str, float] | None = None
     cost: float | None = None
+    decision: Decision | None = None
 
 
 @dataclass
@@ -387,8 +467,10 @@ class NodeCore:
         loader: Callable[[Path], ClassifierLike] | None = None,
         silence: float = DEFAULT_SILENCE,
         jump_back: float = DEFAULT_JUMP_BACK,
+        decider: HintDecider | None = None,
     ) -> None:
         self.warn = warn
+        self.decider = decider
         self.burst_window = burst_window
         self.silence = silence
         self.jump_back = jump_back
@@ -666,12 +748,18 @@ class NodeCore:
             return Output(t, UNKNOWN, f"classifier error: {err}")
         if prediction is None:
             return Output(t, UNKNOWN, str(self.classifier.status) or WARMING_UP)
+        probabilities = dict(prediction.probabilities)
+        decision = None
+        if self.decider is not None:
+            label = str(prediction.label)
+            decision = self.decider.update(t, label, label_probability(label, probabilities))
         return Output(
             t,
             str(prediction.label),
             str(prediction.reason),
-            dict(prediction.probabilities),
+            probabilities,
             float(prediction.cost),
+            decision,
         )
 
 
@@ -693,9 +781,11 @@ def with_overrides(config: NodeConfig, overrides: Mapping[str, Any]) -> NodeConf
     for name, value in overrides.items():
         if name not in known or value in (None, ""):
             continue
-        if name == "model":
+        if name in ("model", "profiles"):
             value = Path(value)
-        elif name == "burst_window":
+        elif isinstance(getattr(config, name), bool):
+            value = value if isinstance(value, bool) else str(value).lower() in ("1", "true", "yes")
+        elif name == "burst_window" or isinstance(getattr(config, name), float):
             value = float(value)
         changes[name] = value
     return replace(config, **changes)

@@ -73,7 +73,7 @@ def _md5_text(typename: str) -> str:
     constants, fields = store.fielddefs[typename]
     lines = [f"{typ} {name}={value}" for name, typ, value in constants]
     for name, desc in fields:
-        kind, arg = desc
+        _, arg = desc
         if isinstance(arg, str):  # a nested message
             lines.append(f"{store.generate_msgdef(arg, ros_version=1)[1]} {name}")
         elif isinstance(arg, tuple) and isinstance(arg[0], str) and not isinstance(arg[1], tuple):

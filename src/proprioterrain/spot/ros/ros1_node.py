@@ -8,6 +8,13 @@ as the ROS 2 node (:mod:`proprioterrain.spot.ros.ros2_node`): ``<ns>/terrain/lab
 The service ``~reload_model`` (``std_srvs/Trigger``) and SIGHUP load the model file again; a replaced file is
 loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
 
+Mobility: on each decided terrain change (:class:`~proprioterrain.mobility.HintDecider`) the node publishes the
+hint on ``<ns>/terrain/mobility_hint`` (``std_msgs/String``, JSON) and a ``nav2_msgs/SpeedLimit`` (m/s) on
+``/speed_limit``, both latched; with ``--set-terrain-params`` it also calls the driver's ``<ns>/terrain_params``
+(``spot_msgs/SetTerrainParams``) with the profile's ``ground_mu_hint`` and ``grated_surfaces_mode``, from a
+worker thread so a slow driver never holds up the classification. The service and SpeedLimit classes are made
+with ``genpy`` like the feet classes (:func:`terrain_params_service`, :func:`speed_limit_class`).
+
 The ``spot_msgs`` classes are generated at run time with ``genpy`` from the project's definitions
 (:mod:`proprioterrain.spot.msgs`), in both driver layouts: with the terrain block (since 2022) and without
 ("legacy"). The feet topic is subscribed untyped and each connection decoded by the MD5 sum its publisher
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import queue
 import signal
 import sys
 import threading
@@ -31,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from proprioterrain.errors import InputError
+from proprioterrain.io import load_profiles
+from proprioterrain.mobility import Decision
 from proprioterrain.spot.ros.common import (
     BadMessageError,
     NodeConfig,
@@ -38,11 +48,21 @@ from proprioterrain.spot.ros.common import (
     Output,
     Problem,
     load_classifier,
+    make_decider,
+    mobility_hint_json,
     probability_layout,
 )
-from proprioterrain.spot.ros.interfaces import ros1_definition
+from proprioterrain.spot.ros.interfaces import ros1_definition, ros1_mobility_definition, ros1_service_md5
 
-__all__ = ["decode_feet", "feet_classes", "find_ros1_python", "main", "ros1_environment"]
+__all__ = [
+    "decode_feet",
+    "feet_classes",
+    "find_ros1_python",
+    "main",
+    "ros1_environment",
+    "speed_limit_class",
+    "terrain_params_service",
+]
 
 NODE_NAME = "proprioterrain_terrain"
 FEET_TYPE = "spot_msgs/FootStateArray"
@@ -119,6 +139,34 @@ def feet_classes() -> dict[str, Any]:
     return classes
 
 
+def _genpy_class(typename: str) -> Any:
+    from genpy.dynamic import generate_dynamic
+
+    text, _ = ros1_mobility_definition(typename)
+    return generate_dynamic(typename, text)[typename]
+
+
+def terrain_params_service() -> Any:
+    """The ``spot_msgs/SetTerrainParams`` service class (what catkin would generate), built with genpy: the
+    request and response classes and the service's MD5 sum, equal to the driver's."""
+    name = "spot_msgs/SetTerrainParams"
+    return type(
+        "SetTerrainParams",
+        (),
+        {
+            "_type": name,
+            "_md5sum": ros1_service_md5(name),
+            "_request_class": _genpy_class(f"{name}Request"),
+            "_response_class": _genpy_class(f"{name}Response"),
+        },
+    )
+
+
+def speed_limit_class() -> Any:
+    """``nav2_msgs/SpeedLimit`` for rospy, built with genpy from the project's definition."""
+    return _genpy_class("nav2_msgs/SpeedLimit")
+
+
 def decode_feet(raw: Any, classes: Mapping[str, Any]) -> Any:
     """Deserialize an untyped (``rospy.AnyMsg``) feet message with the class its publisher's MD5 sum names."""
     header = getattr(raw, "_connection_header", None) or {}
@@ -136,7 +184,7 @@ def decode_feet(raw: Any, classes: Mapping[str, Any]) -> Any:
 class _Node:
     """Wires rospy subscriptions and publishers to a :class:`NodeCore`."""
 
-    def __init__(self, config: NodeConfig, classifier: Any) -> None:
+    def __init__(self, config: NodeConfig, classifier: Any, profiles: Any = None) -> None:
         import rospy
         from geometry_msgs.msg import TwistWithCovarianceStamped
         from sensor_msgs.msg import JointState
@@ -147,13 +195,16 @@ class _Node:
         self._types = (Float32, Float32MultiArray, MultiArrayDimension, String)
         self.config = config
         self.topics = t = config.topics("ros1")
+        decider = make_decider(config, classifier.classes, profiles)
         self.core = NodeCore(
             classifier,
             rospy.logwarn,
             config.burst_window,
             model=config.model,
-            loader=lambda path: load_classifier(path, "ros1"),
+            loader=lambda path: load_classifier(path, "ros1", profiles),
+            decider=decider,
         )
+        self._mobility(t)
         self._feet_classes = feet_classes()
         self._label = rospy.Publisher(t.label, String, queue_size=10)
         self._reason = rospy.Publisher(t.reason, String, queue_size=10)
@@ -182,6 +233,55 @@ class _Node:
             f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
             f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
         )
+
+    # ------------------------------------------------------------------ mobility
+    def _mobility(self, t: Any) -> None:
+        """Publishers of the mobility hint and speed limit, and the terrain-parameters caller if asked for."""
+        rospy = self._rospy
+        from std_msgs.msg import String
+
+        self._speed_limit_type = speed_limit_class()
+        self._hint = rospy.Publisher(t.mobility_hint, String, queue_size=10, latch=True)
+        self._speed_limit = rospy.Publisher(t.speed_limit, self._speed_limit_type, queue_size=10, latch=True)
+        self._calls: queue.Queue[Decision] = queue.Queue()
+        self._service_name = t.terrain_params if self.config.set_terrain_params else None
+        if self._service_name is not None:
+            self._service_type = terrain_params_service()
+            threading.Thread(target=self._call_terrain_params, name="terrain-params", daemon=True).start()
+        calls = f", calling {self._service_name}" if self._service_name else ""
+        rospy.loginfo(f"mobility: publishing {t.mobility_hint}, {t.speed_limit}{calls}")
+
+    def _publish_decision(self, decision: Decision) -> None:
+        from std_msgs.msg import String
+
+        limit = self._speed_limit_type()
+        limit.header.stamp = self._rospy.Time.from_sec(decision.time)
+        limit.percentage = False
+        limit.speed_limit = float(decision.profile.speed_limit)
+        self._speed_limit.publish(limit)
+        self._hint.publish(String(data=mobility_hint_json(decision, self._service_name)))
+        if self._service_name is not None:
+            self._calls.put(decision)
+
+    def _call_terrain_params(self) -> None:
+        """Call the driver's service once per decision, in order (a failure is counted and said once)."""
+        proxy = self._rospy.ServiceProxy(self._service_name, self._service_type)
+        while not self._rospy.is_shutdown():
+            try:
+                decision = self._calls.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            request = self._service_type._request_class()
+            request.terrain_params.ground_mu_hint = decision.profile.ground_mu_hint
+            request.terrain_params.grated_surfaces_mode = decision.profile.grated_surfaces_code
+            try:
+                response = proxy.call(request)
+            except Exception as err:  # the driver down or refusing: keep classifying
+                self.core.problem(Problem("terrain_params.call", f"{self._service_name} call failed: {err}"))
+                continue
+            if not response.success:
+                detail = f"{self._service_name} refused the terrain parameters: {response.message}"
+                self.core.problem(Problem("terrain_params.refused", detail))
 
     def _on_joint_states(self, msg: Any) -> None:
         self._publish(self.core.on_joint_states(msg, time.monotonic()))
@@ -228,17 +328,20 @@ class _Node:
                     self._cost.publish(Float32(data=float(out.cost)))
                 self._reason.publish(String(data=out.reason))
                 self._label.publish(String(data=out.label))
+                if out.decision is not None:
+                    self._publish_decision(out.decision)
             except Exception as err:  # e.g. while shutting down: count it, keep going
                 self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
 
 def _run(config: NodeConfig, ros_args: Sequence[str]) -> int:
     """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
-    classifier = load_classifier(config.model, "ros1")
+    profiles = None if config.profiles is None else load_profiles(config.profiles)
+    classifier = load_classifier(config.model, "ros1", profiles)
     import rospy
 
     rospy.init_node(NODE_NAME, argv=[sys.argv[0], *ros_args])
-    node = _Node(config, classifier)
+    node = _Node(config, classifier, profiles)
     rospy.spin()
     print(f"[{NODE_NAME}] {node.core.summary()}", file=sys.stderr, flush=True)  # rosout is gone by now
     return 0

@@ -14,7 +14,15 @@ ROS parameters (initialised from the command line, overridable with ``--ros-args
 The service ``~/reload_model`` (``std_srvs/srv/Trigger``) and SIGHUP load the model file again; a replaced file
 is loaded by itself (:class:`~proprioterrain.spot.ros.common.NodeCore` decides, refuses a bad file and says so).
 
-Needs the ROS 2 wheels and the ``spot_msgs`` interface package in the interpreter's environment (``make ros2``).
+Mobility: on each decided terrain change (:class:`~proprioterrain.mobility.HintDecider`) the node publishes
+the hint on ``<ns>/terrain/mobility_hint`` (``std_msgs/String``, JSON; spot_ros2 has no terrain-parameters
+service, so a user forwards it into a ``robot_command`` goal's mobility params, see ``docs/mobility.md``) and a
+``nav2_msgs/SpeedLimit`` (m/s) on ``/speed_limit`` for Nav2's controller server, both reliable and transient-local
+(a late subscriber gets the last decisions). Parameters ``profiles``, ``mobility_hint_topic``,
+``speed_limit_topic``, ``min_probability``, ``min_duration``, ``min_interval``.
+
+Needs the ROS 2 wheels and the ``spot_msgs`` and ``nav2_msgs`` interface packages in the interpreter's
+environment (``make ros2``).
 """
 
 from __future__ import annotations
@@ -27,12 +35,16 @@ from dataclasses import fields
 from typing import Any
 
 from proprioterrain.errors import InputError
+from proprioterrain.io import load_profiles
+from proprioterrain.mobility import Decision
 from proprioterrain.spot.ros.common import (
     NodeConfig,
     NodeCore,
     Output,
     Problem,
     load_classifier,
+    make_decider,
+    mobility_hint_json,
     probability_layout,
     with_overrides,
 )
@@ -44,6 +56,7 @@ NODE_NAME = "proprioterrain_terrain"
 
 def _import_ros() -> Any:
     try:
+        import nav2_msgs.msg  # noqa: F401  (SpeedLimit only, built by make ros2)
         import rclpy
         import spot_msgs.msg  # noqa: F401  (the interface package built by make ros2)
     except ImportError as err:
@@ -72,18 +85,23 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             params: dict[str, Any] = {}
             for f in fields(config):
                 value = getattr(config, f.name)
-                default = float(value) if f.name == "burst_window" else ("" if value is None else str(value))
+                if isinstance(value, bool | float):
+                    default: Any = value
+                else:
+                    default = "" if value is None else str(value)
                 params[f.name] = self.declare_parameter(f.name, default).value
             self.config = with_overrides(config, params)
             self.topics = self.config.topics("ros2")
-            self.classifier = load_classifier(self.config.model, "ros2")
+            profiles = None if self.config.profiles is None else load_profiles(self.config.profiles)
+            self.classifier = load_classifier(self.config.model, "ros2", profiles)
             log = self.get_logger()
             self.core = NodeCore(
                 self.classifier,
                 log.warning,
                 self.config.burst_window,
                 model=self.config.model,
-                loader=lambda path: load_classifier(path, "ros2"),
+                loader=lambda path: load_classifier(path, "ros2", profiles),
+                decider=make_decider(self.config, self.classifier.classes, profiles),
             )
             t = self.topics
 
@@ -105,11 +123,35 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
             subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
             self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
             self.create_service(Trigger, "~/reload_model", self._on_reload)
+            self._mobility(t)
             log.info(
                 f"model {self.config.model} ({len(self.classifier.signals)} signals); "
                 f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
                 f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
             )
+
+        # -------------------------------------------------------------- mobility
+        def _mobility(self, t: Any) -> None:
+            """Reliable, transient-local publishers of the mobility hint and Nav2's speed limit."""
+            from nav2_msgs.msg import SpeedLimit
+            from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+            qos = QoSProfile(
+                depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+            )
+            self._speed_limit_type = SpeedLimit
+            self._hint = self.create_publisher(String, t.mobility_hint, qos)
+            self._speed_limit = self.create_publisher(SpeedLimit, t.speed_limit, qos)
+            self.get_logger().info(f"mobility: publishing {t.mobility_hint}, {t.speed_limit}")
+
+        def _publish_decision(self, decision: Decision) -> None:
+            limit = self._speed_limit_type()
+            ns = round(decision.time * 1e9)
+            limit.header.stamp.sec, limit.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+            limit.percentage = False
+            limit.speed_limit = float(decision.profile.speed_limit)
+            self._speed_limit.publish(limit)
+            self._hint.publish(String(data=mobility_hint_json(decision)))
 
         def _matched(self, topic: str, peer: str, count: Any = None) -> Any:
             """A matched-event callback logging how many peers ``topic`` has: is the driver (or a user) there?"""
@@ -153,6 +195,8 @@ def _make_node(rclpy: Any, config: NodeConfig) -> Any:
                         self._cost.publish(Float32(data=float(out.cost)))
                     self._reason.publish(String(data=out.reason))
                     self._label.publish(String(data=out.label))
+                    if out.decision is not None:
+                        self._publish_decision(out.decision)
                 except Exception as err:  # e.g. during shutdown: log, keep going
                     self.core.problem(Problem("publish", f"could not publish: {err!r}"))
 
