@@ -7,14 +7,16 @@ per interval, the first needing no interval.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from proprioterrain.cli import main
 from proprioterrain.errors import InputError
-from proprioterrain.io import load_profiles
+from proprioterrain.io import load_profiles, save_model, write_recording
 from proprioterrain.mobility import (
     UNKNOWN,
     Decision,
@@ -26,6 +28,11 @@ from proprioterrain.mobility import (
     label_probability,
     parse_profiles,
 )
+from proprioterrain.model import train
+from proprioterrain.replay import decisions, read_source, replay
+from proprioterrain.streaming import StreamingClassifier
+
+from conftest import synthetic_recording
 
 
 def entry(cost: float = 0.5, mu: float = 0.6, mode: Any = "auto", speed: float = 1.0) -> dict[str, Any]:
@@ -227,3 +234,64 @@ def test_decide_feeds_vote_shares_and_unknown_counts_as_certain() -> None:
 def test_bad_decider_settings_are_refused(bad: dict[str, float]) -> None:
     with pytest.raises(InputError, match=next(iter(bad))):
         decider(**bad)
+
+
+# ---------------------------------------------------------------------------------------------------- replay CLI
+@pytest.fixture(scope="module")
+def replay_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("mobility-replay")
+    recs = [synthetic_recording([t], seed=s) for s, t in enumerate(("concrete", "grass"))]
+    model = save_model(train(recs, window=9, n_features=4, variance=0.9), root / "model.npz")
+    mixed = synthetic_recording(["concrete", "grass", "concrete"], seconds_each=12.0, seed=7)
+    return {"model": model, "recording": write_recording(mixed, root / "mixed.parquet")}
+
+
+GOOD = """\
+terrains:
+  concrete: {cost: 0.1, ground_mu_hint: 0.8, grated_surfaces_mode: auto, speed_limit: 1.5}
+  grass: {cost: 0.3, ground_mu_hint: 0.45, grated_surfaces_mode: auto, speed_limit: 0.9}
+  unknown: {cost: 1.0, ground_mu_hint: 0.3, grated_surfaces_mode: auto, speed_limit: 0.5}
+"""
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("terrains: {concrete: [1, 2\n", "malformed YAML"),
+        (GOOD.replace("0.45", "0.95"), "terrain 'grass': ground_mu_hint must be in [0.2, 0.8], got 0.95"),
+        (GOOD.replace("speed_limit: 1.5", "speed_limit: 1.5, colour: red"), "unknown key 'colour'"),
+        (GOOD.replace("cost: 0.3", "cost: high"), "terrain 'grass': cost must be a number, got 'high'"),
+        ("\n".join(line for line in GOOD.splitlines() if "grass" not in line), "no profile for the model's terrain"),
+    ],
+)
+def test_replay_refuses_bad_profile_files_with_one_line(
+    replay_files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    bad = tmp_path / "profiles.yaml"
+    bad.write_text(text)
+    args = ["replay", str(replay_files["recording"]), "--model", str(replay_files["model"]), "--profiles", str(bad)]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert str(bad) in err and message in err, err
+
+
+def test_replay_costs_and_decisions_come_from_the_profiles(replay_files: dict[str, Path], tmp_path: Path) -> None:
+    prof = tmp_path / "profiles.yaml"
+    prof.write_text(GOOD)
+    js, out = tmp_path / "replay.json", tmp_path / "out"
+    args = ["replay", str(replay_files["recording"]), "--model", str(replay_files["model"]), "--profiles", str(prof)]
+    args += ["--min-interval", "2", "--json", str(js), "--out", str(out)]
+    assert main(args) == 0
+    result = json.loads(js.read_text())
+    rows = (out / "timeline.csv").read_text().splitlines()[1:]
+    costs = {row.split(",")[2]: float(row.split(",")[5]) for row in rows if row.split(",")[2]}
+    assert costs["concrete"] == 0.1 and costs["grass"] == 0.3  # the file's costs, not the shipped 0.2 / 0.4
+    # the same decisions as the core takes over the replayed predictions
+    clf = StreamingClassifier.load(replay_files["model"], cost_map=load_profiles(prof).costs())
+    tl = replay(clf, read_source(replay_files["recording"]))
+    want = decisions(tl, HintDecider(load_profiles(prof), min_interval=2.0))
+    assert result["decisions"] == [d.as_dict() for d in want]
+    # concrete → grass → concrete, 12 s each: at least the first terrain and both changes are acted on
+    assert [d["terrain"] for d in result["decisions"]][:3] == ["concrete", "grass", "concrete"]
+    assert result["decisions"][1]["speed_limit"] == 0.9 and result["decisions"][1]["ground_mu_hint"] == 0.45
