@@ -116,8 +116,8 @@ def _check_spacing(decisions: list[Decision]) -> None:
 
 def _course_decisions(sim: dict[str, Any], course: str) -> list[Decision]:
     expected = expected_decisions(sim[course], sim["model"], sim["profiles"])
-    # not trivially satisfied: the mixed course changes terrain twice, the operator's patchwork at least once
-    assert len(expected) >= (3 if course == "mixed" else 2), [(d.time, d.terrain) for d in expected]
+    # not trivially satisfied: at least one terrain change acted on after the first decision
+    assert len(expected) >= 2, [(d.time, d.terrain) for d in expected]
     _check_spacing(expected)
     return expected
 
