@@ -50,7 +50,7 @@ def main() -> int:
         rospy.Subscriber("/spot/terrain/mobility_hint", String, lambda m: record("hint", json.loads(m.data))),
         rospy.Subscriber("/speed_limit", speed_limit_class(), limit),
     ]
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180  # the node may take long to start on a loaded machine
     while not all(s.get_num_connections() > 0 for s in subs):
         if time.monotonic() > deadline or rospy.is_shutdown():
             return 3

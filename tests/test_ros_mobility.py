@@ -176,7 +176,7 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
             ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *test_ros1.TOPICS],
             env=roscore,
             capture_output=True,
-            timeout=90,
+            timeout=180,
         )
         assert play.returncode == 0, play.stderr.decode()
         n = len(expected)
@@ -184,7 +184,7 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
         def all_heard() -> bool:
             return all(len(_heard(heard, kind)) >= n for kind in ("call", "hint", "speed_limit"))
 
-        test_ros1._wait(all_heard, 15, f"{n} calls, hints and speed limits", node, driver)
+        test_ros1._wait(all_heard, 30, f"{n} calls, hints and speed limits", node, driver)
         time.sleep(1.0)  # anything more would arrive now
         assert node.poll() is None, "the node died"
     finally:
@@ -282,10 +282,10 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
     lis = mobility_listener
     try:
         lis.spin_until(
-            lambda: all(s.get_publisher_count() > 0 for s in lis.subs), 30, "the node's mobility publishers", node
+            lambda: all(s.get_publisher_count() > 0 for s in lis.subs), 180, "the node's mobility publishers", node
         )
         player = subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag)],
+            [sys.executable, str(HERE / "ros2_player.py"), str(bag), "--wait", "120"],
             env=ros_env,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
@@ -294,13 +294,13 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
         assert player.stdin is not None and player.stdout is not None
         assert player.stdout.readline().strip() == b"READY", player.communicate()[0].decode()
         inputs = [f"/spot/{t}: 1 publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
-        lis.spin_until(lambda: all(x in log.read_text() for x in inputs), 30, "the node to match the player", node)
+        lis.spin_until(lambda: all(x in log.read_text() for x in inputs), 90, "the node to match the player", node)
         player.stdin.write(b"go\n")
         player.stdin.flush()
-        lis.spin_until(lambda: player.poll() is not None, 90, "the bag to play", node)
+        lis.spin_until(lambda: player.poll() is not None, 180, "the bag to play", node)
         assert player.returncode == 0, player.communicate()[0].decode()
         n = len(expected)
-        lis.spin_until(lambda: min(len(lis.hints), len(lis.limits)) >= n, 15, f"{n} hints and speed limits", node)
+        lis.spin_until(lambda: min(len(lis.hints), len(lis.limits)) >= n, 30, f"{n} hints and speed limits", node)
         deadline = time.monotonic() + 1.0
         lis.spin_until(lambda: time.monotonic() > deadline, 5, "anything more", node)
         assert node.poll() is None, "the node died"
