@@ -26,6 +26,7 @@ from proprioterrain.mobility import (
     decide,
     default_profiles,
     label_probability,
+    model_profiles,
     parse_profiles,
 )
 from proprioterrain.model import train
@@ -87,6 +88,15 @@ def test_cautious_profile_takes_the_lowest_speed_and_friction_hint_of_the_set() 
 def test_profile_set_lacking_a_model_terrain_is_refused_naming_the_file() -> None:
     with pytest.raises(InputError, match=r"^test\.yaml: no profile for the model's terrain\(s\) 'sand', 'mud'$"):
         HAND.select(["concrete", "sand", "mud"])
+
+
+def test_model_profiles_a_users_set_must_cover_the_model_the_shipped_one_falls_back_to_unknown() -> None:
+    with pytest.raises(InputError, match="no profile for the model's terrain"):
+        model_profiles(["concrete", "sand"], HAND)
+    shipped = model_profiles(["concrete", "sand"])
+    assert sorted(shipped.terrains) == ["concrete", UNKNOWN]
+    # sand acts as unknown: the cautious profile over shipped concrete (0.8, 1.6 m/s) and unknown (0.4, 0.5 m/s)
+    assert shipped.profile("sand") == TerrainProfile(UNKNOWN, 1.0, 0.4, "auto", 0.5)
 
 
 @pytest.mark.parametrize(

@@ -705,16 +705,11 @@ def _mobility_options(p: argparse.ArgumentParser) -> None:
 
 def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[dict[str, Any]]:
     """The mobility decisions over the replayed predictions, as the nodes would take them."""
-    from proprioterrain.mobility import HintDecider, default_profiles
+    from proprioterrain.mobility import HintDecider, model_profiles
     from proprioterrain.replay import decisions
 
-    if profiles is None:
-        shipped = default_profiles()
-        profiles = shipped.select([c for c in timeline.classes if c in shipped.terrains])
-    else:
-        profiles = profiles.select(timeline.classes)
     decider = HintDecider(
-        profiles,
+        model_profiles(timeline.classes, profiles),
         min_probability=args.min_probability,
         min_duration=args.min_duration,
         min_interval=args.min_interval,

@@ -43,6 +43,7 @@ __all__ = [
     "decide",
     "default_profiles",
     "label_probability",
+    "model_profiles",
     "parse_profiles",
 ]
 
@@ -200,6 +201,16 @@ def default_profiles() -> Profiles:
     """The shipped profiles (package data ``proprioterrain/profiles.yaml``), parsed once."""
     text = resources.files("proprioterrain").joinpath(SHIPPED).read_text(encoding="utf-8")
     return parse_profiles(text, f"shipped {SHIPPED}")
+
+
+def model_profiles(classes: Iterable[str], profiles: Profiles | None = None) -> Profiles:
+    """The profiles acted on for a model's terrains ``classes``: ``profiles`` (a user's, which must cover every
+    one) or the shipped ones (terrains they lack act as ``unknown``)."""
+    wanted = list(classes)
+    if profiles is not None:
+        return profiles.select(wanted)
+    shipped = default_profiles()
+    return shipped.select([c for c in wanted if c in shipped.terrains])
 
 
 # ---------------------------------------------------------------------------------------------------- decisions

@@ -48,8 +48,8 @@ from proprioterrain.mobility import (
     Decision,
     HintDecider,
     Profiles,
-    default_profiles,
     label_probability,
+    model_profiles,
 )
 from proprioterrain.schema import (
     AXES,
@@ -393,14 +393,8 @@ def load_classifier(model: Path, driver: Driver, profiles: Profiles | None = Non
 def make_decider(config: NodeConfig, classes: Iterable[str], profiles: Profiles | None = None) -> HintDecider:
     """The node's decider with ``config``'s hysteresis: over ``profiles`` (a user's file, covering every terrain
     of the model), else the shipped profiles (terrains they lack use the cautious profile)."""
-    wanted = list(classes)
-    if profiles is None:
-        shipped = default_profiles()
-        profiles = shipped.select([c for c in wanted if c in shipped.terrains])
-    else:
-        profiles = profiles.select(wanted)
     return HintDecider(
-        profiles,
+        model_profiles(classes, profiles),
         min_probability=config.min_probability,
         min_duration=config.min_duration,
         min_interval=config.min_interval,
