@@ -1,7 +1,7 @@
 """Play a Spot driver bag into ROS 2 as the driver would: its stored CDR bytes on the driver's topics, with the
 driver's message types, at the recorded pace (sensor-data QoS). Run by tests/test_ros2.py in its own process:
 
-    python tests/ros2_player.py BAG [--wait S] [--repeat N] [--pause S] [--burst]
+    python tests/ros2_player.py BAG [--wait S] [--repeat N] [--pause S] [--burst] [--rate R]
 
 Once every topic has a matched subscription (bounded by ``--wait``; exit status 3 if that never happens) it
 prints ``READY`` and starts publishing when a line arrives on its standard input: matching is not symmetric in
@@ -43,6 +43,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="plays of the bag")
     parser.add_argument("--pause", type=float, default=0.0, help="seconds of silence between plays")
     parser.add_argument("--burst", action="store_true", help=f"first play {BURST_SPEEDUP:g}x faster than recorded")
+    parser.add_argument("--rate", type=float, default=1.0, help="pace relative to the recorded one (0.25: slower)")
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("bag_player")
@@ -68,7 +69,7 @@ def main() -> int:
                     first = stamp if first is None else first
                     # a burst is a backlog delivered 50x faster than the driver's pace: "at once" for the node (its
                     # 60 ms stamps arrive ~1 ms apart), yet not so fast that best-effort QoS keeps only its last 5
-                    pace = BURST_SPEEDUP if args.burst and play == 0 else 1.0
+                    pace = BURST_SPEEDUP if args.burst and play == 0 else args.rate
                     delay = start + (stamp - first) * 1e-9 / pace - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)

@@ -44,6 +44,9 @@ HERE = Path(__file__).resolve().parent
 PROPRIOTERRAIN = Path(sys.executable).with_name("proprioterrain")
 OFFSET = 1000.0  # s added to the simulated times in the bags (a bag's time cannot start at 0)
 SETTINGS = {"min_probability": 0.6, "min_duration": 1.0, "min_interval": 3.0}
+# played at a quarter of the driver's pace, with a burst window to match: on a heavily loaded machine a burst's
+# messages can arrive tens of ms apart, and a sample paired without its feet would differ from the offline one
+RATE, BURST_WINDOW = 0.25, "0.1"
 COURSES = ("mixed", "operator")
 
 # distinct values per terrain, so each call and speed limit says which profile it came from
@@ -103,7 +106,7 @@ def expected_decisions(rec: Recording, model: Path, profiles: Path) -> list[Deci
 
 
 def _settings_argv(sim: dict[str, Any]) -> list[str]:
-    argv = ["--model", str(sim["model"]), "--profiles", str(sim["profiles"]), "--burst-window", "0.03"]
+    argv = ["--model", str(sim["model"]), "--profiles", str(sim["profiles"]), "--burst-window", BURST_WINDOW]
     for name, value in SETTINGS.items():
         argv += [f"--{name.replace('_', '-')}", str(value)]
     return argv
@@ -173,7 +176,7 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
             node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
         assert driver.stdout.readline().strip() == b"CONNECTED", "the node's mobility topics never connected"
         play = subprocess.run(
-            ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *test_ros1.TOPICS],
+            ["rosbag", "play", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag), "--topics", *test_ros1.TOPICS],
             env=roscore,
             capture_output=True,
             timeout=180,
@@ -285,7 +288,7 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
             lambda: all(s.get_publisher_count() > 0 for s in lis.subs), 180, "the node's mobility publishers", node
         )
         player = subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag), "--wait", "120"],
+            [sys.executable, str(HERE / "ros2_player.py"), str(bag), "--wait", "120", "--rate", str(RATE)],
             env=ros_env,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
