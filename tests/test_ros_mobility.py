@@ -58,6 +58,7 @@ terrains:
   unknown: {cost: 1.0, ground_mu_hint: 0.6, grated_surfaces_mode: auto, speed_limit: 0.7}
 """
 
+TOPICS1 = test_ros1.TOPICS
 roscore = test_ros1.roscore  # the fixtures of the ROS tests: a real master, a DDS domain of this run's own
 ros_env = test_ros2.ros_env
 
@@ -176,7 +177,7 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
             node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
         assert driver.stdout.readline().strip() == b"CONNECTED", "the node's mobility topics never connected"
         play = subprocess.run(
-            ["rosbag", "play", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag), "--topics", *test_ros1.TOPICS],
+            ["rosbag", "play", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag), "--topics", *TOPICS1],
             env=roscore,
             capture_output=True,
             timeout=180,
