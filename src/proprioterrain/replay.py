@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from proprioterrain.evaluation import classification_metrics, mean_lag, transition_lags
 from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
+from proprioterrain.mobility import Decision, HintDecider, decide
 from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
@@ -43,6 +44,7 @@ from proprioterrain.terrain_map import (
 
 __all__ = [
     "Timeline",
+    "decisions",
     "map_accuracy",
     "map_timeline",
     "read_map_npz",
@@ -156,6 +158,17 @@ def replay(
         rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
         reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
     )  # fmt: skip
+
+
+def decisions(tl: Timeline, decider: HintDecider) -> list[Decision]:
+    """The mobility decisions ``decider`` takes over the samples of ``tl`` that got a prediction, as a node would
+    (:func:`proprioterrain.mobility.decide`)."""
+    rows = np.flatnonzero(tl.predicted)
+    samples = (
+        (float(tl.time[i]), str(tl.label[i]), dict(zip(tl.classes, tl.probabilities[i].tolist(), strict=True)))
+        for i in rows
+    )
+    return decide(decider, samples)
 
 
 def summarize(tl: Timeline) -> dict[str, Any]:
