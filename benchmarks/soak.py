@@ -11,17 +11,30 @@ The stream is ``--samples`` samples (default 10⁶ ≈ 17 h at 16.7 Hz) of the s
 - for the node, the clock jumps back by 60 s every ``--jump-every`` samples (a bag played in a loop).
 
 Measured, each for the classifier (``update`` with a name → value mapping, the nodes' path) and the node
-(``proprioterrain ros2`` / ``ros1`` in its own process; the soak publishes ``joint_states`` and waits for each
-label before the next, so nothing is dropped and "as fast as possible" is the round trip):
+(``proprioterrain ros2`` / ``ros1`` in its own process, with real middleware):
 
 - resident memory (VmRSS) after warm-up (the first 10 %) and its largest growth after it: goal ≤ 2 MB;
-- per-sample latency (classifier: the ``update`` call; node: publish → label received), p99 of the last 10 % of
-  the run over p99 of the first 10 %: goal ≤ 1.2 (wall clock; for the classifier also in CPU time of the
-  thread, which leaves out the time other processes hold the shared cores);
+- per-sample latency, p99 of the last 10 % of the run over p99 of the first 10 %: goal ≤ 1.2. The classifier: the
+  ``update`` call, wall clock (judged) and CPU time of the thread. The node: judged on the CPU time of its own
+  ``joint_states`` callback (``time.thread_time_ns`` around conversion, classification and the four publishes,
+  measured inside the node process by :func:`node_wrapper`), because on a machine shared with other developers
+  the wall clock mostly measures their load: the wall-clock publish → label latency is reported beside it
+  (``wall_latency_*``), not judged;
 - labels: every good sample's label equals the offline pipeline's (``model.windows(segment, stride=1)`` of each
   gap-free segment, projected, k nearest neighbours, vote fractions, the novelty rule), and every bad message
   gives ``unknown`` with a reason;
 - exceptions escaped: calls that raised (classifier) or a node that died / lost an output: goal 0.
+
+Throughput of the node soak: waiting for each label before the next message paid a full round trip per sample
+(ROS 2 ≈ 100 samples/s under load: 10⁶ would take ~3 h). The driver instead keeps at most ``--in-flight``
+messages ahead of the labels received, which keeps "nothing dropped" without the round trip: the ROS 2 node reads
+``joint_states`` best effort keeping the last 5 (sensor-data QoS), so with ≤ 5 unanswered messages none can be
+overwritten in its queue; the ROS 1 node's queues are 20 (subscriber) and 10 (publishers) over TCP, so ≤ 10.
+Labels come back reliably and in order, one per ``joint_states``, so the k-th label is the k-th message's (the
+label message has no stamp to match by); a missing one shows as a timeout (``outputs_lost``) and shifted labels.
+The node's fault detection sees the same stamps as before; arriving faster than the stamps advance it says a
+burst of queued messages (a warning only: nothing is reset). ``--stop-at HH:MM`` ends a node's soak early and
+reports the samples reached (``samples`` versus ``samples_planned``).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py                          # 10⁶ samples, both
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/soak.py --samples 20000 --node-samples 2000   # smoke
@@ -35,6 +48,7 @@ from __future__ import annotations
 import argparse
 import gc
 import itertools
+import json
 import math
 import os
 import platform
@@ -44,6 +58,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,6 +80,7 @@ GOAL_RSS_MB, GOAL_P99_RATIO = 2.0, 1.2
 BAD_KINDS = ("nan", "missing", "repeated", "earlier", "not_a_number", "not_a_mapping")
 NODE_BAD_KINDS = ("nan", "missing", "repeated", "earlier", "bad_lengths")
 GAP_S, JUMP_S = 3.0, 60.0
+ROS1_NODE_QUEUE = 10  # the ROS 1 node's output publishers queue 10 messages (its joint_states subscriber 20)
 
 
 def rss_bytes(pid: int | str = "self") -> int:
@@ -294,21 +310,46 @@ def _joint_state(js_type: Any, names: tuple[str, ...], t: float, row: NDArray[np
     return msg
 
 
-Send = Callable[[Any], "tuple[str, str, int] | None"]
+class _Answers:
+    """Labels and reasons as they arrive (any thread), consumed in order by :func:`pipelined`."""
+
+    def __init__(self) -> None:
+        self.labels: deque[tuple[int, str]] = deque()
+        self.reasons: deque[str] = deque()
+        self.cond = threading.Condition()
+
+    def label(self, data: str) -> None:
+        received = time.perf_counter_ns()
+        with self.cond:
+            self.labels.append((received, data))
+            self.cond.notify_all()
+
+    def reason(self, data: str) -> None:
+        with self.cond:
+            self.reasons.append(data)
+            self.cond.notify_all()
+
+    def ready(self) -> bool:
+        return bool(self.labels) and bool(self.reasons)
 
 
-def lockstep(
+def pipelined(
     times: list[float],
     values: NDArray[np.float64],
     names: tuple[str, ...],
     classes: list[str],
     bad_every: int,
     js_type: Any,
-    send: Send,
+    publish: Callable[[Any], None],
+    answers: _Answers,
+    window: int,
     node_pid: int,
+    stop_at: float,
 ) -> dict[str, Any]:
-    """Publish each sample's ``joint_states`` and wait for its label (``send``: → label, reason, latency ns, or
-    None when none came within its timeout); a bad message after every ``bad_every`` samples."""
+    """Publish each sample's ``joint_states`` (a bad message after every ``bad_every`` samples) at most ``window``
+    messages ahead of the labels received; each label is matched to its message by order (one label per
+    ``joint_states``, delivered reliably and in order) and timed from that message's publish. Stops early at
+    ``stop_at`` (``time.time()``) or when an answer does not come within 2 s (lost; the rest is not sent)."""
     n = len(times)
     code = {c: i for i, c in enumerate([*classes, UNKNOWN])}
     got = np.full(n, -1, dtype=np.int8)
@@ -317,66 +358,79 @@ def lockstep(
     rss = np.zeros((n - 1) // every + 1, dtype=np.int64)
     rss_at = np.zeros_like(rss)
     lost = bad_not_unknown = bad_count = 0
+    flight: deque[tuple[int, int]] = deque()  # (sample index, or -1 for a bad message; publish time ns)
+
+    def settle(limit: int) -> bool:
+        """Take answers until at most ``limit`` messages are in flight; False when one is lost."""
+        nonlocal bad_not_unknown
+        while len(flight) > limit:
+            with answers.cond:
+                if not answers.cond.wait_for(answers.ready, 2.0):
+                    return False
+                received, label = answers.labels.popleft()
+                reason = answers.reasons.popleft()
+            i, t0 = flight.popleft()
+            if i >= 0:
+                got[i], latency[i] = code.get(label, -2), received - t0
+            elif label != UNKNOWN or not reason:
+                bad_not_unknown += 1
+        return True
+
+    def send(i: int, msg: Any) -> bool:
+        if not settle(window - 1):
+            return False
+        flight.append((i, time.perf_counter_ns()))
+        publish(msg)
+        return True
+
     start = time.perf_counter()
+    reached = 0
     for i in range(n):
-        answer = send(_joint_state(js_type, names, times[i], values[i]))
-        if answer is None:
-            lost += 1
-            if not Path(f"/proc/{node_pid}").exists():
-                break
-        else:
-            got[i], latency[i] = code.get(answer[0], -2), answer[2]
+        if time.time() > stop_at or not send(i, _joint_state(js_type, names, times[i], values[i])):
+            break
         if i % bad_every == bad_every - 1:
             kind = NODE_BAD_KINDS[bad_count % len(NODE_BAD_KINDS)]
             bad_count += 1
             bt = {"repeated": times[i], "earlier": times[i] - 0.2}.get(kind, times[i] + 1e-4)
-            answer = send(_joint_state(js_type, names, bt, values[i], kind))
-            if answer is None:
-                lost += 1
-            elif answer[0] != UNKNOWN or not answer[1]:
-                bad_not_unknown += 1
+            if not send(-1, _joint_state(js_type, names, bt, values[i], kind)):
+                break
+        reached = i + 1
         if i % every == 0:
             rss[i // every], rss_at[i // every] = rss_bytes(node_pid), i
+    if not settle(0):
+        lost = len(flight)
+    elif reached < n and time.time() <= stop_at:
+        lost = 1  # an answer never came: the node died or dropped a message
     return {
-        "got": got,
-        "latency": latency,
-        "rss": rss,
-        "rss_at": rss_at,
+        "got": got[:reached],
+        "latency": latency[:reached],
+        "rss": rss[: (reached - 1) // every + 1] if reached else rss[:0],
+        "rss_at": rss_at[: (reached - 1) // every + 1] if reached else rss_at[:0],
         "lost": lost,
         "bad_not_unknown": bad_not_unknown,
         "bad_count": bad_count,
+        "reached": reached,
         "seconds": time.perf_counter() - start,
     }
 
 
-class _Answers:
-    """Labels and reasons as they arrive (any thread); ``wait`` for the next pair."""
-
-    def __init__(self) -> None:
-        self.labels: list[tuple[int, str]] = []
-        self.reasons: list[str] = []
-        self.cond = threading.Condition()
-
-    def label(self, data: str) -> None:
-        with self.cond:
-            self.labels.append((time.perf_counter_ns(), data))
-            self.cond.notify_all()
-
-    def reason(self, data: str) -> None:
-        with self.cond:
-            self.reasons.append(data)
-            self.cond.notify_all()
-
-    def ready(self, before: int) -> bool:
-        return len(self.labels) > before and len(self.reasons) > before
-
-
 def node_verdict(
-    name: str, model: TerrainModel, stream: Stream, res: dict[str, Any], exit_status: int | None, log: Path
+    name: str,
+    model: TerrainModel,
+    stream: Stream,
+    res: dict[str, Any],
+    exit_status: int | None,
+    log: Path,
+    cpu_file: Path,
 ) -> dict[str, Any]:
-    want, _ = offline_labels(model, stream)
+    """The goals over the samples reached; the latency goal on the node's own CPU time per ``joint_states``
+    (``cpu_file``, from :func:`node_wrapper`), the wall-clock publish → label latency reported beside it."""
+    n = int(res["reached"])
+    cut = [s for s in stream.starts if s < n]
+    part = Stream(stream.time[:n], stream.values[:n], cut)
+    want, _ = offline_labels(model, part)
     code = {c: i for i, c in enumerate([*model.classes, UNKNOWN])}
-    got, n = res["got"], len(stream.time)
+    got = res["got"]
     mismatches = checked = 0
     for i in range(n):
         if want[i] is None:
@@ -385,12 +439,25 @@ def node_verdict(
         checked += 1
         mismatches += got[i] != code[str(want[i])]
     escaped = res["lost"] + int(exit_status not in (0, None))
-    latency = res["latency"][res["latency"] > 0]
-    out = verdict(name, latency, res["rss"], res["rss_at"], n, mismatches, res["bad_not_unknown"], escaped, checked)
+    wall = res["latency"][res["latency"] > 0]
+    cpu = np.load(cpu_file) if cpu_file.exists() else np.zeros(0, dtype=np.int64)
+    cpu = cpu[cpu >= 0]
+    judged = cpu if cpu.size >= 10 else wall
+    out = verdict(name, judged, res["rss"], res["rss_at"], n, mismatches, res["bad_not_unknown"], escaped, checked)
+    tenth = max(wall.size // 10, 1)
+    wall_first, wall_last = summary(wall[:tenth]), summary(wall[-tenth:])
     text = log.read_text()
     return out | {
+        "samples_planned": len(stream.time),
+        "latency_judged_on": "node callback CPU time" if judged is cpu else "wall clock (no CPU times from the node)",
+        "node_callback_messages": int(cpu.size),
+        "wall_latency_first_10pct": wall_first,
+        "wall_latency_last_10pct": wall_last,
+        "wall_p99_ratio_last_over_first": wall_last["p99_us"] / wall_first["p99_us"],
+        "in_flight": res["window"],
+        "samples_per_second": n / res["seconds"] if res["seconds"] else math.nan,
         "bad_messages": res["bad_count"],
-        "segments": len(stream.starts),
+        "segments": len(cut),
         "outputs_lost": res["lost"],
         "node_exit_status": exit_status,
         "seconds": res["seconds"],
@@ -408,6 +475,49 @@ def _stop(node: subprocess.Popen[bytes]) -> int | None:
         return None
 
 
+def node_wrapper(cpu_file: Path, capacity: int, argv: list[str]) -> int:
+    """The node (``proprioterrain ros2|ros1 ...``) run by this script, timing each ``joint_states`` callback in
+    CPU time of its thread (``time.thread_time_ns``: the node's own work — conversion, classification, the four
+    publishes — without the time other processes hold the shared cores), saved to ``cpu_file`` at exit.
+
+    Soak-only: the subscription callbacks the node builds with ``NodeCore.guard`` are wrapped here, so the node's
+    code is measured unchanged. The array is written (-1) before the node starts so that filling it does not
+    count as resident memory growth.
+    """
+    import atexit
+
+    from proprioterrain.cli import main as cli_main
+    from proprioterrain.spot.ros import common
+
+    cpu = np.full(capacity, -1, dtype=np.int64)
+    count = 0
+    original = common.NodeCore.guard
+
+    def guard(self: common.NodeCore, kind: str, callback: Callable[..., None]) -> Callable[..., None]:
+        guarded = original(self, kind, callback)
+        if not kind.endswith("joint_states"):
+            return guarded
+
+        def timed(*args: Any) -> None:
+            nonlocal count
+            c0 = time.thread_time_ns()
+            guarded(*args)
+            if count < capacity:
+                cpu[count] = time.thread_time_ns() - c0
+            count += 1
+
+        return timed
+
+    common.NodeCore.guard = guard  # type: ignore[method-assign]
+    atexit.register(lambda: np.save(cpu_file, cpu[: min(count, capacity)]))
+    return cli_main(argv)
+
+
+def _wrapped(python: str, cpu_file: Path, samples: int, bad_every: int, argv: list[str]) -> list[str]:
+    capacity = samples + samples // bad_every + 100
+    return [python, __file__, "--node-wrapper", str(cpu_file), str(capacity), "--", *argv]
+
+
 def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -418,53 +528,57 @@ def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
     model_path = tmp / "soak-joint-model.npz"
     model = _joint_model(args, model_path)
     stream = make_stream(model, args.node_samples, args.seed + 2, args.gap_every, args.jump_every)
-    log = tmp / "soak-ros2-node.log"
+    log, cpu_file = tmp / "soak-ros2-node.log", tmp / "soak-ros2-cpu.npy"
+    cpu_file.unlink(missing_ok=True)
     domain = {"ROS_DOMAIN_ID": str(20 + os.getpid() % 80), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(domain)
-    exe = Path(sys.executable).with_name("proprioterrain")
+    argv = ["ros2", "--model", str(model_path), "--namespace", "/soak"]
     with log.open("wb") as fh:
-        argv = [str(exe), "ros2", "--model", str(model_path), "--namespace", "/soak"]
-        node = subprocess.Popen(argv, env=dict(os.environ), stdout=fh, stderr=subprocess.STDOUT)
+        wrapped = _wrapped(sys.executable, cpu_file, args.node_samples, args.bad_every, argv)
+        node = subprocess.Popen(wrapped, env=dict(os.environ), stdout=fh, stderr=subprocess.STDOUT)
     rclpy.init()
     me = rclpy.create_node("soak_driver")
     executor = SingleThreadedExecutor()
     executor.add_node(me)
     answers = _Answers()
+    # the node reads joint_states best effort, keeping the last 5: at most 5 in flight, nothing is overwritten
+    window = min(args.in_flight, qos_profile_sensor_data.depth)
     pub = me.create_publisher(JointState, "/soak/joint_states", qos_profile_sensor_data)
     me.create_subscription(String, "/soak/terrain/label", lambda m: answers.label(m.data), QoSProfile(depth=50))
     me.create_subscription(String, "/soak/terrain/reason", lambda m: answers.reason(m.data), QoSProfile(depth=50))
+    spinning = threading.Event()
 
-    def spin_until(done: Any, timeout: float) -> bool:
+    def spin() -> None:
+        while not spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    def wait_for(done: Any, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while not done():
             if time.monotonic() > deadline or node.poll() is not None:
                 return False
-            executor.spin_once(timeout_sec=0.001)
+            time.sleep(0.01)
         return True
 
-    def send(msg: Any) -> tuple[str, str, int] | None:
-        before = len(answers.labels)
-        t0 = time.perf_counter_ns()
-        pub.publish(msg)
-        if not spin_until(lambda: answers.ready(before), 2.0):
-            return None
-        received, label = answers.labels[before]
-        return label, answers.reasons[before], received - t0
-
+    spinner = threading.Thread(target=spin, name="soak-spin", daemon=True)
+    spinner.start()
     try:
-        if not spin_until(lambda: pub.get_subscription_count() > 0 and me.count_publishers("/soak/terrain/label"), 60):
+        if not wait_for(lambda: pub.get_subscription_count() > 0 and me.count_publishers("/soak/terrain/label"), 60):
             raise RuntimeError(f"the ROS 2 node never matched: {log.read_text()}")
-        spin_until(lambda: False, 1.0)  # let the reverse matches settle (matching is not symmetric in time)
-        res = lockstep(
+        time.sleep(1.0)  # let the reverse matches settle (matching is not symmetric in time)
+        res = pipelined(
             stream.time.tolist(), stream.values, tuple(model.signals), list(model.classes), args.bad_every,
-            JointState, send, node.pid,
+            JointState, pub.publish, answers, window, node.pid, args.stop_at,
         )  # fmt: skip
+        res["window"] = window
     finally:
+        spinning.set()
+        spinner.join(5)
         me.destroy_node()
         rclpy.try_shutdown()
         status = _stop(node)
-    console.print(f"ROS 2 node: {args.node_samples} samples in {res['seconds']:.0f} s", highlight=False)
-    return node_verdict("ros2_node", model, stream, res, status, log)
+    console.print(f"ROS 2 node: {res['reached']} samples in {res['seconds']:.0f} s", highlight=False)
+    return node_verdict("ros2_node", model, stream, res, status, log, cpu_file)
 
 
 # ---------------------------------------------------------------------------------------------------- ROS 1 node
@@ -475,14 +589,15 @@ def _free_port() -> int:
 
 
 def soak_ros1_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
-    """roscore on a free port, ``proprioterrain ros1``, and this script again under the ROS 1 interpreter as the
-    driver (``--ros1-driver``: rospy imports only there), the stream and its results passed as ``.npz``."""
+    """roscore on a free port, the ROS 1 node (under the ROS 1 interpreter, through :func:`node_wrapper`), and
+    this script again under the ROS 1 interpreter as the driver (``--ros1-driver``: rospy imports only there),
+    the stream and its results passed as ``.npz``."""
     from proprioterrain.spot.ros.ros1_node import find_ros1_python, ros1_environment
 
     python = find_ros1_python()
     if python is None:
         raise RuntimeError("no ROS 1 interpreter (make ros1)")
-    model_path = tmp / "soak-joint-model.npz"
+    model_path = tmp / "soak-joint-model-ros1.npz"
     model = _joint_model(args, model_path)
     stream = make_stream(model, args.node_samples, args.seed + 2, args.gap_every, args.jump_every)
     stream_file, result_file = tmp / "soak-ros1-stream.npz", tmp / "soak-ros1-result.npz"
@@ -491,38 +606,39 @@ def soak_ros1_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
     port = _free_port()
     env = ros1_environment(os.environ)
     env.update(ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_HOSTNAME="127.0.0.1", ROS_HOME=str(tmp / "ros"))
-    log = tmp / "soak-ros1-node.log"
+    log, cpu_file = tmp / "soak-ros1-node.log", tmp / "soak-ros1-cpu.npy"
+    cpu_file.unlink(missing_ok=True)
     with (tmp / "soak-roscore.log").open("wb") as fh:
         core = subprocess.Popen(["roscore", "-p", str(port)], env=env, stdout=fh, stderr=subprocess.STDOUT)
     node = None
     try:
         time.sleep(3.0)  # the master comes up (the driver below waits for the node's topics anyway)
-        exe = Path(sys.executable).with_name("proprioterrain")
+        argv = ["ros1", "--model", str(model_path)]
         with log.open("wb") as fh:
-            node = subprocess.Popen(
-                [str(exe), "ros1", "--model", str(model_path)],
-                env={**os.environ, **{k: env[k] for k in ("ROS_MASTER_URI", "ROS_HOSTNAME", "ROS_HOME")}},
-                stdout=fh,
-                stderr=subprocess.STDOUT,
-            )
+            wrapped = _wrapped(str(python), cpu_file, args.node_samples, args.bad_every, argv)
+            node = subprocess.Popen(wrapped, env=env, stdout=fh, stderr=subprocess.STDOUT)
         driver = [str(python), __file__, "--ros1-driver", str(stream_file), str(result_file), str(node.pid)]
-        run = subprocess.run([*driver, "--bad-every", str(args.bad_every)], env=env, capture_output=True, text=True)
+        options = ["--bad-every", str(args.bad_every), "--in-flight", str(args.in_flight)]
+        options += ["--stop-at", str(args.stop_at)]
+        run = subprocess.run([*driver, *options], env=env, capture_output=True, text=True)
         if run.returncode != 0:
             raise RuntimeError(f"the ROS 1 driver failed: {run.stderr.strip()}\n{log.read_text()}")
         with np.load(result_file) as data:
             res = {k: data[k] for k in data.files}
-        for key in ("lost", "bad_not_unknown", "bad_count"):
+        for key in ("lost", "bad_not_unknown", "bad_count", "reached", "window"):
             res[key] = int(res[key])
         res["seconds"] = float(res["seconds"])
     finally:
         status = _stop(node) if node is not None else None
         _stop(core)
-    console.print(f"ROS 1 node: {args.node_samples} samples in {res['seconds']:.0f} s", highlight=False)
-    return node_verdict("ros1_node", model, stream, res, status, log)
+    console.print(f"ROS 1 node: {res['reached']} samples in {res['seconds']:.0f} s", highlight=False)
+    return node_verdict("ros1_node", model, stream, res, status, log, cpu_file)
 
 
-def ros1_driver(stream_file: Path, result_file: Path, node_pid: int, bad_every: int) -> int:
-    """Under the ROS 1 interpreter: lockstep publishing on ``/joint_states``, labels from ``/spot/terrain/*``."""
+def ros1_driver(stream_file: Path, result_file: Path, node_pid: int, args: argparse.Namespace) -> int:
+    """Under the ROS 1 interpreter: publishing on ``/joint_states`` (TCP, queues of 100 on the driver's side and
+    20 on the node's: at most ``--in-flight`` ≤ 10 messages ahead, the node's label queue, so nothing is
+    dropped), labels from ``/spot/terrain/*``."""
     import rospy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
@@ -546,21 +662,35 @@ def ros1_driver(stream_file: Path, result_file: Path, node_pid: int, bad_every: 
             return 3
         time.sleep(0.05)
     time.sleep(1.0)
-
-    def send(msg: Any) -> tuple[str, str, int] | None:
-        with answers.cond:
-            before = len(answers.labels)
-            t0 = time.perf_counter_ns()
-            pub.publish(msg)
-            if not answers.cond.wait_for(lambda: answers.ready(before), 2.0):
-                return None
-            received, label = answers.labels[before]
-            return label, answers.reasons[before], received - t0
-
-    res = lockstep(times, values, names, classes, bad_every, JointState, send, node_pid)
-    np.savez(result_file, **res)
+    window = min(args.in_flight, ROS1_NODE_QUEUE)
+    res = pipelined(
+        times, values, names, classes, args.bad_every, JointState, pub.publish, answers, window, node_pid,
+        args.stop_at,
+    )  # fmt: skip
+    np.savez(result_file, **res, window=window)
     rospy.signal_shutdown("done")
     return 0
+
+
+def kept_runs(path: Path, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``runs`` with the runs of ``path`` that were not measured again (``--keep``: the classifier and the two
+    nodes soaked by separate invocations, side by side, into one file), in the order classifier, ROS 1, ROS 2."""
+    names = {run["name"] for run in runs}
+    old = json.loads(path.read_text())["runs"] if path.exists() else []
+    merged = [run for run in old if run["name"] not in names] + runs
+    order = ["streaming", "ros1_node", "ros2_node"]
+    return sorted(merged, key=lambda run: order.index(run["name"]) if run["name"] in order else len(order))
+
+
+def _clock_time(text: str) -> float:
+    """``HH:MM`` today (local time) as ``time.time()``; a plain number is taken as such."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    hours, minutes = (int(x) for x in text.split(":"))
+    now = time.localtime()
+    return time.mktime((now.tm_year, now.tm_mon, now.tm_mday, hours, minutes, 0, 0, 0, -1))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -578,11 +708,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     parser.add_argument("--tmp", type=Path, default=Path("/tmp"))
     parser.add_argument("--nodes", default="ros2,ros1", help="which nodes to soak (comma-separated)")
+    parser.add_argument("--keep", action="store_true", help="keep the runs of --json not measured again")
+    parser.add_argument("--in-flight", type=int, default=5, help="messages ahead of the labels (ROS 2: ≤ 5)")
+    parser.add_argument("--stop-at", type=_clock_time, default=math.inf, help="HH:MM: stop a node's soak there")
     parser.add_argument("--ros1-driver", nargs=3, metavar=("STREAM", "RESULT", "PID"), help=argparse.SUPPRESS)
+    parser.add_argument("--node-wrapper", nargs=2, metavar=("CPU_FILE", "CAPACITY"), help=argparse.SUPPRESS)
+    parser.add_argument("node_argv", nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.node_wrapper:
+        return node_wrapper(Path(args.node_wrapper[0]), int(args.node_wrapper[1]), args.node_argv)
     if args.ros1_driver:
         stream_file, result_file, pid = args.ros1_driver
-        return ros1_driver(Path(stream_file), Path(result_file), int(pid), args.bad_every)
+        return ros1_driver(Path(stream_file), Path(result_file), int(pid), args)
     console = Console(soft_wrap=True)
     load_before = os.getloadavg()
     model = train(
@@ -607,11 +744,15 @@ def main(argv: list[str] | None = None) -> int:
             f"{run['labels_checked']}, {run['exceptions_escaped']} escaped",
             highlight=False,
         )
+    config = vars(args) | {"json": str(args.json), "tmp": str(args.tmp)}
+    load = {"before": load_before[0], "after": os.getloadavg()[0]}
+    for run in runs:
+        run["config"], run["load_average"] = config, load
     result = {
         "benchmark": "soak",
-        "config": vars(args) | {"json": str(args.json), "tmp": str(args.tmp)},
-        "runs": runs,
-        "load_average": {"before": load_before[0], "after": os.getloadavg()[0]},
+        "config": config,
+        "runs": kept_runs(args.json, runs) if args.keep else runs,
+        "load_average": load,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0]},
     }
     write_json(result, args.json)
