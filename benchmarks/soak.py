@@ -80,6 +80,8 @@ GOAL_RSS_MB, GOAL_P99_RATIO = 2.0, 1.2
 BAD_KINDS = ("nan", "missing", "repeated", "earlier", "not_a_number", "not_a_mapping")
 NODE_BAD_KINDS = ("nan", "missing", "repeated", "earlier", "bad_lengths")
 GAP_S, JUMP_S = 3.0, 60.0
+ANSWER_TIMEOUT = 10.0  # s without a label before a message counts as lost (a loaded machine stalls for seconds)
+PROFILE_ENV = "PROPRIOTERRAIN_SOAK_PROFILE"  # a file: cProfile the node's main thread into it
 ROS1_NODE_QUEUE = 10  # the ROS 1 node's output publishers queue 10 messages (its joint_states subscriber 20)
 
 
@@ -349,7 +351,8 @@ def pipelined(
     """Publish each sample's ``joint_states`` (a bad message after every ``bad_every`` samples) at most ``window``
     messages ahead of the labels received; each label is matched to its message by order (one label per
     ``joint_states``, delivered reliably and in order) and timed from that message's publish. Stops early at
-    ``stop_at`` (``time.time()``) or when an answer does not come within 2 s (lost; the rest is not sent)."""
+    ``stop_at`` (``time.time()``) or when an answer does not come within ``ANSWER_TIMEOUT`` s (lost; the rest is
+    not sent)."""
     n = len(times)
     code = {c: i for i, c in enumerate([*classes, UNKNOWN])}
     got = np.full(n, -1, dtype=np.int8)
@@ -365,7 +368,7 @@ def pipelined(
         nonlocal bad_not_unknown
         while len(flight) > limit:
             with answers.cond:
-                if not answers.cond.wait_for(answers.ready, 2.0):
+                if not answers.cond.wait_for(answers.ready, ANSWER_TIMEOUT):
                     return False
                 received, label = answers.labels.popleft()
                 reason = answers.reasons.popleft()
@@ -510,6 +513,13 @@ def node_wrapper(cpu_file: Path, capacity: int, argv: list[str]) -> int:
 
     common.NodeCore.guard = guard  # type: ignore[method-assign]
     atexit.register(lambda: np.save(cpu_file, cpu[: min(count, capacity)]))
+    profile_file = os.environ.get(PROFILE_ENV)
+    if profile_file:  # where the node's main thread (the rclpy executor) spends its time
+        import cProfile
+
+        profile = cProfile.Profile(time.thread_time)  # CPU time: not the time other processes hold the cores
+        atexit.register(lambda: profile.dump_stats(profile_file))
+        profile.enable()
     return cli_main(argv)
 
 
