@@ -94,6 +94,15 @@ def rss_bytes(pid: int | str = "self") -> int:
     return 0
 
 
+def process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far, from /proc (0 when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 @dataclass
 class Stream:
     """The good samples (signals in the model's order) with their stamps and where the window must restart."""
@@ -160,6 +169,8 @@ def bad_items(kind: str, t: float, last_t: float, names: tuple[str, ...], row: N
 
 
 def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
+    if not ns.size:  # a run stopped before it measured anything
+        return {"n": 0, "p50_us": math.nan, "p99_us": math.nan, "max_us": math.nan}
     us = ns / 1000.0
     return {
         "n": int(us.size),
@@ -386,7 +397,7 @@ def pipelined(
         publish(msg)
         return True
 
-    start = time.perf_counter()
+    start, driver_cpu, node_cpu = time.perf_counter(), time.process_time(), process_cpu(node_pid)
     reached = 0
     for i in range(n):
         if time.time() > stop_at or not send(i, _joint_state(js_type, names, times[i], values[i])):
@@ -414,6 +425,8 @@ def pipelined(
         "bad_count": bad_count,
         "reached": reached,
         "seconds": time.perf_counter() - start,
+        "driver_cpu_seconds": time.process_time() - driver_cpu,
+        "node_cpu_seconds": process_cpu(node_pid) - node_cpu,
     }
 
 
@@ -459,6 +472,9 @@ def node_verdict(
         "wall_p99_ratio_last_over_first": wall_last["p99_us"] / wall_first["p99_us"],
         "in_flight": res["window"],
         "samples_per_second": n / res["seconds"] if res["seconds"] else math.nan,
+        # CPU per message, all threads: who limits the throughput, the node or the soak's driver?
+        "node_cpu_ms_per_message": 1e3 * float(res["node_cpu_seconds"]) / max(n + res["bad_count"], 1),
+        "driver_cpu_ms_per_message": 1e3 * float(res["driver_cpu_seconds"]) / max(n + res["bad_count"], 1),
         "bad_messages": res["bad_count"],
         "segments": len(cut),
         "outputs_lost": res["lost"],
@@ -517,7 +533,7 @@ def node_wrapper(cpu_file: Path, capacity: int, argv: list[str]) -> int:
     if profile_file:  # where the node's main thread (the rclpy executor) spends its time
         import cProfile
 
-        profile = cProfile.Profile(time.thread_time)  # CPU time: not the time other processes hold the cores
+        profile = cProfile.Profile()
         atexit.register(lambda: profile.dump_stats(profile_file))
         profile.enable()
     return cli_main(argv)
@@ -530,7 +546,7 @@ def _wrapped(python: str, cpu_file: Path, samples: int, bad_every: int, argv: li
 
 def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dict[str, Any]:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
@@ -548,7 +564,9 @@ def soak_ros2_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
         node = subprocess.Popen(wrapped, env=dict(os.environ), stdout=fh, stderr=subprocess.STDOUT)
     rclpy.init()
     me = rclpy.create_node("soak_driver")
-    executor = SingleThreadedExecutor()
+    # the C++ events executor: rclpy's Python executor rebuilds its wait set for every callback, two per sample
+    # here (label, reason), which made the driver, not the node, the bottleneck
+    executor = EventsExecutor()
     executor.add_node(me)
     answers = _Answers()
     # the node reads joint_states best effort, keeping the last 5: at most 5 in flight, nothing is overwritten
@@ -637,7 +655,8 @@ def soak_ros1_node(args: argparse.Namespace, console: Console, tmp: Path) -> dic
             res = {k: data[k] for k in data.files}
         for key in ("lost", "bad_not_unknown", "bad_count", "reached", "window"):
             res[key] = int(res[key])
-        res["seconds"] = float(res["seconds"])
+        for key in ("seconds", "driver_cpu_seconds", "node_cpu_seconds"):
+            res[key] = float(res[key])
     finally:
         status = _stop(node) if node is not None else None
         _stop(core)
