@@ -38,9 +38,17 @@ from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
 from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
+from proprioterrain.smoothing import (
+    BayesFilter,
+    ExponentialSmoothing,
+    MajoritySmoothing,
+    Smoothing,
+    parse_smoothing,
+)
 
 __all__ = [
     "UNKNOWN",
+    "BayesFilter",
     "EnergyMean",
     "ExponentialSmoothing",
     "MajoritySmoothing",
@@ -170,70 +178,6 @@ class Rolling:
         self.window.clear()
         self.obj.reset()
         self._since_exact = 0
-
-
-# ---------------------------------------------------------------------------------------------------- smoothing
-class Smoothing(Protocol):
-    """Turns the stream of per-sample vote fractions into smoothed class scores (argmax = label)."""
-
-    def __call__(self, proba: NDArray[np.float64], index: int) -> NDArray[np.float64]: ...
-    def reset(self) -> None: ...
-
-
-class MajoritySmoothing:
-    """Fractions of the last ``m`` raw labels (ties → the class listed first)."""
-
-    def __init__(self, m: int) -> None:
-        if m < 1:
-            raise InputError(f"majority smoothing needs m ≥ 1, got {m}")
-        self.m = m
-        self._labels: deque[int] = deque(maxlen=m)
-
-    def __call__(self, proba: NDArray[np.float64], index: int) -> NDArray[np.float64]:
-        self._labels.append(index)
-        counts = np.bincount(np.fromiter(self._labels, dtype=np.intp), minlength=proba.size)
-        return np.asarray(counts / len(self._labels), dtype=np.float64)
-
-    def reset(self) -> None:
-        self._labels.clear()
-
-
-class ExponentialSmoothing:
-    """Exponential moving average of the vote fractions: ``s ← α·p + (1 − α)·s``, starting at the first ``p``."""
-
-    def __init__(self, alpha: float) -> None:
-        if not 0.0 < alpha <= 1.0:
-            raise InputError(f"exponential smoothing needs 0 < alpha ≤ 1, got {alpha}")
-        self.alpha = alpha
-        self._state: NDArray[np.float64] | None = None
-
-    def __call__(self, proba: NDArray[np.float64], index: int) -> NDArray[np.float64]:
-        if self._state is None:
-            self._state = proba.copy()
-        else:
-            self._state = self.alpha * proba + (1.0 - self.alpha) * self._state
-        return self._state
-
-    def reset(self) -> None:
-        self._state = None
-
-
-def parse_smoothing(spec: str | Smoothing | None) -> Smoothing | None:
-    """``None``/``""``/``"none"`` → off; ``"majority:5"``; ``"ema:0.3"`` (α); or a ready object."""
-    if spec is None or not isinstance(spec, str):
-        return spec
-    text = spec.strip().lower()
-    if text in ("", "none", "off"):
-        return None
-    kind, _, arg = text.partition(":")
-    try:
-        if kind == "majority":
-            return MajoritySmoothing(int(arg))
-        if kind in ("ema", "exponential"):
-            return ExponentialSmoothing(float(arg))
-    except ValueError:
-        pass
-    raise InputError(f"bad smoothing {spec!r} (use none, majority:M or ema:ALPHA)")
 
 
 # ---------------------------------------------------------------------------------------------------- output
