@@ -20,6 +20,7 @@ from proprioterrain.io import save_model
 from proprioterrain.mobility import default_profiles
 from proprioterrain.model import TerrainClassifier, TerrainModel, train
 from proprioterrain.signals import Recording
+from proprioterrain.smoothing import SPEED_SIGNALS, BayesFilter
 from proprioterrain.streaming import (
     UNKNOWN,
     EnergyMean,
@@ -28,6 +29,7 @@ from proprioterrain.streaming import (
     Prediction,
     Rolling,
     StreamingClassifier,
+    offline_filtered,
     parse_smoothing,
 )
 
@@ -368,6 +370,53 @@ def test_exponential_smoothing(model: TerrainModel, mixed: Recording) -> None:
         np.testing.assert_allclose([e.probabilities[c] for c in model.classes], state)
         assert e.knn_label == model.classes[int(np.argmax(state))]
         assert e.weighted_probabilities == r.weighted_probabilities  # smoothing leaves the weighted votes
+
+
+def walking(rec: Recording, seed: int) -> Recording:
+    """``rec`` with a planar body velocity: ~0.8 m/s with noise, standing still (noise only) for 2 s in 10."""
+    rng = np.random.default_rng(seed)
+    moving = ((rec.time - rec.time[0]) % 10.0) < 8.0
+    vx = np.where(moving, 0.8, 0.0) + rng.normal(0, 0.01, len(rec))
+    vy = np.where(moving, 0.2, 0.0) + rng.normal(0, 0.01, len(rec))
+    values = np.column_stack([rec.values, vx, vy])
+    return Recording.from_arrays(rec.time, values=values, names=[*rec.names, *SPEED_SIGNALS], labels=rec.labels)
+
+
+@pytest.mark.parametrize("classifier", ["knn", "svm"])
+def test_bayes_filter_matches_forward_filter_offline(model: TerrainModel, mixed: Recording, classifier: str) -> None:
+    """Streaming with the Bayes filter = forward_filter over the offline windows (gaps restart it)."""
+    fitted = model
+    if classifier != "knn":
+        recs = [with_odometry(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+        fitted = train(recs, window=9, n_features=10, variance=0.9, classifier=classifier)
+    run = walking(mixed.slice(0, 3000), seed=4)
+    spec = "bayes:0.3:0.2:0.02"
+    clf = StreamingClassifier(fitted, smoothing=spec, unknown_threshold=None)
+    assert clf.signals[-2:] == SPEED_SIGNALS
+    preds = [p for p in stream(clf, run) if p is not None and p.ok]
+    raw, filtered = offline_filtered(fitted, run, BayesFilter(0.3, evidence_metres=0.2, floor=0.02))
+    assert len(preds) == filtered.shape[0] > 2900
+    classes = fitted.classes
+    np.testing.assert_allclose([[p.probabilities[c] for c in classes] for p in preds], filtered, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal([p.knn_label for p in preds], np.asarray(classes)[filtered.argmax(axis=1)])
+    got_raw = [[(p.raw_probabilities or {})[c] for c in classes] for p in preds]
+    np.testing.assert_allclose(got_raw, raw, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal([p.raw_label for p in preds], np.asarray(classes)[raw.argmax(axis=1)])
+    # the filter flips no more than the raw labels, and holds still while the robot stands
+    flips = np.count_nonzero(filtered.argmax(1)[1:] != filtered.argmax(1)[:-1])
+    assert flips <= np.count_nonzero(raw.argmax(1)[1:] != raw.argmax(1)[:-1])
+    t = np.array([p.time for p in preds])
+    still = ((t - run.time[0]) % 10.0 > 8.1) & ((t - run.time[0]) % 10.0 < 9.9)
+    same = np.all(filtered[1:] == filtered[:-1], axis=1)
+    assert still.sum() > 100 and np.all(same[still[1:] & still[:-1]])
+
+
+def test_bayes_filter_needs_the_body_velocity(model: TerrainModel, mixed: Recording) -> None:
+    clf = StreamingClassifier(model, smoothing="bayes")
+    with pytest.raises(ModelError, match=r"lacks signals the model uses: body\.vel_odom\.linear\.x"):
+        clf.require(mixed.names, source="run")
+    with pytest.raises(InputError, match=r"^run: the bayes filter needs the body velocity"):
+        offline_filtered(model, mixed.slice(0, 100).with_meta(source="run"), BayesFilter())
 
 
 def test_parse_smoothing() -> None:

@@ -253,12 +253,11 @@ def window_metres(
     """
     ends = np.asarray(ends, dtype=np.intp)
     starts = np.asarray(starts, dtype=np.intp)
-    cumulative = np.concatenate([[0.0], np.cumsum(per_sample)])
     out = np.full(ends.shape[0], math.inf)
     if ends.size > 1:
-        same = starts[1:] == starts[:-1]
-        walked = cumulative[ends[1:] + 1] - cumulative[ends[:-1] + 1]
-        out[1:] = np.where(same, walked, math.inf)
+        # sums of per_sample[ends[k-1]+1 : ends[k]+1], added in order as the streaming classifier adds them
+        walked = np.add.reduceat(np.asarray(per_sample, dtype=np.float64)[: ends[-1] + 1], ends[:-1] + 1)
+        out[1:] = np.where(starts[1:] == starts[:-1], walked, math.inf)
     return out
 
 

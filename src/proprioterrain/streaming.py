@@ -14,8 +14,11 @@ resets the window (no window may span a gap, as offline). Either way :meth:`Stre
 returns a :class:`Prediction` labelled ``"unknown"`` whose ``reason`` says why; while the window (re)fills it
 returns None and :attr:`StreamingClassifier.status` says so.
 
-Optional temporal smoothing (:class:`MajoritySmoothing`, :class:`ExponentialSmoothing`) trades lag for
-stability; it is off by default, which keeps the outputs equal to the offline ones.
+Optional temporal smoothing (:mod:`proprioterrain.smoothing`: majority, EMA, or the Bayes filter per metre
+walked, which also reads the planar body velocity :data:`~proprioterrain.smoothing.SPEED_SIGNALS`) trades lag
+for stability; it is off by default, which keeps the outputs equal to the offline ones. When it is on, each
+prediction also carries the raw (unsmoothed) label and probabilities, and the Bayes filter's output equals
+:func:`~proprioterrain.smoothing.forward_filter` over the offline windows (:func:`offline_filtered`).
 
 No file or ROS access here: :meth:`StreamingClassifier.load` merely delegates to :func:`proprioterrain.io.load_model`.
 """
@@ -38,12 +41,18 @@ from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
 from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
+from proprioterrain.signals import Recording
 from proprioterrain.smoothing import (
+    SPEED_SIGNALS,
+    STILL_SPEED,
     BayesFilter,
     ExponentialSmoothing,
     MajoritySmoothing,
     Smoothing,
+    forward_filter,
     parse_smoothing,
+    sample_metres,
+    window_metres,
 )
 
 __all__ = [
@@ -56,8 +65,19 @@ __all__ = [
     "Rolling",
     "Smoothing",
     "StreamingClassifier",
+    "model_smoothing",
+    "offline_filtered",
     "parse_smoothing",
 ]
+
+FROM_MODEL = "model"
+"""The ``smoothing`` value that takes the filter the model file records (``params["smoothing"]``; off if none)."""
+
+
+def model_smoothing(model: TerrainModel) -> str | None:
+    """The smoothing spec recorded in the model file (None: none recorded)."""
+    spec = model.params.get("smoothing")
+    return None if spec in (None, "", "none") else str(spec)
 
 
 # ---------------------------------------------------------------------------------------------------- window
@@ -192,6 +212,8 @@ class Prediction:
     is the mean neighbour distance over its training-set 99th percentile (> 1 = unusual, NaN when nothing was
     classified); ``cost`` the traversability cost of ``label``.
     ``knn_label`` is the classifier's label before the unknown rule ("" when nothing was classified).
+    With smoothing on, ``raw_label`` and ``raw_probabilities`` are the unsmoothed label (unknown rule applied)
+    and probabilities of the same window ("" and None when smoothing is off).
     """
 
     time: float
@@ -202,6 +224,8 @@ class Prediction:
     cost: float
     reason: str = ""
     knn_label: str = ""
+    raw_label: str = ""
+    raw_probabilities: dict[str, float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -218,6 +242,8 @@ class Prediction:
             "cost": self.cost,
             "reason": self.reason,
             "knn_label": self.knn_label,
+            "raw_label": self.raw_label,
+            "raw_probabilities": None if self.raw_probabilities is None else dict(self.raw_probabilities),
         }
 
 
@@ -240,8 +266,10 @@ class StreamingClassifier:
         Novelty above which the label is ``"unknown"`` (1.0 = the training set's 99th percentile; ``inf`` or
         None = never).
     smoothing : str or Smoothing, optional
-        Temporal smoothing of the labels (``"majority:M"``, ``"ema:ALPHA"``); off by default, which keeps the
-        outputs equal to the offline pipeline's.
+        Temporal smoothing of the labels (``"majority:M"``, ``"ema:ALPHA"``, ``"bayes[:λ[:M[:FLOOR]]]"``, or
+        ``"model"``: the one the model file records); off by default, which keeps the outputs equal to the
+        offline pipeline's. The Bayes filter adds :data:`~proprioterrain.smoothing.SPEED_SIGNALS` to
+        :attr:`signals`.
     max_gap_periods : float
         A stamp more than this many model periods after the last accepted one resets the window.
     recompute_every : int
@@ -268,7 +296,12 @@ class StreamingClassifier:
         self.unknown_threshold = math.inf if unknown_threshold is None else float(unknown_threshold)
         if math.isnan(self.unknown_threshold):
             raise InputError("unknown_threshold must be a number")
-        self.smoothing = parse_smoothing(smoothing)
+        self.smoothing = parse_smoothing(model_smoothing(model) if smoothing == FROM_MODEL else smoothing)
+        self._distance = self.smoothing is not None and self.smoothing.needs_distance
+        if self._distance:
+            self.signals = tuple(dict.fromkeys([*self.signals, *SPEED_SIGNALS]))
+        self._speed_idx = [self.signals.index(s) for s in SPEED_SIGNALS] if self._distance else []
+        self._walked = math.inf  # metres since the last smoothed window; inf = the filter restarts
         self.max_gap_periods = float(max_gap_periods)
         if not self.max_gap_periods > 0:
             raise InputError(f"max_gap_periods must be positive, got {max_gap_periods}")
@@ -359,6 +392,7 @@ class StreamingClassifier:
         self._rolling.reset()
         self._last_t = None
         self._reason = ""
+        self._walked = math.inf
         if self.smoothing is not None:
             self.smoothing.reset()
 
@@ -400,12 +434,17 @@ class StreamingClassifier:
         self._reason = ""
         if last is not None and t - last > self.max_gap:
             self._rolling.reset()
+            self._walked = math.inf
             if self.smoothing is not None:
                 self.smoothing.reset()
             self._reason = (
                 f"gap of {t - last:.3f} s (> {self.max_gap_periods:g} periods = {self.max_gap:.3f} s): buffer reset"
             )
             code = _RESET
+        elif self._distance and last is not None:
+            speed = float(np.hypot(x[self._speed_idx[0]], x[self._speed_idx[1]]))
+            if speed >= STILL_SPEED:
+                self._walked += speed * (t - last)
         self._rolling.update(x)
         self._last_t = t
         return code
@@ -500,8 +539,12 @@ class StreamingClassifier:
             return self._out_of_range(t)
         votes = [int(self._train_labels[found_idx])] if self._k == 1 else self._train_labels[found_idx].tolist()
         proba, weighted, best, novelty = vote.vote_one(votes, dist, self._n_classes, self._novelty_threshold)
+        raw_label, raw_proba = "", None
         if self.smoothing is not None:
-            smoothed = self.smoothing(np.array(proba), best)
+            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_proba = dict(zip(self.classes, proba, strict=True))
+            smoothed = self.smoothing(np.array(proba), best, self._walked)
+            self._walked = 0.0
             proba, best = smoothed.tolist(), int(smoothed.argmax())
         knn_label = self.classes[best]
         if novelty > self.unknown_threshold:
@@ -517,6 +560,8 @@ class StreamingClassifier:
             cost,
             "",
             knn_label,
+            raw_label,
+            raw_proba,
         )
 
     def _classify_head(self, t: float) -> Prediction:
@@ -536,8 +581,12 @@ class StreamingClassifier:
         novelty = float(vote.novelty(dist[None, :], self._novelty_threshold)[0])
         best = int(proba.argmax())
         values = proba.tolist()
+        raw_label, raw_proba = "", None
         if self.smoothing is not None:
-            smoothed = self.smoothing(proba, best)
+            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_proba = dict(zip(self.classes, values, strict=True))
+            smoothed = self.smoothing(proba, best, self._walked)
+            self._walked = 0.0
             values, best = smoothed.tolist(), int(smoothed.argmax())
         head_label = self.classes[best]
         if novelty > self.unknown_threshold:
@@ -545,8 +594,50 @@ class StreamingClassifier:
         else:
             label, cost = head_label, self._class_cost[best]
         probabilities = dict(zip(self.classes, values, strict=True))
-        return Prediction(t, label, probabilities, dict(probabilities), novelty, cost, "", head_label)
+        return Prediction(
+            t, label, probabilities, dict(probabilities), novelty, cost, "", head_label, raw_label, raw_proba
+        )
 
     def _out_of_range(self, t: float) -> Prediction:
         self._reason = "window features out of range (distance to the training set overflows): not classified"
         return self._problem(t, math.inf)
+
+
+# ---------------------------------------------------------------------------------------------------- offline twin
+def offline_filtered(
+    model: TerrainModel,
+    recordings: Recording | list[Recording],
+    smoothing: BayesFilter,
+    *,
+    stride: int = 1,
+    max_gap_periods: float = 2.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The offline windows' raw probabilities and their :func:`forward_filter` output, as (raw, filtered).
+
+    What a :class:`StreamingClassifier` with ``smoothing`` gives at stride 1: the filter restarts at every
+    recording and gap, and walks the distance of the samples between window ends. A recording without
+    :data:`~proprioterrain.smoothing.SPEED_SIGNALS` is refused (one line).
+    """
+    recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
+    win = model.windows(recs, stride=stride)
+    _, proba = model.predict_windows(win)
+    metres = np.empty(len(win))
+    for g, rec in enumerate(recs):
+        missing = [s for s in SPEED_SIGNALS if s not in rec.names]
+        if missing:
+            name = rec.meta.source or f"recording {g}"
+            raise InputError(f"{name}: the bayes filter needs the body velocity for the distance: lacks {missing[0]}")
+        rows = np.flatnonzero(win.groups == g)
+        vx, vy = (rec.values[:, rec.index_of([s])[0]] for s in SPEED_SIGNALS)
+        per = sample_metres(rec.time, vx, vy)
+        bounds = np.array([a for a, _ in rec.segments(max_gap_periods)])
+        starts = bounds[np.searchsorted(bounds, win.end[rows], side="right") - 1]
+        metres[rows] = window_metres(per, win.end[rows], starts)
+    filtered = forward_filter(
+        proba,
+        metres,
+        change_per_metre=smoothing.change_per_metre,
+        floor=smoothing.floor,
+        evidence_metres=smoothing.evidence_metres,
+    )
+    return proba, filtered
