@@ -9,7 +9,10 @@ import pytest
 
 from proprioterrain.evaluation import (
     classification_metrics,
+    flips_per_minute,
     mean_lag,
+    median_lag,
+    stability_metrics,
     transition_lags,
 )
 from proprioterrain.plots import plot_confusion, plot_timeline
@@ -50,3 +53,33 @@ def test_figures_are_pngs(tmp_path: Path) -> None:
     line = plot_timeline(np.arange(6), list("aabbcc"), list("aabbbc"), tmp_path / "t.png")
     for f in (png, line):
         assert f.read_bytes()[:4] == b"\x89PNG" and f.stat().st_size > 5000
+
+
+def test_flips_per_minute_by_hand() -> None:
+    # 1 Hz; a: 0-59 s, b: 60-119 s. On a, one glitch to c and back (2 flips); on b, the prediction reaches b
+    # via c (1 flip: a→c; c→b is the recognition, not a flip), then one glitch back to a (2 flips)
+    t = np.arange(120.0)
+    truth = np.array(["a"] * 60 + ["b"] * 60)
+    pred = truth.copy()
+    pred[10] = "c"
+    pred[60:62] = "a"
+    pred[62:64] = "c"
+    pred[90] = "a"
+    # minutes: 59 s + 59 s of stretches
+    assert flips_per_minute(t, truth, pred) == pytest.approx(60.0 * 5 / 118.0)
+    assert flips_per_minute(t, truth, truth) == 0.0
+    # samples without a prediction are left out; one sample is not enough
+    assert flips_per_minute(t[:1], truth[:1], pred[:1]) is None
+    gaps = pred.astype(object)
+    gaps[10] = ""
+    assert flips_per_minute(t, truth, gaps.astype(str)) == pytest.approx(60.0 * 3 / 118.0)
+
+
+def test_stability_metrics_keys() -> None:
+    t = np.arange(20.0)
+    truth = np.array(["a"] * 10 + ["b"] * 10)
+    pred = np.array([""] * 2 + ["a"] * 9 + ["b"] * 9)
+    got = stability_metrics(t, truth, pred)
+    assert got["accuracy"] == pytest.approx(17 / 18)
+    assert got["lag_s"] == got["median_lag_s"] == 1.0 and got["flips_per_min"] == 0.0
+    assert median_lag([{"lag_s": 1.0}, {"lag_s": None}, {"lag_s": 3.0}, {"lag_s": 0.5}]) == 1.0

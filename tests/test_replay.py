@@ -5,16 +5,19 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from proprioterrain.cli import main
-from proprioterrain.io import save_model, write_recording
+from proprioterrain.errors import ModelError
+from proprioterrain.io import load_model, save_model, write_recording
 from proprioterrain.model import train
 from proprioterrain.replay import read_source, replay, summarize
 from proprioterrain.signals import Recording
+from proprioterrain.smoothing import SPEED_SIGNALS
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.streaming import StreamingClassifier
 
@@ -248,3 +251,49 @@ def test_replay_map_needs_a_body_position(
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert "needs the body position" in err and len(err.splitlines()) == 1 and not (tmp_path / "m.png").exists()
+
+
+def test_bayes_filter_recorded_in_the_model_file(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """train --smoothing records the filter; replay uses it by default, scores raw and filtered; none turns it off."""
+    signals = (*BAG_SIGNALS, *SPEED_SIGNALS)
+
+    def walked(rec: Recording, seed: int) -> Recording:
+        rng = np.random.default_rng(seed)
+        speed = np.column_stack([1.0 + rng.normal(0, 0.02, len(rec)), rng.normal(0, 0.02, len(rec))])
+        names = [*rec.names, *SPEED_SIGNALS]
+        return Recording.from_arrays(rec.time, values=np.column_stack([rec.values, speed]), names=names,
+                                     labels=rec.labels, meta=rec.meta)  # fmt: skip
+
+    runs = [walked(synthetic_recording([t], seed=s), s).select(signals) for s, t in enumerate(TERRAIN_STYLE)]
+    paths = [str(write_recording(r, tmp_path / f"{i}.parquet")) for i, r in enumerate(runs)]
+    model = tmp_path / "m.npz"
+    assert main(["train", *paths, "--model", str(model), "--window", "9", "--features", "4"]) == 0
+    assert main(["train", *paths, "--model", str(model), "--window", "9", "--smoothing", "bayes:0.3:0.2"]) == 0
+    assert load_model(model).params["smoothing"] == "bayes:0.3:0.2:0.02"
+    mixed = write_recording(walked(synthetic_recording(MIXED, seconds_each=15.0, seed=41), 41), tmp_path / "x.parquet")
+    js = tmp_path / "r.json"
+    assert main(["replay", "--model", str(model), str(mixed), "--json", str(js)]) == 0
+    assert "raw (unsmoothed): accuracy" in capsys.readouterr().out
+    result = json.loads(js.read_text())
+    assert result["smoothing"] == "bayes:0.3:0.2:0.02" and set(result["raw"]) == {
+        "accuracy", "lag_s", "median_lag_s", "flips_per_min",
+    }  # fmt: skip
+    assert result["flips_per_min"] <= result["raw"]["flips_per_min"] and result["accuracy"] > 0.8
+    assert main(["replay", "--model", str(model), str(mixed), "--smoothing", "none", "--json", str(js)]) == 0
+    off = json.loads(js.read_text())
+    assert off["smoothing"] == "none" and off["raw"] is None
+    assert off["flips_per_min"] == result["raw"]["flips_per_min"] and off["accuracy"] == result["raw"]["accuracy"]
+    # a recording without the body velocity: one line
+    capsys.readouterr()
+    assert main(["replay", "--model", str(model), str(files["parquet"])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "lacks signals the model uses: body.vel_odom.linear.x" in err and len(err.splitlines()) == 1
+
+
+def test_a_model_file_with_a_bad_recorded_filter_is_refused(files: dict[str, Path], tmp_path: Path) -> None:
+    model = load_model(files["model"])
+    path = save_model(replace(model, params={**model.params, "smoothing": "bayes:-1"}), tmp_path / "bad.npz")
+    with pytest.raises(ModelError, match=r"bad\.npz: the recorded smoothing is not usable"):
+        load_model(path)

@@ -391,17 +391,23 @@ def test_bayes_filter_matches_forward_filter_offline(model: TerrainModel, mixed:
         fitted = train(recs, window=9, n_features=10, variance=0.9, classifier=classifier)
     run = walking(mixed.slice(0, 3000), seed=4)
     spec = "bayes:0.3:0.2:0.02"
-    clf = StreamingClassifier(fitted, smoothing=spec, unknown_threshold=None)
+    clf = StreamingClassifier(fitted, smoothing=spec, unknown_threshold=0.8)
     assert clf.signals[-2:] == SPEED_SIGNALS
     preds = [p for p in stream(clf, run) if p is not None and p.ok]
-    raw, filtered = offline_filtered(fitted, run, BayesFilter(0.3, evidence_metres=0.2, floor=0.02))
+    bayes = BayesFilter(0.3, evidence_metres=0.2, floor=0.02)
+    raw, filtered = offline_filtered(fitted, run, bayes, unknown_threshold=0.8)
+    novel = np.array([p.novelty > 0.8 for p in preds])
+    assert 0 < novel.sum() < 0.2 * novel.size  # some windows give no evidence (they are unknown on the raw output)
     assert len(preds) == filtered.shape[0] > 2900
     classes = fitted.classes
     np.testing.assert_allclose([[p.probabilities[c] for c in classes] for p in preds], filtered, rtol=0, atol=1e-9)
     np.testing.assert_array_equal([p.knn_label for p in preds], np.asarray(classes)[filtered.argmax(axis=1)])
     got_raw = [[(p.raw_probabilities or {})[c] for c in classes] for p in preds]
     np.testing.assert_allclose(got_raw, raw, rtol=0, atol=1e-9)
-    np.testing.assert_array_equal([p.raw_label for p in preds], np.asarray(classes)[raw.argmax(axis=1)])
+    np.testing.assert_array_equal(
+        [p.raw_label for p in preds], np.where(novel, UNKNOWN, np.asarray(classes)[raw.argmax(axis=1)])
+    )
+    assert UNKNOWN not in {p.label for p in preds}
     # the filter flips no more than the raw labels, and holds still while the robot stands
     flips = np.count_nonzero(filtered.argmax(1)[1:] != filtered.argmax(1)[:-1])
     assert flips <= np.count_nonzero(raw.argmax(1)[1:] != raw.argmax(1)[:-1])

@@ -239,6 +239,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
     _add_classifier_options(p)
+    p.add_argument(
+        "--smoothing",
+        default="none",
+        help="temporal smoothing the model file records for replay and the ROS nodes: none, majority:M, "
+        "ema:ALPHA or bayes[:PER_METRE[:METRES[:FLOOR]]] (none)",
+    )
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
 
@@ -287,9 +293,13 @@ def _model_summary(model: object) -> dict[str, Any]:
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from proprioterrain.io import save_model, write_json
     from proprioterrain.model import train
+    from proprioterrain.smoothing import parse_smoothing
 
+    smoothing = _smoothing_spec(parse_smoothing(args.smoothing))  # validated before the long training
     recs = _read_all(args.recordings)
     model = train(
         recs,
@@ -302,6 +312,8 @@ def _run_train(args: argparse.Namespace) -> int:
         classifier=args.classifier,
         classifier_params=_classifier_params(args),
     )
+    if smoothing != "none":
+        model = replace(model, params={**model.params, "smoothing": smoothing})
     save_model(model, args.model)
     summary = _model_summary(model)
     out.print(
@@ -780,7 +792,12 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, help="folder for timeline.csv and timeline.png")
     p.add_argument("--json", type=Path, help="write accuracy, mean and per-transition lags as JSON")
     p.add_argument("--labels", type=Path, help="intervals file (start,end,terrain) labelling the source")
-    p.add_argument("--smoothing", default="none", help="temporal smoothing: none, majority:M or ema:ALPHA (none)")
+    p.add_argument(
+        "--smoothing",
+        default="model",
+        help="temporal smoothing: none, majority:M, ema:ALPHA, bayes[:PER_METRE[:METRES[:FLOOR]]] (the Bayes "
+        "filter per metre walked) or model: the one the model file records, else none (model)",
+    )
     p.add_argument(
         "--unknown-threshold", type=float, default=1.0, help="novelty above which the label is unknown (1; inf: never)"
     )
@@ -883,6 +900,23 @@ def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) ->
     return [d.as_dict() for d in decisions(timeline, decider)]
 
 
+def _fmt(value: float | None, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _smoothing_spec(smoothing: Any) -> str:
+    """How a streaming classifier's smoothing is spelt in the JSON outputs ("none" when off)."""
+    from proprioterrain.smoothing import BayesFilter, ExponentialSmoothing, MajoritySmoothing
+
+    if isinstance(smoothing, BayesFilter):
+        return smoothing.spec
+    if isinstance(smoothing, MajoritySmoothing):
+        return f"majority:{smoothing.m}"
+    if isinstance(smoothing, ExponentialSmoothing):
+        return f"ema:{smoothing.alpha:g}"
+    return "none"
+
+
 def _run_replay(args: argparse.Namespace) -> int:
     import math
 
@@ -906,7 +940,7 @@ def _run_replay(args: argparse.Namespace) -> int:
         "source": str(args.source),
         "model": str(args.model),
         "realtime": bool(args.realtime),
-        "smoothing": args.smoothing,
+        "smoothing": _smoothing_spec(clf.smoothing),
         "unknown_threshold": threshold,
         **summary,
     }
@@ -925,9 +959,17 @@ def _run_replay(args: argparse.Namespace) -> int:
         lag = "n/a" if summary["lag_s"] is None else f"{summary['lag_s']:.2f} s"
         out.print(
             f"accuracy {summary['accuracy']:.3f} over {summary['n_scored']} labelled predictions; "
-            f"mean transition lag {lag} ({found} of {len(lags)} transitions recognised)",
+            f"mean transition lag {lag} ({found} of {len(lags)} transitions recognised); "
+            f"{_fmt(summary['flips_per_min'], '.2f')} flips per minute",
             highlight=False,
         )
+        if summary["raw"] is not None:
+            raw = summary["raw"]
+            out.print(
+                f"raw (unsmoothed): accuracy {_fmt(raw['accuracy'], '.3f')}, mean lag {_fmt(raw['lag_s'], '.2f')} s, "
+                f"{_fmt(raw['flips_per_min'], '.2f')} flips per minute",
+                highlight=False,
+            )
     out.print(
         f"{len(summary['decisions'])} mobility decisions (terrain changes acted on: "
         f"p ≥ {args.min_probability:g} for ≥ {args.min_duration:g} s, at most one per {args.min_interval:g} s)",

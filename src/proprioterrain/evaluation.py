@@ -20,7 +20,10 @@ __all__ = [
     "calibration_curve",
     "classification_metrics",
     "expected_calibration_error",
+    "flips_per_minute",
     "mean_lag",
+    "median_lag",
+    "stability_metrics",
     "transition_lags",
 ]
 
@@ -124,3 +127,55 @@ def mean_lag(lags: Sequence[dict[str, Any]]) -> float | None:
     """Mean of the recognised transitions' lags (None when there were none)."""
     values = [x["lag_s"] for x in lags if x["lag_s"] is not None]
     return float(np.mean(values)) if values else None
+
+
+def median_lag(lags: Sequence[dict[str, Any]]) -> float | None:
+    """Median of the recognised transitions' lags (None when there were none)."""
+    values = [x["lag_s"] for x in lags if x["lag_s"] is not None]
+    return float(np.median(values)) if values else None
+
+
+def flips_per_minute(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike) -> float | None:
+    """Changes of the predicted label per minute while the true terrain stays the same.
+
+    Within each stretch of one true terrain, every change between consecutive predictions counts, except the
+    first change *to* that terrain (recognising a transition is not a flip). Samples without a prediction
+    (``y_pred`` ``""``) and unlabelled ones are left out; minutes are those of the stretches' predicted
+    samples. None when there is less than one such sample pair.
+    """
+    t = np.asarray(time, dtype=float)
+    yt = np.asarray(y_true).astype(str)
+    yp = np.asarray(y_pred).astype(str)
+    keep = (yt != UNLABELLED) & (yp != "")
+    t, yt, yp = t[keep], yt[keep], yp[keep]
+    if t.size < 2:
+        return None
+    flips, seconds = 0, 0.0
+    bounds = [0, *(np.flatnonzero(yt[1:] != yt[:-1]) + 1).tolist(), t.size]
+    for a, b in itertools.pairwise(bounds):
+        if b - a < 2:
+            continue
+        seconds += float(t[b - 1] - t[a])
+        changed = np.flatnonzero(yp[a + 1 : b] != yp[a : b - 1]) + a + 1
+        pending = a > 0 and yp[a] != yt[a]  # after a transition, the first change to the new terrain is due
+        for i in changed.tolist():
+            if pending and yp[i] == yt[a]:
+                pending = False
+                continue
+            flips += 1
+    return 60.0 * flips / seconds if seconds > 0 else None
+
+
+def stability_metrics(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike) -> dict[str, Any]:
+    """Accuracy over the predicted (``y_pred`` not ``""``) labelled samples, mean and median transition lag
+    (:func:`transition_lags`), flips per minute (:func:`flips_per_minute`): the ``--json`` keys of replay."""
+    yt = np.asarray(y_true).astype(str)
+    yp = np.asarray(y_pred).astype(str)
+    scored = (yt != UNLABELLED) & (yp != "")
+    lags = transition_lags(time, yt, yp)
+    return {
+        "accuracy": float(np.mean(yt[scored] == yp[scored])) if scored.any() else None,
+        "lag_s": mean_lag(lags),
+        "median_lag_s": median_lag(lags),
+        "flips_per_min": flips_per_minute(time, yt, yp),
+    }

@@ -27,6 +27,7 @@ from proprioterrain.errors import InputError, ModelError, first_line
 from proprioterrain.mobility import Profiles, default_profiles, parse_profiles
 from proprioterrain.model import TerrainModel
 from proprioterrain.signals import Recording, RecordingError, RecordingMeta
+from proprioterrain.smoothing import parse_smoothing
 
 __all__ = [
     "RECORDING_SUFFIXES",
@@ -306,6 +307,12 @@ def load_model(path: str | os.PathLike[str]) -> TerrainModel:
         raise ModelError(f"{src}: {err}") from None
     except (KeyError, TypeError, ValueError, json.JSONDecodeError) as err:
         raise ModelError(f"{src}: malformed model manifest ({type(err).__name__}: {err})") from None
+    recorded = model.params.get("smoothing")
+    if recorded is not None:
+        try:
+            parse_smoothing(str(recorded))
+        except InputError as err:
+            raise ModelError(f"{src}: the recorded smoothing is not usable ({err})") from None
     k, f = len(model.features), model.components.shape
     if (
         model.scale_mean.shape != (k,)

@@ -6,7 +6,8 @@ recording via :func:`proprioterrain.io.read_recording`, anything else as a bag o
 :class:`~proprioterrain.streaming.StreamingClassifier` exactly as a live node would, and keeps the per-sample
 :class:`Timeline`. :func:`summarize` scores it against the recording's labels with
 :mod:`proprioterrain.evaluation` (accuracy over the samples that got a prediction, "unknown" counting as wrong;
-transition lags).
+transition lags, flips per minute); with smoothing on, the raw (unsmoothed) labels are kept and scored beside
+the smoothed ones.
 """
 
 from __future__ import annotations
@@ -23,7 +24,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.evaluation import classification_metrics, mean_lag, transition_lags
+from proprioterrain.evaluation import (
+    classification_metrics,
+    flips_per_minute,
+    mean_lag,
+    median_lag,
+    stability_metrics,
+    transition_lags,
+)
 from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
 from proprioterrain.mobility import Decision, HintDecider, decide
 from proprioterrain.plots import plot_timeline
@@ -64,7 +72,8 @@ _PROGRESS_STEP = 1000
 @dataclass(frozen=True)
 class Timeline:
     """One row per replayed sample. ``label`` is ``""`` where the classifier gave no prediction (buffer
-    filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled."""
+    filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled.
+    ``raw_label`` is the unsmoothed label (None when smoothing was off: then it is ``label``)."""
 
     time: NDArray[np.float64]
     truth: NDArray[np.str_]
@@ -77,6 +86,7 @@ class Timeline:
     weighted_probabilities: NDArray[np.float64]
     classes: tuple[str, ...]
     elapsed_s: float
+    raw_label: NDArray[np.str_] | None = None
 
     def __len__(self) -> int:
         return int(self.time.size)
@@ -128,6 +138,7 @@ def replay(
     values = np.ascontiguousarray(rec.values[:, rec.index_of(clf.signals)])
     stamps = rec.time.tolist()
     label = np.full(n, NO_PREDICTION, dtype=object)
+    raw_label = np.full(n, NO_PREDICTION, dtype=object)
     knn = np.full(n, NO_PREDICTION, dtype=object)
     reason = np.full(n, "", dtype=object)
     novelty = np.full(n, math.nan)
@@ -147,6 +158,7 @@ def replay(
                 reason[i] = clf.status
             else:
                 label[i], knn[i], reason[i] = pred.label, pred.knn_label, pred.reason
+                raw_label[i] = pred.raw_label or pred.label
                 novelty[i], cost[i] = pred.novelty, pred.cost
                 proba[i] = [pred.probabilities[k] for k in clf.classes]
                 weighted[i] = [pred.weighted_probabilities[k] for k in clf.classes]
@@ -157,6 +169,7 @@ def replay(
     return Timeline(
         rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
         reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
+        None if clf.smoothing is None else raw_label.astype(np.str_),
     )  # fmt: skip
 
 
@@ -172,9 +185,11 @@ def decisions(tl: Timeline, decider: HintDecider) -> list[Decision]:
 
 
 def summarize(tl: Timeline) -> dict[str, Any]:
-    """Accuracy over the labelled samples that got a prediction, transition lags, and counts.
+    """Accuracy over the labelled samples that got a prediction, transition lags, flips per minute, and counts.
 
     ``accuracy``/``lag_s``/``metrics`` are None when nothing labelled was predicted (e.g. a bag without labels).
+    ``raw`` scores the unsmoothed labels the same way (:func:`~proprioterrain.evaluation.stability_metrics`;
+    None when smoothing was off).
     """
     scored = tl.predicted & (tl.truth != UNLABELLED)
     lags = transition_lags(tl.time, tl.truth, tl.label)
@@ -182,6 +197,9 @@ def summarize(tl: Timeline) -> dict[str, Any]:
     return {
         "accuracy": None if metrics is None else metrics["accuracy"],
         "lag_s": mean_lag(lags),
+        "median_lag_s": median_lag(lags),
+        "flips_per_min": flips_per_minute(tl.time, tl.truth, tl.label),
+        "raw": None if tl.raw_label is None else stability_metrics(tl.time, tl.truth, tl.raw_label),
         "transitions": lags,
         "n_samples": len(tl),
         "n_predictions": int(tl.predicted.sum()),

@@ -19,6 +19,9 @@ walked, which also reads the planar body velocity :data:`~proprioterrain.smoothi
 for stability; it is off by default, which keeps the outputs equal to the offline ones. When it is on, each
 prediction also carries the raw (unsmoothed) label and probabilities, and the Bayes filter's output equals
 :func:`~proprioterrain.smoothing.forward_filter` over the offline windows (:func:`offline_filtered`).
+``unknown`` under the Bayes filter: a novel window (novelty above the threshold) is ``unknown`` on the raw
+output and gives the filter no evidence (a flat emission; the prior still moves with the distance), so the
+filtered label is always the belief's most likely known terrain.
 
 No file or ROS access here: :meth:`StreamingClassifier.load` merely delegates to :func:`proprioterrain.io.load_model`.
 """
@@ -344,6 +347,7 @@ class StreamingClassifier:
         self._novelty_threshold = float(model.novelty_threshold)
         self._n_classes = len(self.classes)
         self._zeros = dict.fromkeys(self.classes, 0.0)
+        self._flat = np.full(self._n_classes, 1.0 / self._n_classes)  # a novel window's emission: no evidence
 
         self._stats = EnergyMean(n)
         self._rolling = Rolling(self._stats, self.window, recompute_every=recompute_every)
@@ -540,14 +544,15 @@ class StreamingClassifier:
         votes = [int(self._train_labels[found_idx])] if self._k == 1 else self._train_labels[found_idx].tolist()
         proba, weighted, best, novelty = vote.vote_one(votes, dist, self._n_classes, self._novelty_threshold)
         raw_label, raw_proba = "", None
+        novel = novelty > self.unknown_threshold
         if self.smoothing is not None:
-            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_label = UNKNOWN if novel else self.classes[best]
             raw_proba = dict(zip(self.classes, proba, strict=True))
-            smoothed = self.smoothing(np.array(proba), best, self._walked)
+            smoothed = self.smoothing(self._flat if novel and self._distance else np.array(proba), best, self._walked)
             self._walked = 0.0
             proba, best = smoothed.tolist(), int(smoothed.argmax())
         knn_label = self.classes[best]
-        if novelty > self.unknown_threshold:
+        if novel and not self._distance:
             label, cost = UNKNOWN, self._unknown_cost
         else:
             label, cost = knn_label, self._class_cost[best]
@@ -582,14 +587,15 @@ class StreamingClassifier:
         best = int(proba.argmax())
         values = proba.tolist()
         raw_label, raw_proba = "", None
+        novel = novelty > self.unknown_threshold
         if self.smoothing is not None:
-            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_label = UNKNOWN if novel else self.classes[best]
             raw_proba = dict(zip(self.classes, values, strict=True))
-            smoothed = self.smoothing(proba, best, self._walked)
+            smoothed = self.smoothing(self._flat if novel and self._distance else proba, best, self._walked)
             self._walked = 0.0
             values, best = smoothed.tolist(), int(smoothed.argmax())
         head_label = self.classes[best]
-        if novelty > self.unknown_threshold:
+        if novel and not self._distance:
             label, cost = UNKNOWN, self._unknown_cost
         else:
             label, cost = head_label, self._class_cost[best]
@@ -609,18 +615,25 @@ def offline_filtered(
     recordings: Recording | list[Recording],
     smoothing: BayesFilter,
     *,
+    unknown_threshold: float | None = 1.0,
     stride: int = 1,
     max_gap_periods: float = 2.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The offline windows' raw probabilities and their :func:`forward_filter` output, as (raw, filtered).
 
     What a :class:`StreamingClassifier` with ``smoothing`` gives at stride 1: the filter restarts at every
-    recording and gap, and walks the distance of the samples between window ends. A recording without
+    recording and gap, walks the distance of the samples between window ends, and takes no evidence from the
+    windows whose novelty exceeds ``unknown_threshold`` (None: never). A recording without
     :data:`~proprioterrain.smoothing.SPEED_SIGNALS` is refused (one line).
     """
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
     win = model.windows(recs, stride=stride)
     _, proba = model.predict_windows(win)
+    emission = proba
+    if unknown_threshold is not None:
+        dist, _ = model.kneighbors(model.project(win.columns(model.features)))
+        novel = model.novelty(dist) > unknown_threshold
+        emission = np.where(novel[:, None], 1.0 / proba.shape[1], proba)
     metres = np.empty(len(win))
     for g, rec in enumerate(recs):
         missing = [s for s in SPEED_SIGNALS if s not in rec.names]
@@ -634,7 +647,7 @@ def offline_filtered(
         starts = bounds[np.searchsorted(bounds, win.end[rows], side="right") - 1]
         metres[rows] = window_metres(per, win.end[rows], starts)
     filtered = forward_filter(
-        proba,
+        emission,
         metres,
         change_per_metre=smoothing.change_per_metre,
         floor=smoothing.floor,
