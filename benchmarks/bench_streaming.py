@@ -14,6 +14,10 @@ ways in this one run:
   Its time excludes computing the window's features, so the ratio is conservative; the time of the offline
   ``energy_and_mean`` on that one window, and the sum of both, are reported beside it.
 
+- the Bayes filter per metre walked (``smoothing="bayes"``, the default setting) on the same samples with a
+  planar body velocity added, against the same classifier without it, in CPU time of the thread, one run: the
+  per-sample cost of the filter (goal: filtered p99 ≤ 1 ms, the rich-accuracy issue's budget).
+
 Both must give the same labels on the timed windows (exit status 1 otherwise). The goals (p99 ≥ 20× faster,
 p99 ≤ 100 µs, wall clock) are printed as met or not. The machine is shared, so the load average is recorded,
 and both sides are timed a second time in CPU time of the thread (``time.thread_time_ns``), which leaves out
@@ -49,6 +53,7 @@ from proprioterrain.features import energy_and_mean
 from proprioterrain.io import write_json
 from proprioterrain.model import TerrainModel, train
 from proprioterrain.signals import Recording, RecordingMeta
+from proprioterrain.smoothing import SPEED_SIGNALS
 from proprioterrain.streaming import StreamingClassifier
 
 DEFAULT_JSON = Path(__file__).parent / "results" / "streaming.json"
@@ -60,6 +65,7 @@ SIGNALS = [
     *[f"foot.{leg}.penetration_mean" for leg in ("fl", "fr", "hl", "hr")],
 ]  # fmt: skip
 GOAL_RATIO, GOAL_P99_US = 20.0, 100.0
+GOAL_FILTERED_P99_US = 1000.0
 
 
 def make_recording(n: int, seed: int, *, segment: tuple[int, int] = (200, 800)) -> Recording:
@@ -87,6 +93,14 @@ def make_recording(n: int, seed: int, *, segment: tuple[int, int] = (200, 800)) 
     return Recording.from_arrays(
         t, values=values, names=SIGNALS, labels=labels, meta=RecordingMeta(source=f"bench-{seed}", rate_hz=RATE)
     )
+
+
+def with_speed(rec: Recording, seed: int) -> Recording:
+    """``rec`` with a planar body velocity (~1 m/s forward, noisy), for the Bayes filter's distance."""
+    rng = np.random.default_rng(seed)
+    speed = np.column_stack([1.0 + rng.normal(0, 0.05, len(rec)), rng.normal(0, 0.05, len(rec))])
+    names = [*rec.names, *SPEED_SIGNALS]
+    return Recording.from_arrays(rec.time, values=np.column_stack([rec.values, speed]), names=names, meta=rec.meta)
 
 
 def sklearn_pipeline(model: TerrainModel) -> Pipeline:
@@ -212,6 +226,13 @@ def main(argv: list[str] | None = None) -> int:
     # the same again in CPU time of this thread: what the code costs, without the other processes' preemptions
     cpu_ns, _ = time_streaming(clf, rec, mapping=False, clock=time.thread_time_ns)
     cpu_predict_ns, _, _ = time_sklearn(pipe, model, rec, args.sklearn_samples, clock=time.thread_time_ns)
+    # the Bayes filter: the same samples with a body velocity, unfiltered then filtered, in this one run
+    walk = with_speed(rec, args.seed + 2)
+    bayes = StreamingClassifier(model, smoothing="bayes")
+    plain_ns, _ = time_streaming(clf, walk, mapping=False, clock=time.thread_time_ns)
+    bayes_ns, _ = time_streaming(bayes, walk, mapping=False, clock=time.thread_time_ns)
+    plain_s, bayes_s = summary(plain_ns), summary(bayes_ns)
+    bayes_ratio = bayes_s["p99_us"] / plain_s["p99_us"]
     agreement = float(np.mean(np.asarray(ours[: len(theirs)]) == np.asarray(theirs)))
     mapping_same = ours_mapping == ours
     load_after = os.getloadavg()
@@ -225,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     goals = {
         f"p99 ≥ {GOAL_RATIO:g}× faster than sklearn predict": ratio_p99 >= GOAL_RATIO,
         f"p99 ≤ {GOAL_P99_US:g} µs": stream_s["p99_us"] <= GOAL_P99_US,
+        f"with the Bayes filter p99 ≤ {GOAL_FILTERED_P99_US:g} µs (CPU)": bayes_s["p99_us"] <= GOAL_FILTERED_P99_US,
     }
 
     def line(name: str, s: dict[str, float | int]) -> None:
@@ -241,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     line("offline energy_and_mean + sklearn predict", both_s)
     line("CPU time: streaming update_array + classify", cpu_s)
     line("CPU time: sklearn Pipeline.predict", cpu_predict_s)
+    line("CPU time: unfiltered (with body velocity)", plain_s)
+    line(f"CPU time: Bayes filter {bayes.smoothing.spec}", bayes_s)  # type: ignore[union-attr]
+    console.print(f"Bayes filter / unfiltered p99 (CPU): {bayes_ratio:.2f}×", highlight=False)
     console.print(
         f"ratio sklearn predict / streaming (wall): p50 {ratio_p50:.1f}×, p99 {ratio_p99:.1f}×; (CPU) p99 "
         f"{cpu_predict_s['p99_us'] / cpu_s['p99_us']:.1f}×; with the window's features: p99 {ratio_both_p99:.1f}×; "
@@ -270,6 +295,12 @@ def main(argv: list[str] | None = None) -> int:
         "offline_features_plus_sklearn_predict": both_s,
         "ratio_features_plus_predict_p99": ratio_both_p99,
         "cpu_time": {"streaming": cpu_s, "sklearn_predict": cpu_predict_s},
+        "bayes_filter": {
+            "spec": bayes.smoothing.spec,  # type: ignore[union-attr]
+            "cpu_unfiltered": plain_s,
+            "cpu_filtered": bayes_s,
+            "ratio_p99": bayes_ratio,
+        },
         "ratio_p50": ratio_p50,
         "ratio_p99": ratio_p99,
         "agreement": agreement,

@@ -33,7 +33,7 @@ from proprioterrain.spot.ros.common import (
     twist_signals,
 )
 from proprioterrain.spot.ros.interfaces import ros1_definition, ros2_msg_files
-from ros_testing import DEFECTS, defective_bag, expected_outputs, replay_recording, trained_model
+from ros_testing import DEFECTS, defective_bag, expected_outputs, expected_samples, replay_recording, trained_model
 
 T = typestore_for("terrain").types
 T2 = typestore_for("ros2").types
@@ -103,6 +103,10 @@ def test_topic_defaults_follow_the_drivers() -> None:
         "/spot/terrain/cost",
         "/spot/terrain/reason",
     )
+    assert (ros1.filtered_label, ros1.filtered_probabilities) == (
+        "/spot/terrain/filtered/label",
+        "/spot/terrain/filtered/probabilities",
+    )
     ros2 = NodeConfig(Path("m.npz")).topics("ros2")
     assert (ros2.joint_states, ros2.feet, ros2.label) == ("/joint_states", "/status/feet", "/terrain/label")
     named = NodeConfig(Path("m.npz"), namespace="robot1/", cost_topic="/planner/cost").topics("ros2")
@@ -118,8 +122,10 @@ def test_topic_defaults_follow_the_drivers() -> None:
 @pytest.mark.parametrize("command", ["ros1", "ros2"])
 def test_node_options_round_trip_through_the_cli(command: str) -> None:
     config = NodeConfig(
-        Path("/m/model.npz"), namespace="/spot", feet_topic="/f", reason_topic="/why", burst_window=0.02
-    )
+        Path("/m/model.npz"), namespace="/spot", feet_topic="/f", reason_topic="/why", burst_window=0.02,
+        smoothing="bayes:0.2",
+    )  # fmt: skip
+    assert config.to_argv()[-2:] == ["--smoothing", "bayes:0.2"]
     args = build_parser().parse_args([command, *config.to_argv()])
     assert _ros_node_config(args) == config
     plain = NodeConfig(Path("model.npz"))
@@ -374,6 +380,45 @@ def test_a_driver_bag_through_the_core_gives_the_streaming_classifiers_outputs(t
         "twist.late",
     ]
     assert core.counts["feet.count"] == len(DEFECTS["three_feet"])
+
+
+def test_with_smoothing_the_raw_outputs_stay_and_the_filtered_ones_go_beside(tmp_path: Path) -> None:
+    """The Bayes filter on the node (``--smoothing``): label/probabilities/cost as without it, the filtered
+    label and probabilities those of a streaming classifier with the filter fed the same samples."""
+    from rosbags.highlevel import AnyReader
+
+    from proprioterrain.spot.ros.common import load_classifier, smoothed
+    from proprioterrain.streaming import StreamingClassifier
+
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec = replay_recording("ros1")
+    bag = defective_bag(rec, tmp_path / "spot.bag", "ros1")
+    expected = expected_outputs(rec, model)
+    clf = load_classifier(model, "ros1", smoothing="bayes:0.5:0.2")
+    assert smoothed(clf) and not smoothed(load_classifier(model, "ros1"))
+    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
+    filtered = []
+    for t, sample in expected_samples(rec):
+        pred = None if sample is None else twin.update(t, sample)
+        if pred is not None and pred.ok:
+            filtered.append((pred.label, pred.probabilities))
+    core = NodeCore(clf, lambda _: None, burst_window=0.03)
+    handler = {"/joint_states": core.on_joint_states, "/spot/status/feet": core.on_feet}
+    handler["/spot/odometry/twist"] = core.on_twist
+    outputs = []
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in handler]
+        for conn, stamp, raw in reader.messages(connections=conns):
+            outputs += core.poll(stamp * 1e-9)
+            outputs += handler[conn.topic](reader.deserialize(raw, conn.msgtype), stamp * 1e-9)
+    outputs += core.poll(math.inf)
+    assert [o.label for o in outputs] == expected.labels and [o.reason for o in outputs] == expected.reasons
+    assert [o.cost for o in outputs if o.cost is not None] == expected.costs
+    assert [dict(o.probabilities) for o in outputs if o.probabilities is not None] == expected.probabilities
+    got = [(o.filtered_label, o.filtered_probabilities) for o in outputs if o.filtered_label and not o.reason]
+    assert got == filtered and len(got) > 60
+    # without a prediction there is nothing filtered to publish
+    assert all(o.filtered_label is None for o in outputs if o.probabilities is None)
 
 
 def test_a_failing_callback_is_swallowed_and_reported_once() -> None:

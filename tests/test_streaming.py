@@ -478,6 +478,7 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     assert result["streaming"]["n"] == 300 and result["sklearn_predict"]["n"] == 50
     assert result["agreement"] == 1.0
     assert {"p50_us", "p99_us", "max_us"} <= set(result["streaming"])
+    assert result["bayes_filter"]["cpu_filtered"]["n"] == result["bayes_filter"]["cpu_unfiltered"]["n"] == 300
 
 
 @pytest.mark.parametrize(

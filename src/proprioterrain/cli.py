@@ -1039,6 +1039,13 @@ def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
         metavar="S",
         help="seconds within which one robot state's joint states, feet and twist arrive (0.01)",
     )
+    p.add_argument(
+        "--smoothing",
+        metavar="SPEC",
+        help="temporal smoothing, published beside the raw outputs on <namespace>/terrain/filtered/{label,"
+        "probabilities}: none, majority:M, ema:ALPHA or bayes[:PER_METRE[:METRES[:FLOOR]]] (default: the one the "
+        "model file records, if any)",
+    )
     _mobility_options(p)
     p.add_argument("--mobility-hint-topic", metavar="TOPIC", help="topic (default <namespace>/terrain/mobility_hint)")
     p.add_argument("--speed-limit-topic", metavar="TOPIC", help="nav2_msgs/SpeedLimit topic (default /speed_limit)")
@@ -1066,6 +1073,7 @@ def _ros_node_config(args: argparse.Namespace) -> Any:
         min_probability=args.min_probability,
         min_duration=args.min_duration,
         min_interval=args.min_interval,
+        smoothing=args.smoothing,
     )
 
 

@@ -33,12 +33,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
+from proprioterrain.signals import Recording
 
 __all__ = [
     "CHANGE_PER_METRE",
@@ -54,6 +56,7 @@ __all__ = [
     "parse_smoothing",
     "sample_metres",
     "transition_matrix",
+    "window_distances",
     "window_metres",
 ]
 
@@ -259,6 +262,34 @@ def window_metres(
         walked = np.add.reduceat(np.asarray(per_sample, dtype=np.float64)[: ends[-1] + 1], ends[:-1] + 1)
         out[1:] = np.where(starts[1:] == starts[:-1], walked, math.inf)
     return out
+
+
+def window_distances(
+    recordings: Sequence[Recording],
+    groups: NDArray[np.intp],
+    ends: NDArray[np.intp],
+    *,
+    max_gap_periods: float = 2.0,
+) -> NDArray[np.float64]:
+    """The ``metres`` of :func:`forward_filter` for windows ending at sample ``ends`` of ``recordings[groups]``
+    (in order within each recording): distance walked since the previous window, ``inf`` at each recording's
+    first window and after a gap (as the streaming classifier resets). A recording without
+    :data:`SPEED_SIGNALS` is refused (one line naming it)."""
+    groups = np.asarray(groups, dtype=np.intp)
+    ends = np.asarray(ends, dtype=np.intp)
+    metres = np.empty(ends.shape[0])
+    for g, rec in enumerate(recordings):
+        missing = [s for s in SPEED_SIGNALS if s not in rec.names]
+        if missing:
+            name = rec.meta.source or f"recording {g}"
+            raise InputError(f"{name}: the bayes filter needs the body velocity for the distance: lacks {missing[0]}")
+        rows = np.flatnonzero(groups == g)
+        vx, vy = (rec.values[:, i] for i in rec.index_of(SPEED_SIGNALS))
+        per = sample_metres(rec.time, vx, vy)
+        bounds = np.array([a for a, _ in rec.segments(max_gap_periods)])
+        starts = bounds[np.searchsorted(bounds, ends[rows], side="right") - 1]
+        metres[rows] = window_metres(per, ends[rows], starts)
+    return metres
 
 
 # ---------------------------------------------------------------------------------------------------- spelling

@@ -54,11 +54,11 @@ from proprioterrain.smoothing import (
     Smoothing,
     forward_filter,
     parse_smoothing,
-    sample_metres,
-    window_metres,
+    window_distances,
 )
 
 __all__ = [
+    "FROM_MODEL",
     "UNKNOWN",
     "BayesFilter",
     "EnergyMean",
@@ -634,18 +634,7 @@ def offline_filtered(
         dist, _ = model.kneighbors(model.project(win.columns(model.features)))
         novel = model.novelty(dist) > unknown_threshold
         emission = np.where(novel[:, None], 1.0 / proba.shape[1], proba)
-    metres = np.empty(len(win))
-    for g, rec in enumerate(recs):
-        missing = [s for s in SPEED_SIGNALS if s not in rec.names]
-        if missing:
-            name = rec.meta.source or f"recording {g}"
-            raise InputError(f"{name}: the bayes filter needs the body velocity for the distance: lacks {missing[0]}")
-        rows = np.flatnonzero(win.groups == g)
-        vx, vy = (rec.values[:, rec.index_of([s])[0]] for s in SPEED_SIGNALS)
-        per = sample_metres(rec.time, vx, vy)
-        bounds = np.array([a for a, _ in rec.segments(max_gap_periods)])
-        starts = bounds[np.searchsorted(bounds, win.end[rows], side="right") - 1]
-        metres[rows] = window_metres(per, win.end[rows], starts)
+    metres = window_distances(recs, win.groups, win.end, max_gap_periods=max_gap_periods)
     filtered = forward_filter(
         emission,
         metres,

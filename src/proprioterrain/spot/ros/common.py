@@ -62,7 +62,7 @@ from proprioterrain.schema import (
     TERRAIN_VECTORS,
     group_signals,
 )
-from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.streaming import FROM_MODEL, UNKNOWN, StreamingClassifier
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_RESOLUTION,
@@ -103,6 +103,7 @@ __all__ = [
     "make_decider",
     "mobility_hint_json",
     "probability_layout",
+    "smoothed",
     "stamp_seconds",
     "twist_signals",
     "with_overrides",
@@ -136,10 +137,14 @@ OUTPUT_TOPICS = {
     "probabilities": "terrain/probabilities",
     "cost": "terrain/cost",
     "reason": "terrain/reason",
+    "filtered_label": "terrain/filtered/label",
+    "filtered_probabilities": "terrain/filtered/probabilities",
 }
 """What the node publishes, relative to its namespace: the terrain label (``std_msgs/String``), the class
 probabilities (``std_msgs/Float32MultiArray``, see :func:`probability_layout`), the traversability cost
-(``std_msgs/Float32``) and why there is no confident label (``std_msgs/String``, empty when fine)."""
+(``std_msgs/Float32``) and why there is no confident label (``std_msgs/String``, empty when fine). With
+temporal smoothing on (``--smoothing``, or the filter the model file records) these stay the raw per-window
+outputs, and the smoothed label and probabilities go beside them on ``terrain/filtered/*``."""
 
 MOBILITY_TOPICS = {"mobility_hint": "terrain/mobility_hint", "terrain_params": "terrain_params"}
 """The mobility hint (``std_msgs/String``, JSON: :func:`mobility_hint_json`) and the ROS 1 driver's terrain
@@ -195,6 +200,8 @@ class Topics:
     mobility_hint: str = ""
     speed_limit: str = ""
     terrain_params: str = ""
+    filtered_label: str = ""
+    filtered_probabilities: str = ""
 
 
 def _join(namespace: str, name: str) -> str:
@@ -228,6 +235,7 @@ class NodeConfig:
     min_probability: float = DEFAULT_MIN_PROBABILITY
     min_duration: float = DEFAULT_MIN_DURATION
     min_interval: float = DEFAULT_MIN_INTERVAL
+    smoothing: str | None = None
 
     def topics(self, driver: Driver) -> Topics:
         ns = DEFAULT_NAMESPACE[driver] if self.namespace is None else self.namespace
@@ -243,6 +251,8 @@ class NodeConfig:
             mobility_hint=self.mobility_hint_topic or _join(ns, MOBILITY_TOPICS["mobility_hint"]),
             speed_limit=self.speed_limit_topic or DEFAULT_SPEED_LIMIT_TOPIC,
             terrain_params=self.terrain_params_service or _join(ns, MOBILITY_TOPICS["terrain_params"]),
+            filtered_label=_join(ns, OUTPUT_TOPICS["filtered_label"]),
+            filtered_probabilities=_join(ns, OUTPUT_TOPICS["filtered_probabilities"]),
         )
 
     def to_argv(self) -> list[str]:
@@ -389,18 +399,26 @@ def check_model(classifier: ClassifierLike, driver: Driver, model: Path) -> None
     classifier.require(available_signals(driver), source=f"{model} on the {source} topics")
 
 
-def load_classifier(model: Path, driver: Driver, profiles: Profiles | None = None) -> ClassifierLike:
+def load_classifier(
+    model: Path, driver: Driver, profiles: Profiles | None = None, smoothing: str | None = None
+) -> ClassifierLike:
     """Load the streaming classifier from ``model`` once, at start-up, and refuse a model the driver can't feed.
 
     ``profiles`` (a user's file) give the costs and must cover every terrain of the model; without, the shipped
-    profiles' costs apply (terrains they lack cost as ``unknown``).
+    profiles' costs apply (terrains they lack cost as ``unknown``). ``smoothing`` as the streaming classifier's
+    (None: the one the model file records, if any; the Bayes filter reads the odometry twist).
     """
     cost_map = None if profiles is None else profiles.costs()
-    classifier = StreamingClassifier.load(model, cost_map=cost_map)
+    classifier = StreamingClassifier.load(model, cost_map=cost_map, smoothing=smoothing or FROM_MODEL)
     if profiles is not None:
         profiles.require(classifier.classes)
     check_model(classifier, driver, model)
     return classifier
+
+
+def smoothed(classifier: ClassifierLike) -> bool:
+    """Whether ``classifier`` smooths its output (then the nodes publish the smoothed output beside the raw one)."""
+    return getattr(classifier, "smoothing", None) is not None
 
 
 def make_decider(config: NodeConfig, classes: Iterable[str], profiles: Profiles | None = None) -> HintDecider:
@@ -434,7 +452,8 @@ def probability_layout(classes: Iterable[str]) -> str:
 # ---------------------------------------------------------------------------------------------------- the node
 @dataclass(frozen=True)
 class Output:
-    """One published result: label and reason always; probabilities and cost when there is a prediction."""
+    """One published result: label and reason always; probabilities and cost when there is a prediction; the
+    smoothed label and probabilities beside them when smoothing is on (``filtered_*``, else None)."""
 
     time: float
     label: str
@@ -442,6 +461,8 @@ class Output:
     probabilities: Mapping[str, float] | None = None
     cost: float | None = None
     decision: Decision | None = None
+    filtered_label: str | None = None
+    filtered_probabilities: Mapping[str, float] | None = None
 
 
 @dataclass
@@ -755,19 +776,18 @@ class NodeCore:
             return Output(t, UNKNOWN, f"classifier error: {err}")
         if prediction is None:
             return Output(t, UNKNOWN, str(self.classifier.status) or WARMING_UP)
-        probabilities = dict(prediction.probabilities)
+        label, probabilities, cost = str(prediction.label), dict(prediction.probabilities), float(prediction.cost)
+        filtered_label, filtered = None, None
+        raw = getattr(prediction, "raw_probabilities", None)
+        if raw is not None:  # smoothing on: the usual topics stay raw, the smoothed output goes beside them
+            filtered_label, filtered = label, probabilities
+            label, probabilities = str(getattr(prediction, "raw_label", label)), dict(raw)
+            costs = getattr(self.classifier, "costs", {})
+            cost = float(costs.get(label, costs.get(UNKNOWN, cost)))
         decision = None
         if self.decider is not None:
-            label = str(prediction.label)
             decision = self.decider.update(t, label, label_probability(label, probabilities))
-        return Output(
-            t,
-            str(prediction.label),
-            str(prediction.reason),
-            probabilities,
-            float(prediction.cost),
-            decision,
-        )
+        return Output(t, label, str(prediction.reason), probabilities, cost, decision, filtered_label, filtered)
 
 
 def _signature(path: Path | None) -> tuple[int, int, int] | None:
@@ -937,8 +957,10 @@ class NodeMap:
             names = [*_POSE_NAMES, *sample]
             feet = footprints(names, [[*pose, *(float(v) for v in sample.values())]])
             tmap.push(feet.at(0))
-            if prediction is not None and not reason and prediction.label != UNKNOWN:
-                probabilities = prediction.probabilities
+            raw = None if prediction is None else getattr(prediction, "raw_probabilities", None)
+            label = "" if prediction is None else str(getattr(prediction, "raw_label", "") or prediction.label)
+            if prediction is not None and not reason and label != UNKNOWN:
+                probabilities = raw if raw is not None else prediction.probabilities
                 if tmap.fuse([float(probabilities.get(c, 0.0)) for c in tmap.classes]):
                     self._stamp = t
 

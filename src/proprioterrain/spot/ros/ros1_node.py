@@ -5,6 +5,8 @@ Subscribes to ``/joint_states`` (``sensor_msgs/JointState``, at the root as ``sp
 (``geometry_msgs/TwistWithCovarianceStamped``), ``<ns>`` = ``/spot`` by default; publishes the same four topics
 as the ROS 2 node (:mod:`proprioterrain.spot.ros.ros2_node`): ``<ns>/terrain/label``, ``<ns>/terrain/probabilities``,
 ``<ns>/terrain/cost``, ``<ns>/terrain/reason``. Topic names and the namespace are command-line options.
+With ``--smoothing`` (or a filter the model file records) the smoothed label and probabilities go beside these
+raw outputs on ``<ns>/terrain/filtered/label`` and ``<ns>/terrain/filtered/probabilities``, as in ROS 2.
 The terrain map (:class:`~proprioterrain.spot.ros.common.NodeMap`, off with ``--no-map``) takes the pose from
 ``<ns>/odometry`` (``nav_msgs/Odometry``) and publishes ``<ns>/terrain/map/cost`` and ``<ns>/terrain/map/class``
 (``nav_msgs/OccupancyGrid``, latched) at ``--map-rate`` Hz, as the ROS 2 node does.
@@ -57,6 +59,7 @@ from proprioterrain.spot.ros.common import (
     make_decider,
     mobility_hint_json,
     probability_layout,
+    smoothed,
 )
 from proprioterrain.spot.ros.interfaces import ros1_definition, ros1_mobility_definition, ros1_service_md5
 
@@ -212,7 +215,7 @@ class _Node:
             rospy.logwarn,
             config.burst_window,
             model=config.model,
-            loader=lambda path: wrap(load_classifier(path, "ros1", profiles)),
+            loader=lambda path: wrap(load_classifier(path, "ros1", profiles, config.smoothing)),
             decider=decider,
         )
         self._mobility(t)
@@ -221,6 +224,8 @@ class _Node:
         self._reason = rospy.Publisher(t.reason, String, queue_size=10)
         self._proba = rospy.Publisher(t.probabilities, Float32MultiArray, queue_size=10)
         self._cost = rospy.Publisher(t.cost, Float32, queue_size=10)
+        self._filtered_label = rospy.Publisher(t.filtered_label, String, queue_size=10)
+        self._filtered_proba = rospy.Publisher(t.filtered_probabilities, Float32MultiArray, queue_size=10)
         # tcp_nodelay: without it Nagle's algorithm can hold a burst's small messages past the burst window
         guard = self.core.guard
         self._subs = [
@@ -245,6 +250,11 @@ class _Node:
             f"model {config.model} ({len(classifier.signals)} signals); "
             f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
             f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
+            + (
+                f"; smoothed beside them on {t.filtered_label}, {t.filtered_probabilities}"
+                if smoothed(classifier)
+                else ""
+            )
         )
 
     # ------------------------------------------------------------------ terrain map
@@ -372,18 +382,25 @@ class _Node:
 
     def _publish(self, outputs: Sequence[Output]) -> None:
         Float32, Float32MultiArray, MultiArrayDimension, String = self._types
+
+        def vector(probabilities: Any) -> Any:
+            n = len(probabilities)
+            msg = Float32MultiArray(data=[float(v) for v in probabilities.values()])
+            msg.layout.dim = [MultiArrayDimension(label=probability_layout(probabilities), size=n, stride=n)]
+            return msg
+
         for out in outputs:
             try:
                 if out.probabilities is not None:
-                    n = len(out.probabilities)
-                    dim = MultiArrayDimension(label=probability_layout(out.probabilities), size=n, stride=n)
-                    msg = Float32MultiArray(data=[float(v) for v in out.probabilities.values()])
-                    msg.layout.dim = [dim]
-                    self._proba.publish(msg)
+                    self._proba.publish(vector(out.probabilities))
                 if out.cost is not None:
                     self._cost.publish(Float32(data=float(out.cost)))
                 self._reason.publish(String(data=out.reason))
                 self._label.publish(String(data=out.label))
+                if out.filtered_probabilities is not None:
+                    self._filtered_proba.publish(vector(out.filtered_probabilities))
+                if out.filtered_label is not None:
+                    self._filtered_label.publish(String(data=out.filtered_label))
                 if out.decision is not None:
                     self._publish_decision(out.decision)
             except Exception as err:  # e.g. while shutting down: count it, keep going
@@ -393,7 +410,7 @@ class _Node:
 def _run(config: NodeConfig, ros_args: Sequence[str], map_config: MapConfig | None = None) -> int:
     """Load the model (refusing a mismatching one before touching ROS), then run until shut down."""
     profiles = None if config.profiles is None else load_profiles(config.profiles)
-    classifier = load_classifier(config.model, "ros1", profiles)
+    classifier = load_classifier(config.model, "ros1", profiles, config.smoothing)
     import rospy
 
     rospy.init_node(NODE_NAME, argv=[sys.argv[0], *ros_args])

@@ -9,7 +9,10 @@ empty when the label is trustworthy). ``<ns>`` is the root by default (``spot_ro
 
 ROS parameters (initialised from the command line, overridable with ``--ros-args -p name:=value``): ``model``,
 ``namespace``, ``joint_states_topic``, ``feet_topic``, ``twist_topic``, ``label_topic``, ``probabilities_topic``,
-``cost_topic``, ``reason_topic`` (empty = the default under the namespace) and ``burst_window`` (s).
+``cost_topic``, ``reason_topic`` (empty = the default under the namespace), ``burst_window`` (s) and ``smoothing``
+(empty = the filter the model file records, if any; ``none`` = off). With smoothing on, the topics above stay
+the raw per-window outputs and ``<ns>/terrain/filtered/label`` and ``<ns>/terrain/filtered/probabilities``
+carry the smoothed ones (the Bayes filter walks its distance from the odometry twist).
 
 The terrain map (:class:`~proprioterrain.spot.ros.common.NodeMap`, off with ``--no-map``): the pose comes from
 ``<ns>/odometry`` (``nav_msgs/Odometry``); ``<ns>/terrain/map/cost`` (traversability 0–100, −1 unknown) and
@@ -55,6 +58,7 @@ from proprioterrain.spot.ros.common import (
     make_decider,
     mobility_hint_json,
     probability_layout,
+    smoothed,
     with_overrides,
 )
 
@@ -102,7 +106,7 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self.config = with_overrides(config, params)
             self.topics = self.config.topics("ros2")
             profiles = None if self.config.profiles is None else load_profiles(self.config.profiles)
-            self.classifier = load_classifier(self.config.model, "ros2", profiles)
+            self.classifier = load_classifier(self.config.model, "ros2", profiles, self.config.smoothing)
             log = self.get_logger()
             self.map = NodeMap(map_config, log.warning) if map_config.enabled else None
             wrap = self.map.wrap if self.map is not None else (lambda c: c)
@@ -111,7 +115,7 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
                 log.warning,
                 self.config.burst_window,
                 model=self.config.model,
-                loader=lambda path: wrap(load_classifier(path, "ros2", profiles)),
+                loader=lambda path: wrap(load_classifier(path, "ros2", profiles, self.config.smoothing)),
                 decider=make_decider(self.config, self.classifier.classes, profiles),
             )
             t = self.topics
@@ -129,6 +133,8 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self._reason = publisher(String, t.reason)
             self._proba = publisher(Float32MultiArray, t.probabilities)
             self._cost = publisher(Float32, t.cost)
+            self._filtered_label = publisher(String, t.filtered_label)
+            self._filtered_proba = publisher(Float32MultiArray, t.filtered_probabilities)
             subscribe(JointState, t.joint_states, self._on_joint_states)
             subscribe(FootStateArray, t.feet, self._on_feet)
             subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
@@ -141,6 +147,11 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
                 f"model {self.config.model} ({len(self.classifier.signals)} signals); "
                 f"listening on {t.joint_states}, {t.feet}, {t.twist}; "
                 f"publishing {t.label}, {t.probabilities}, {t.cost}, {t.reason}"
+                + (
+                    f"; smoothed beside them on {t.filtered_label}, {t.filtered_probabilities}"
+                    if smoothed(self.classifier)
+                    else ""
+                )
             )
 
         # -------------------------------------------------------------- mobility
@@ -236,21 +247,27 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             response.success, response.message = self.core.reload("on request")
             return response
 
+        @staticmethod
+        def _vector(probabilities: Any) -> Any:
+            msg = Float32MultiArray()
+            n = len(probabilities)
+            msg.layout.dim = [MultiArrayDimension(label=probability_layout(probabilities), size=n, stride=n)]
+            msg.data = [float(v) for v in probabilities.values()]
+            return msg
+
         def _publish(self, outputs: Sequence[Output]) -> None:
             for out in outputs:
                 try:
                     if out.probabilities is not None:
-                        msg = Float32MultiArray()
-                        n = len(out.probabilities)
-                        msg.layout.dim = [
-                            MultiArrayDimension(label=probability_layout(out.probabilities), size=n, stride=n)
-                        ]
-                        msg.data = [float(v) for v in out.probabilities.values()]
-                        self._proba.publish(msg)
+                        self._proba.publish(self._vector(out.probabilities))
                     if out.cost is not None:
                         self._cost.publish(Float32(data=float(out.cost)))
                     self._reason.publish(String(data=out.reason))
                     self._label.publish(String(data=out.label))
+                    if out.filtered_probabilities is not None:
+                        self._filtered_proba.publish(self._vector(out.filtered_probabilities))
+                    if out.filtered_label is not None:
+                        self._filtered_label.publish(String(data=out.filtered_label))
                     if out.decision is not None:
                         self._publish_decision(out.decision)
                 except Exception as err:  # e.g. during shutdown: log, keep going
