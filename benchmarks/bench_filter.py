@@ -8,9 +8,10 @@ variance, k = 5) on seeds offset by ``--seed-offset`` (default 7000, which no te
    scored offline (:func:`~proprioterrain.smoothing.forward_filter` over the stride-1 windows, what the streaming
    filter gives). The chosen setting has the fewest flips per minute on the uniform runs among those whose
    median transition lag on the mixed courses is ≤ ``--max-lag`` s (ties: the more accurate on them);
-2. **test** on other seeds: uniform runs of each terrain (60 s at 1 m/s) and ``--test-mixed`` mixed courses,
-   replayed sample by sample through :class:`~proprioterrain.streaming.StreamingClassifier` with and without
-   the chosen filter: flips per minute on uniform terrain, accuracy and median lag on the mixed courses.
+2. **test** on other seeds: ``--test-uniform`` uniform runs of each terrain (60 s at 1 m/s) and ``--test-mixed``
+   mixed courses, replayed sample by sample through :class:`~proprioterrain.streaming.StreamingClassifier` with
+   and without the chosen filter: flips per minute on uniform terrain, accuracy and median lag (over every
+   transition of the courses) on the mixed courses.
 
 Novelty ("unknown") is off on both sides, as in the demo's online phase. Writes ``benchmarks/results/filter.json``.
 
@@ -52,7 +53,7 @@ def _jobs(offset: int, args: argparse.Namespace) -> dict[str, list[dict[str, Any
         "train": [job(t, 12.0, s) for t in TERRAINS for s in (1, 2, 3)],
         "val": [job("mixed", args.mixed_seconds, 201 + i) for i in range(args.val_mixed)],
         "val_uniform": [job(t, 60.0, 161) for t in TERRAINS],
-        "uniform": [job(t, 60.0, 111) for t in TERRAINS],
+        "uniform": [job(t, 60.0, 111 + i) for t in TERRAINS for i in range(args.test_uniform)],
         "mixed": [job("mixed", args.mixed_seconds, 251 + i) for i in range(args.test_mixed)],
     }
 
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-offset", type=int, default=7000, help="added to every simulation seed (7000)")
     parser.add_argument("--val-mixed", type=int, default=2, help="validation mixed courses (2)")
     parser.add_argument("--test-mixed", type=int, default=3, help="test mixed courses (3)")
+    parser.add_argument("--test-uniform", type=int, default=2, help="test uniform runs (60 s) per terrain (2)")
     parser.add_argument("--mixed-seconds", type=float, default=60.0, help="length of a mixed course (60)")
     parser.add_argument("--max-lag", type=float, default=0.5, help="validation median lag allowed, s (0.5)")
     parser.add_argument("--workers", type=int, default=1, help="simulation processes (1)")
@@ -172,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         "test": test,
         "targets_robust_pipeline": targets,
         "targets_met_by_paper_pipeline_filtered": met,
-        "cpu_s": time.process_time() - started,
+        "main_process_cpu_s": time.process_time() - started,
         "load_average": os.getloadavg(),
     }
     write_json(result, args.json)

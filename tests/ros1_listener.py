@@ -1,7 +1,9 @@
 """Listen to the ROS 1 node's four output topics and write each message as a JSON line; run by tests/test_ros1.py
 under the ROS 1 interpreter (Debian's rospy):
 
-    python tests/ros1_listener.py OUT.jsonl NAMESPACE
+    python tests/ros1_listener.py OUT.jsonl NAMESPACE [filtered]
+
+``filtered``: also the smoothed outputs, ``terrain/filtered/{label,probabilities}``.
 
 Prints ``READY`` once every subscription is connected to the node's publisher (bounded: exit status 3).
 """
@@ -28,8 +30,8 @@ def main() -> int:
             out.write(json.dumps({"topic": topic, "value": value}) + "\n")
             out.flush()
 
-    def proba(msg: Any) -> None:
-        record("probabilities", {"labels": [d.label for d in msg.layout.dim], "data": list(msg.data)})
+    def proba(msg: Any, topic: str = "probabilities") -> None:
+        record(topic, {"labels": [d.label for d in msg.layout.dim], "data": list(msg.data)})
 
     rospy.init_node("test_listener")
     subs = [
@@ -38,6 +40,18 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/cost", Float32, lambda m: record("cost", m.data), queue_size=500),
         rospy.Subscriber(f"{ns}/terrain/probabilities", Float32MultiArray, proba, queue_size=500),
     ]
+    if sys.argv[3:] == ["filtered"]:
+        subs += [
+            rospy.Subscriber(
+                f"{ns}/terrain/filtered/label", String, lambda m: record("filtered_label", m.data), queue_size=500
+            ),
+            rospy.Subscriber(
+                f"{ns}/terrain/filtered/probabilities",
+                Float32MultiArray,
+                lambda m: proba(m, "filtered_probabilities"),
+                queue_size=500,
+            ),
+        ]
     deadline = time.monotonic() + 30
     while not all(s.get_num_connections() > 0 for s in subs):
         if time.monotonic() > deadline or rospy.is_shutdown():

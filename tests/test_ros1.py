@@ -27,6 +27,7 @@ from ros_testing import (
     LOGGED_ONCE,
     defective_bag,
     expected_outputs,
+    expected_samples,
     replay_recording,
     stop_process,
     terrain_recording,
@@ -97,7 +98,9 @@ def roscore(tmp_path: Path) -> Iterator[dict[str, str]]:
 
 
 def _messages(path: Path) -> dict[str, list[Any]]:
-    out: dict[str, list[Any]] = {"label": [], "reason": [], "cost": [], "probabilities": []}
+    out: dict[str, list[Any]] = {
+        "label": [], "reason": [], "cost": [], "probabilities": [], "filtered_label": [], "filtered_probabilities": [],
+    }  # fmt: skip
     if path.exists():
         for line in path.read_text().splitlines():
             if line.endswith("}"):
@@ -269,15 +272,16 @@ def _short_bag(tmp_path: Path, name: str = "short.bag", n_each: int = 20) -> tup
 class _Run:
     """The node and a listener on a running master; ``labels``/``reasons`` heard so far."""
 
-    def __init__(self, tmp_path: Path, model: Path, env: dict[str, str]) -> None:
+    def __init__(self, tmp_path: Path, model: Path, env: dict[str, str], *options: str) -> None:
         self.python = _ros1_python()
         self.env = env
         self.log, self.heard = tmp_path / "node.log", tmp_path / "heard.jsonl"
-        argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03"]
+        argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03", *options]
         with self.log.open("wb") as fh:
             self.node = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        filtered = ["filtered"] if "--smoothing" in options else []
         self.listener = subprocess.Popen(
-            [str(self.python), str(HERE / "ros1_listener.py"), str(self.heard), "/spot"],
+            [str(self.python), str(HERE / "ros1_listener.py"), str(self.heard), "/spot", *filtered],
             env=env,
             stdout=subprocess.PIPE,
         )
@@ -337,6 +341,35 @@ def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(tmp_path: Pat
     assert run.heard_("reason") == expected.reasons * 2
     assert text.count("clock jumped back") == 1, text
     assert text.count("of silence (driver restart?)") == 1, text
+
+
+def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, roscore: dict[str, str]) -> None:
+    """--smoothing bayes: the four topics as without it; the filtered label/probabilities those of a streaming
+    classifier with the same filter fed the same samples, one per sample classified."""
+    from proprioterrain.streaming import StreamingClassifier
+
+    model = trained_model("ros1", tmp_path / "model.npz")
+    rec, bag = _short_bag(tmp_path)
+    expected = expected_outputs(rec, model)
+    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
+    want = []
+    for t, sample in expected_samples(rec):
+        pred = None if sample is None else twin.update(t, sample)
+        if pred is not None and pred.ok:
+            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    run = _Run(tmp_path, model, roscore, "--smoothing", "bayes:0.5:0.2")
+    try:
+        run.play(bag)
+        run.wait_labels(len(expected.labels))
+        _wait(lambda: len(run.heard_("filtered_probabilities")) >= len(want), 20, "filtered outputs", run.node)
+    finally:
+        text = run.stop()
+    assert run.heard_("label") == expected.labels and run.heard_("cost") == pytest.approx(expected.costs)
+    assert run.heard_("filtered_label") == [w[0] for w in want] and len(want) > 10
+    for msg, (_, want_p) in zip(run.heard_("filtered_probabilities"), want, strict=True):
+        assert msg["labels"] == [",".join(twin.classes)]
+        assert msg["data"] == pytest.approx(want_p, abs=1e-6)
+    assert "smoothed beside them on /spot/terrain/filtered/label" in text
 
 
 def test_node_after_a_burst_two_publishers_and_model_reloads(tmp_path: Path, roscore: dict[str, str]) -> None:

@@ -25,6 +25,7 @@ from ros_testing import (
     LOGGED_ONCE,
     defective_bag,
     expected_outputs,
+    expected_samples,
     replay_recording,
     stop_process,
     terrain_recording,
@@ -70,7 +71,7 @@ def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
 class Listener:
     """Subscribes (reliably) to the node's four output topics in this process."""
 
-    def __init__(self, namespace: str) -> None:
+    def __init__(self, namespace: str, *, filtered: bool = False) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -96,6 +97,17 @@ class Listener:
             ),
             self.node.create_subscription(Float32, f"{ns}/terrain/cost", lambda m: self.costs.append(m.data), qos),
         ]
+        self.filtered_labels: list[str] = []
+        self.filtered_probabilities: list[Any] = []
+        if filtered:  # the smoothed outputs beside the raw ones
+            self.subs += [
+                self.node.create_subscription(
+                    String, f"{ns}/terrain/filtered/label", lambda m: self.filtered_labels.append(m.data), qos
+                ),
+                self.node.create_subscription(
+                    Float32MultiArray, f"{ns}/terrain/filtered/probabilities", self.filtered_probabilities.append, qos
+                ),
+            ]
 
     def spin_until(self, done: Any, timeout: float, what: str, node: subprocess.Popen[bytes] | None = None) -> None:
         deadline = time.monotonic() + timeout
@@ -218,12 +230,16 @@ def _short_bag(tmp_path: Path) -> tuple[Recording, Path]:
     return rec, defective_bag(rec, tmp_path / "short-bag", "ros2")
 
 
-def _start_node(tmp_path: Path, model: Path, env: dict[str, str], listener: Listener) -> tuple[Any, Path]:
+def _start_node(
+    tmp_path: Path, model: Path, env: dict[str, str], listener: Listener, *options: str
+) -> tuple[Any, Path]:
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
-    outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in ("label", "reason", "probabilities", "cost")]
+        node = subprocess.Popen([*argv, *options], env=env, stdout=fh, stderr=subprocess.STDOUT)
+    topics = ["label", "reason", "probabilities", "cost"]
+    topics += ["filtered/label", "filtered/probabilities"] if "--smoothing" in options else []
+    outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in topics]
     listener.spin_until(
         lambda: all(s.get_publisher_count() > 0 for s in listener.subs) and _logged(log, outputs),
         60,  # a loaded machine: the node starts slowly
@@ -288,6 +304,42 @@ def _settle(listener: Listener, node: Any, quiet: float = 1.0) -> None:
 
 def _wait_labels(listener: Listener, n: int, node: Any) -> None:
     listener.spin_until(lambda: min(len(listener.labels), len(listener.reasons)) >= n, 5, f"{n} labels", node)
+
+
+def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """--smoothing bayes: the four topics as without it, the filtered label/probabilities those of a streaming
+    classifier with the same filter fed the same samples."""
+    from proprioterrain.streaming import StreamingClassifier
+
+    model = trained_model("ros2", tmp_path / "model.npz")
+    rec, bag = _short_bag(tmp_path)
+    expected = expected_outputs(rec, model)
+    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
+    want = []
+    for t, sample in expected_samples(rec):
+        pred = None if sample is None else twin.update(t, sample)
+        if pred is not None and pred.ok:
+            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    listener = Listener("/spot", filtered=True)
+    try:
+        node, log = _start_node(tmp_path, model, ros_env, listener, "--smoothing", "bayes:0.5:0.2")
+        try:
+            _play(bag, ros_env, log, listener, node)
+            _wait_labels(listener, len(expected.labels), node)
+            listener.spin_until(lambda: len(listener.filtered_labels) >= len(want), 5, "filtered labels", node)
+        finally:
+            status = stop_process(node)
+        assert status == 0, log.read_text()
+        assert listener.labels == expected.labels and listener.costs == pytest.approx(expected.costs)
+        # one filtered output per sample classified (none while the window fills or for a skipped sample)
+        assert len(listener.filtered_labels) == len(listener.filtered_probabilities) == len(want) > 10
+        assert listener.filtered_labels == [w[0] for w in want]
+        for msg, (_, want_p) in zip(listener.filtered_probabilities, want, strict=True):
+            assert msg.layout.dim[0].label.split(",") == list(twin.classes)
+            assert list(msg.data) == pytest.approx(want_p, abs=1e-6)
+        assert "smoothed beside them on /spot/terrain/filtered/label" in log.read_text()
+    finally:
+        listener.close()
 
 
 def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(

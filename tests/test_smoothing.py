@@ -9,6 +9,7 @@ import pytest
 
 from proprioterrain.errors import InputError
 from proprioterrain.smoothing import (
+    FLOOR,
     BayesFilter,
     ExponentialSmoothing,
     MajoritySmoothing,
@@ -26,7 +27,7 @@ def test_standing_still_leaves_the_belief_unchanged() -> None:
     metres = np.zeros(50)
     metres[0] = math.inf
     out = forward_filter(proba, metres)
-    first = np.maximum(proba[0], 0.02) / np.maximum(proba[0], 0.02).sum()
+    first = np.maximum(proba[0], FLOOR) / np.maximum(proba[0], FLOOR).sum()
     np.testing.assert_array_equal(out, np.broadcast_to(first, out.shape))
 
 

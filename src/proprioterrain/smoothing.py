@@ -60,12 +60,12 @@ __all__ = [
     "window_metres",
 ]
 
-CHANGE_PER_METRE = 0.2
-"""Default terrain-change rate λ per metre walked (chosen by validation, see docs/smoothing.md)."""
-EVIDENCE_METRES = 0.25
+CHANGE_PER_METRE = 0.1
+"""Default terrain-change rate λ per metre walked (chosen by validation on simulated runs, docs/smoothing.md)."""
+EVIDENCE_METRES = 0.2
 """Default distance over which one window's probabilities count in full (chosen with λ)."""
 FLOOR = 0.02
-"""Default floor of the emission probabilities."""
+"""Default floor of the emission probabilities (chosen with λ)."""
 SPEED_SIGNALS = ("body.vel_odom.linear.x", "body.vel_odom.linear.y")
 """The planar body velocity (odom frame) whose norm times the sample period is the distance walked."""
 STILL_SPEED = 0.05
