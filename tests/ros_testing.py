@@ -280,6 +280,14 @@ def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------- terrain map
+def steady_speed(rec: Recording) -> Recording:
+    """``rec`` walking at exactly 1 m/s: the Bayes filter's distance then does not depend on which twist a
+    sample is paired with (a late twist, under load, is replaced by the previous one)."""
+    signals = {n: rec.values[:, i] for i, n in enumerate(rec.names)}
+    signals |= {"body.vel_odom.linear.x": np.ones(len(rec)), "body.vel_odom.linear.y": np.zeros(len(rec))}
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)
+
+
 def walking_recording(driver: Driver, speed: float = 1.0) -> Recording:
     """:func:`replay_recording` with an odometry pose: walking along x at ``speed`` from (2, -1), yawed 30°, so
     the map's origin, rotation and cells are all exercised."""

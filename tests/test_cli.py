@@ -123,9 +123,11 @@ def test_extend_adds_a_terrain_without_reselecting(tmp_path: Path) -> None:
         write_recording(synthetic_recording([t], seed=s), tmp_path / f"{t}.parquet")
     old, new = tmp_path / "old.npz", tmp_path / "new.npz"
     files = [str(tmp_path / f"{t}.parquet") for t in ("concrete", "grass")]
-    assert main(["train", *files, "--model", str(old), "--features", "6", "--variance", "0.9"]) == 0
+    smooth = ["--smoothing", "ema:0.5"]
+    assert main(["train", *files, "--model", str(old), "--features", "6", "--variance", "0.9", *smooth]) == 0
     assert main(["extend", "--model", str(old), str(tmp_path / "rocks.parquet"), "--out", str(new)]) == 0
     before, after = load_model(old), load_model(new)
+    assert before.params["smoothing"] == after.params["smoothing"] == "ema:0.5"  # the recorded filter stays
     assert before.classes == ("concrete", "grass")
     assert after.classes == ("concrete", "grass", "rocks")
     assert after.features == before.features

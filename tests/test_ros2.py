@@ -27,6 +27,7 @@ from ros_testing import (
     expected_outputs,
     expected_samples,
     replay_recording,
+    steady_speed,
     stop_process,
     terrain_recording,
     trained_model,
@@ -312,7 +313,8 @@ def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, r
     from proprioterrain.streaming import StreamingClassifier
 
     model = trained_model("ros2", tmp_path / "model.npz")
-    rec, bag = _short_bag(tmp_path)
+    rec = steady_speed(_short_bag(tmp_path)[0])
+    bag = defective_bag(rec, tmp_path / "steady-bag", "ros2")
     expected = expected_outputs(rec, model)
     twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
     want = []
