@@ -10,9 +10,9 @@ apply it safely (feature names, window, rate, classes, versions). Prediction alw
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import sklearn
@@ -31,20 +31,24 @@ from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve
 from proprioterrain.paper import PAPER
 from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
+from proprioterrain.stats import WindowStats, fit_front, sum_stats
 
 __all__ = [
     "PAPER",
     "RATE_TOLERANCE",
+    "Mapper",
     "TerrainClassifier",
     "TerrainModel",
     "candidate_spec",
     "common_rate",
+    "condense_model",
     "extend",
     "fit_head",
     "fit_projection",
     "inner_split",
     "n_components_for",
     "train",
+    "train_partitioned",
 ]
 
 RATE_TOLERANCE = 0.05
@@ -542,6 +546,8 @@ def train(
     families: str | Sequence[str] = "paper",
     classifier: str = "knn",
     classifier_params: Mapping[str, Any] | None = None,
+    condense: int | None = None,
+    seed: int = 0,
 ) -> TerrainModel:
     """The offline phase: labelled recordings → S = N windows → fitted :class:`TerrainModel`.
 
@@ -550,6 +556,7 @@ def train(
     given, else the ``families`` preset (``"paper"``, ``"rich"``) or kinds over the shared signals.
     ``classifier`` picks the head (:class:`TerrainClassifier`), ``classifier_params`` its hyperparameters; an
     SVM/GBT head is calibrated on an inner split that holds out whole recordings when each terrain has several.
+    ``condense`` caps the neighbour index at that many k-means prototypes (:func:`condense_model`, ``seed``).
     """
     if not recordings:
         raise InputError("no recordings to train on")
@@ -581,7 +588,8 @@ def train(
         "sklearn_version": sklearn.__version__,
         "numpy_version": np.__version__,
     }
-    return replace(fitted, features=tuple(names), window=n, rate_hz=rate, info=info)
+    model = replace(fitted, features=tuple(names), window=n, rate_hz=rate, info=info)
+    return condense_model(model, condense, seed=seed) if condense is not None else model
 
 
 def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel:
@@ -592,6 +600,8 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
     """
     if not recordings:
         raise InputError("no recordings to add")
+    if model.params.get("condense") is not None:
+        raise ModelError("a condensed model keeps prototypes, not its training windows: retrain it to add data")
     win = model.windows(recordings).training()
     if len(win) == 0:
         raise InputError("the new recordings hold no labelled windows")
@@ -615,3 +625,230 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
     added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
     info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
     return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info)
+
+
+P = TypeVar("P")
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list[Any]]
+"""Runs a function on every item and returns the results in order, like ``list(map(f, items))``: in process by
+default, or on a cluster (the Dask adapter passes one)."""
+
+
+def _local_map(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+    return [f(item) for item in items]
+
+
+def _part_stats(load: Callable[[Any], Windows], spec: FeatureSpec) -> Callable[[Any], tuple[list[str], WindowStats]]:
+    """Pass 1 of one part: its terrains and the window statistics of every candidate over them."""
+
+    def run(part: Any) -> tuple[list[str], WindowStats]:
+        win = load(part)
+        if win.names != tuple(spec.names):
+            raise InputError(f"{part}: windows do not hold the candidate features of the spec")
+        classes, y_idx = np.unique(win.labels, return_inverse=True)
+        return [str(c) for c in classes], WindowStats.from_windows(win.X, y_idx, classes.size)
+
+    return run
+
+
+def _part_selected(
+    load: Callable[[Any], Windows], features: tuple[str, ...]
+) -> Callable[[Any], tuple[NDArray[np.float64], NDArray[np.str_]]]:
+    """Pass 2 of one part: the selected columns of its windows and their labels."""
+
+    def run(part: Any) -> tuple[NDArray[np.float64], NDArray[np.str_]]:
+        win = load(part)
+        return np.ascontiguousarray(win.columns(features)), np.asarray(win.labels)
+
+    return run
+
+
+def train_partitioned(
+    parts: Sequence[P],
+    load: Callable[[P], Windows],
+    *,
+    mapper: Mapper | None = None,
+    window: int,
+    rate_hz: float,
+    spec: FeatureSpec,
+    n_features: int = PAPER["n_features"],
+    variance: float = PAPER["variance"],
+    n_neighbors: int = PAPER["n_neighbors"],
+    scale: bool = True,
+    classifier: str = "knn",
+    classifier_params: Mapping[str, Any] | None = None,
+    condense: int | None = None,
+    seed: int = 0,
+) -> TerrainModel:
+    """:func:`train` from partitions (e.g. one per recording) whose windows are loaded, and may be computed,
+    where ``mapper`` runs: FCQ, scaler and PCA are fitted from summed :class:`~proprioterrain.stats.WindowStats`.
+
+    ``load(part)`` returns the training windows (S = N, labelled, straddling windows dropped) of one part over
+    ``spec``'s candidates. Pass 1 maps each part to its statistics; pass 2 to its selected columns and labels,
+    which the neighbour index (and an SVM/GBT head) are fitted on; ``condense`` caps the index at that many
+    prototypes (:func:`condense_model`). With one part per recording the model equals :func:`train`'s.
+    """
+    if not parts:
+        raise InputError("no partitions to train on")
+    run = mapper or _local_map
+    est = TerrainClassifier(
+        n_features=min(n_features, len(spec.names)),
+        variance=variance,
+        n_neighbors=n_neighbors,
+        scale=scale,
+        classifier=classifier,
+        **dict(classifier_params or {}),
+    )
+    _check_estimator(est)
+    first = run(_part_stats(load, spec), list(parts))
+    classes = sorted({c for names, _ in first for c in names})
+    if len(classes) < 2:
+        raise InputError(f"need labelled windows of at least two terrains, found {classes or 'none'}")
+    lookup = {c: i for i, c in enumerate(classes)}
+    total = sum_stats(st.with_classes([lookup[c] for c in names], len(classes)) for names, st in first)
+    ranking, _, _ = total.fcq_ranking(int(est.n_features))
+    sel = np.asarray(ranking, dtype=np.intp)
+    if sel.size == 0:  # nothing relevant: keep every column rather than fail (as TerrainClassifier)
+        sel = np.arange(len(spec.names))
+    features = tuple(spec.names[i] for i in sel)
+    second = run(_part_selected(load, features), list(parts))
+    X_sel = np.concatenate([x for x, _ in second]) if second else np.empty((0, sel.size))
+    labels = np.concatenate([lab for _, lab in second])
+    y_idx = np.asarray(np.searchsorted(np.asarray(classes), labels), dtype=np.intp)
+    groups = np.concatenate([np.full(lab.size, i, dtype=np.intp) for i, (_, lab) in enumerate(second)])
+    log_energy = classifier != "knn" if est.log_energy is None else bool(est.log_energy)
+    if log_energy:  # the scaler reads log10 columns: their moments do not follow from the raw ones
+        front_stats = WindowStats.from_windows(log_columns(X_sel, log_mask(features)), y_idx, len(classes))
+    else:
+        front_stats = total.select(sel)
+    fitted = _model_from_front(
+        front_stats, X_sel, y_idx, features=features, classes=tuple(classes), est=est, log_energy=log_energy
+    )
+    if classifier != "knn":
+        fitted = fit_head(fitted, X_sel, y_idx, classifier=classifier, hyper=est.hyper(), groups=groups)
+    info = {
+        **fitted.info,
+        "n_candidates": len(spec.names),
+        "n_recordings": len(parts),
+        "terrains": {c: int(total.counts[i]) for i, c in enumerate(classes)},
+        "candidate_features": list(spec.names),
+        "package_version": _package_version(),
+        "sklearn_version": sklearn.__version__,
+        "numpy_version": np.__version__,
+    }
+    model = replace(fitted, window=window, rate_hz=rate_hz, info=info)
+    return condense_model(model, condense, seed=seed) if condense is not None else model
+
+
+def _check_estimator(est: TerrainClassifier) -> None:
+    """The hyperparameter checks :meth:`TerrainClassifier.fit` makes, as one-line input errors."""
+    if not 0.0 < float(est.variance) <= 1.0:
+        raise InputError(f"variance must be in (0, 1], got {est.variance}")
+    if int(est.n_neighbors) < 1 or int(est.n_features) < 1:
+        raise InputError("n_neighbors and n_features must be positive")
+    if est.classifier not in CLASSIFIERS:
+        raise InputError(f"classifier must be one of {CLASSIFIERS}, got {est.classifier!r}")
+
+
+def _model_from_front(
+    stats: WindowStats,
+    X_selected: NDArray[np.float64],
+    y_idx: NDArray[np.intp],
+    *,
+    features: tuple[str, ...],
+    classes: tuple[str, ...],
+    est: TerrainClassifier,
+    log_energy: bool,
+) -> TerrainModel:
+    """:func:`fit_projection`'s model, with the scaler and PCA from ``stats`` instead of the rows."""
+    front = fit_front(stats, scale=bool(est.scale))
+    c = n_components_for(front.explained_variance_ratio, float(est.variance))
+    components = front.components[:c]
+    X_in = log_columns(X_selected, log_mask(features)) if log_energy else X_selected
+    points = ((X_in - front.scale_mean) / front.scale_std - front.pca_mean) @ components.T
+    k = min(int(est.n_neighbors), points.shape[0])
+    return TerrainModel(
+        features=features,
+        classes=classes,
+        scale_mean=front.scale_mean,
+        scale_std=front.scale_std,
+        pca_mean=front.pca_mean,
+        components=np.ascontiguousarray(components),
+        explained_variance_ratio=front.explained_variance_ratio,
+        train_features=np.ascontiguousarray(X_selected, dtype=np.float64),
+        train_points=np.ascontiguousarray(points, dtype=np.float64),
+        train_labels=np.asarray(y_idx, dtype=np.intp),
+        n_neighbors=k,
+        novelty_threshold=_novelty_threshold(points, k),
+        params={
+            "n_features": int(est.n_features),
+            "variance": float(est.variance),
+            "n_neighbors": int(est.n_neighbors),
+            "scale": bool(est.scale),
+            **({"log_energy": True} if log_energy else {}),
+        },
+        info={"n_train_windows": int(X_selected.shape[0])},
+    )
+
+
+def condense_model(model: TerrainModel, size: int, *, seed: int = 0) -> TerrainModel:
+    """``model`` with its neighbour index cut to at most ``size`` prototypes: per-class k-means in PCA space.
+
+    Each class gets prototypes in proportion to its windows (at least one; a class with no more windows than its
+    share keeps them all); a prototype is the mean of its cluster's windows (``train_points``) and of their
+    selected features (``train_features``), labelled by its class. The novelty threshold is the 99th percentile
+    over the training windows of their mean distance to the k nearest prototypes, what a new sample is then
+    judged by. A condensed model cannot be :func:`extend`-ed (its windows are gone); retrain it.
+    """
+    from sklearn.cluster import MiniBatchKMeans
+
+    if isinstance(size, bool) or int(size) < 1:
+        raise InputError(f"condense must be a positive integer, got {size!r}")
+    labels, points, feats = model.train_labels, model.train_points, model.train_features
+    counts = np.bincount(labels, minlength=len(model.classes))
+    quota = _proportional(counts, int(size))
+    out_points, out_feats, out_labels = [], [], []
+    for c in np.flatnonzero(counts).tolist():
+        rows = np.flatnonzero(labels == c)
+        if quota[c] >= rows.size:
+            keep = [points[rows]], [feats[rows]]
+        else:
+            km = MiniBatchKMeans(
+                n_clusters=int(quota[c]), random_state=seed, n_init=3, batch_size=min(rows.size, 4096)
+            ).fit(points[rows])
+            member = np.asarray(km.labels_, dtype=np.intp)
+            sizes = np.bincount(member, minlength=int(quota[c])).astype(np.float64)
+            used = sizes > 0
+            centre_p = np.zeros((int(quota[c]), points.shape[1]))
+            centre_f = np.zeros((int(quota[c]), feats.shape[1]))
+            np.add.at(centre_p, member, points[rows])
+            np.add.at(centre_f, member, feats[rows])
+            keep = [centre_p[used] / sizes[used, None]], [centre_f[used] / sizes[used, None]]
+        out_points += keep[0]
+        out_feats += keep[1]
+        out_labels.append(np.full(keep[0][0].shape[0], c, dtype=np.intp))
+    protos = np.ascontiguousarray(np.vstack(out_points))
+    k = min(int(model.params["n_neighbors"]), protos.shape[0])
+    dist, _ = cKDTree(protos).query(points, k=k)
+    mean_dist = np.asarray(dist, dtype=np.float64).reshape(points.shape[0], k).mean(axis=1)
+    threshold = float(np.quantile(mean_dist, NOVELTY_QUANTILE))
+    return replace(
+        model,
+        train_points=protos,
+        train_features=np.ascontiguousarray(np.vstack(out_feats)),
+        train_labels=np.concatenate(out_labels),
+        n_neighbors=k,
+        novelty_threshold=threshold if threshold > 0 else 1.0,
+        params={**model.params, "condense": int(size)},
+        info={**model.info, "n_prototypes": int(protos.shape[0]), "condense_seed": int(seed)},
+    )
+
+
+def _proportional(counts: NDArray[np.intp], size: int) -> NDArray[np.intp]:
+    """Split ``size`` over classes in proportion to ``counts`` (largest remainders; >= 1 and <= count each)."""
+    present = counts > 0
+    raw = counts / counts.sum() * size
+    quota = np.floor(raw).astype(np.intp)
+    for i in np.argsort(-(raw - quota), kind="stable")[: size - int(quota.sum())]:
+        quota[i] += 1
+    quota = np.where(present, np.maximum(quota, 1), 0)
+    return np.minimum(quota, counts).astype(np.intp)

@@ -45,7 +45,7 @@ from threadpoolctl import ThreadpoolController
 from proprioterrain._parallel import available_cpus
 from proprioterrain.errors import InputError
 
-__all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking"]
+__all__ = ["REDUNDANCY_FLOOR", "FCQSelector", "fcq_ranking", "rank_from_gram"]
 
 REDUNDANCY_FLOOR = 0.001
 """Smallest redundancy of a pair of columns (``mrmr_selection``'s ``FLOOR``): keeps the quotient finite."""
@@ -156,9 +156,24 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
     if classes.size < 2:
         raise InputError("FCQ selection needs at least two classes in y (ANOVA F is undefined for one class)")
     gram, norms, relevance, mean = _gram_and_relevance(X, y_codes.ravel(), classes.size)
-    unusable = _constant_columns(X, mean)
-    relevance[unusable] = 0.0
-    unusable |= _exact_duplicates(X, unusable)
+    constant = _constant_columns(X, mean)
+    duplicate = _exact_duplicates(X, constant)
+    return rank_from_gram(gram, norms, relevance, constant, duplicate, k)
+
+
+def rank_from_gram(
+    gram: NDArray[np.float64],
+    norms: NDArray[np.float64],
+    relevance: NDArray[np.float64],
+    constant: NDArray[np.bool_],
+    duplicate: NDArray[np.bool_],
+    k: int | None,
+) -> FCQResult:
+    """The FCQ steps from the centred Gram matrix, column norms (1 for constant columns), ANOVA F and the masks
+    of constant and exact-duplicate columns: what both the in-memory path and :mod:`proprioterrain.stats` feed.
+    ``relevance`` is modified in place (constant columns set to 0)."""
+    relevance[constant] = 0.0
+    unusable = constant | duplicate
     usable = (relevance > 0) & ~unusable
     n_usable = int(usable.sum())
     if k is None:
@@ -168,7 +183,7 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
             f"asked for {k} features but only {n_usable} are usable (non-constant, not an exact duplicate, "
             f"F > 0); all {n_usable} are kept",
             UserWarning,
-            stacklevel=4,
+            stacklevel=5,
         )
         k = n_usable
     ranking = np.empty(k, dtype=np.intp)
@@ -178,7 +193,7 @@ def _fcq_steps(X: NDArray[np.float64], y: NDArray[Any], k: int | None) -> FCQRes
 
     # Unusable columns stay in the Gram matrix (dropping them would copy it) but can never be picked.
     available = usable
-    redundancy_sum = np.zeros(X.shape[1])
+    redundancy_sum = np.zeros(gram.shape[0])
     step_scores = np.where(available, relevance, -1.0)
     for step in range(k):
         if step > 0:
