@@ -239,6 +239,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
     _add_classifier_options(p)
+    p.add_argument(
+        "--condense",
+        type=_positive_int,
+        metavar="M",
+        help="keep at most M per-class k-means prototypes as the neighbour index (model size and latency stop "
+        "growing with the data; such a model cannot be extended)",
+    )
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
 
@@ -283,6 +290,7 @@ def _model_summary(model: object) -> dict[str, Any]:
         "classifier": model.classifier,
         "temperature": model.temperature,
         "n_train_windows": model.info.get("n_train_windows"),
+        "n_prototypes": model.info.get("n_prototypes"),
     }
 
 
@@ -301,6 +309,7 @@ def _run_train(args: argparse.Namespace) -> int:
         families=args.families,
         classifier=args.classifier,
         classifier_params=_classifier_params(args),
+        condense=args.condense,
     )
     save_model(model, args.model)
     summary = _model_summary(model)
@@ -311,6 +320,7 @@ def _run_train(args: argparse.Namespace) -> int:
         f"{len(model.signals)} signals → "
         + (
             f"{model.n_components} principal components; k = {model.n_neighbors}"
+            + (f" over {summary['n_prototypes']} prototypes" if summary["n_prototypes"] else "")
             if model.head is None
             else f"{model.classifier} (calibration temperature {model.temperature:.3f})"
         ),
@@ -333,10 +343,13 @@ def _add_extend(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_extend(args: argparse.Namespace) -> int:
+    from proprioterrain.errors import ModelError
     from proprioterrain.io import load_model, save_model
     from proprioterrain.model import extend
 
     model = load_model(args.model)
+    if model.params.get("condense") is not None:
+        raise ModelError(f"{args.model}: a condensed model (train --condense) cannot be extended; retrain it")
     new = extend(model, _read_all(args.recordings))
     save_model(new, args.out)
     added = ", ".join(f"{k} +{v}" for k, v in new.info["extended_with"].items())
