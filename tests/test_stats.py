@@ -17,7 +17,15 @@ from proprioterrain.cli import main
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, resolve_window, window_features
 from proprioterrain.io import load_model, save_model, write_recording
-from proprioterrain.model import TerrainModel, candidate_spec, common_rate, extend, train, train_partitioned
+from proprioterrain.model import (
+    STATS_TASKS,
+    TerrainModel,
+    candidate_spec,
+    common_rate,
+    extend,
+    train,
+    train_partitioned,
+)
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
 from proprioterrain.stats import WindowStats, fit_front, sum_stats
@@ -145,6 +153,29 @@ def test_train_partitioned_gives_the_model_train_gives(families: str, classifier
     assert parted.info["terrains"] == in_memory.info["terrains"]
     win = in_memory.windows([held_out])
     np.testing.assert_array_equal(parted.predict_windows(win)[0], in_memory.predict_windows(win)[0])
+
+
+def test_many_small_parts_are_summed_in_at_most_stats_tasks_tasks() -> None:
+    recs = _recordings()
+    in_memory = train(recs)
+    spec, rate = candidate_spec(recs, "paper"), common_rate(recs)
+    windows = window_features(recs, spec, 9).training()
+    bounds = np.linspace(0, len(windows), 41).astype(int)  # 40 parts, some holding one terrain only
+    calls: list[int] = []
+
+    def mapper(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+        calls.append(len(items))
+        return [f(item) for item in items]
+
+    def load(i: int) -> Windows:
+        return windows.subset(np.arange(bounds[i], bounds[i + 1]))
+
+    parted = train_partitioned(list(range(40)), load, mapper=mapper, window=9, rate_hz=rate, spec=spec)
+    assert calls == [STATS_TASKS, 40]
+    assert parted.features == in_memory.features
+    assert np.abs(parted.components - in_memory.components).max() < 1e-9
+    assert np.abs(parted.scale_std - in_memory.scale_std).max() < 1e-9
+    np.testing.assert_array_equal(parted.train_labels, in_memory.train_labels)
 
 
 def test_train_partitioned_refuses_one_terrain_and_foreign_windows() -> None:

@@ -9,6 +9,7 @@ apply it safely (feature names, window, rate, classes, versions). Prediction alw
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -36,6 +37,7 @@ from proprioterrain.stats import WindowStats, fit_front, sum_stats
 __all__ = [
     "PAPER",
     "RATE_TOLERANCE",
+    "STATS_TASKS",
     "Mapper",
     "TerrainClassifier",
     "TerrainModel",
@@ -637,15 +639,37 @@ def _local_map(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
     return [f(item) for item in items]
 
 
-def _part_stats(load: Callable[[Any], Windows], spec: FeatureSpec) -> Callable[[Any], tuple[list[str], WindowStats]]:
-    """Pass 1 of one part: its terrains and the window statistics of every candidate over them."""
+STATS_TASKS = 16
+"""Pass 1 runs at most this many tasks, each summing the statistics of a run of consecutive parts: what is
+gathered is then ``STATS_TASKS`` matrices of ``p × p`` (rich features: p ≈ 3,000, 71 MB each), whatever the number
+of parts. A constant, so the sums (and the model, to the last bit) do not depend on the workers."""
 
-    def run(part: Any) -> tuple[list[str], WindowStats]:
-        win = load(part)
-        if win.names != tuple(spec.names):
-            raise InputError(f"{part}: windows do not hold the candidate features of the spec")
-        classes, y_idx = np.unique(win.labels, return_inverse=True)
-        return [str(c) for c in classes], WindowStats.from_windows(win.X, y_idx, classes.size)
+
+def _on_classes(names: list[str], stats: WindowStats, union: list[str]) -> WindowStats:
+    lookup = {c: i for i, c in enumerate(union)}
+    return stats.with_classes([lookup[c] for c in names], len(union))
+
+
+def _group_stats(
+    load: Callable[[Any], Windows], spec: FeatureSpec
+) -> Callable[[Sequence[Any]], tuple[list[str], WindowStats]]:
+    """Pass 1 of a run of parts, loaded one at a time: their terrains and the summed window statistics of every
+    candidate over them."""
+
+    def run(group: Sequence[Any]) -> tuple[list[str], WindowStats]:
+        names: list[str] = []
+        total = WindowStats.empty(len(spec.names), 0)
+        for part in group:
+            win = load(part)
+            if win.names != tuple(spec.names):
+                raise InputError(f"{part}: windows do not hold the candidate features of the spec")
+            classes, y_idx = np.unique(win.labels, return_inverse=True)
+            mine = [str(c) for c in classes]
+            stats = WindowStats.from_windows(win.X, y_idx, classes.size)
+            union = sorted({*names, *mine})
+            total = _on_classes(names, total, union) + _on_classes(mine, stats, union)
+            names = union
+        return names, total
 
     return run
 
@@ -683,7 +707,8 @@ def train_partitioned(
     where ``mapper`` runs: FCQ, scaler and PCA are fitted from summed :class:`~proprioterrain.stats.WindowStats`.
 
     ``load(part)`` returns the training windows (S = N, labelled, straddling windows dropped) of one part over
-    ``spec``'s candidates. Pass 1 maps each part to its statistics; pass 2 to its selected columns and labels,
+    ``spec``'s candidates. Pass 1 maps runs of parts to their summed statistics (:data:`STATS_TASKS` tasks at
+    most); pass 2 maps each part to its selected columns and labels,
     which the neighbour index (and an SVM/GBT head) are fitted on; ``condense`` caps the index at that many
     prototypes (:func:`condense_model`). With one part per recording the model equals :func:`train`'s.
     """
@@ -699,12 +724,13 @@ def train_partitioned(
         **dict(classifier_params or {}),
     )
     _check_estimator(est)
-    first = run(_part_stats(load, spec), list(parts))
+    bounds = np.linspace(0, len(parts), min(len(parts), STATS_TASKS) + 1).round().astype(int).tolist()
+    batches = [list(parts[a:b]) for a, b in itertools.pairwise(bounds)]
+    first = run(_group_stats(load, spec), batches)
     classes = sorted({c for names, _ in first for c in names})
     if len(classes) < 2:
         raise InputError(f"need labelled windows of at least two terrains, found {classes or 'none'}")
-    lookup = {c: i for i, c in enumerate(classes)}
-    total = sum_stats(st.with_classes([lookup[c] for c in names], len(classes)) for names, st in first)
+    total = sum_stats(_on_classes(names, st, classes) for names, st in first)
     ranking, _, _ = total.fcq_ranking(int(est.n_features))
     sel = np.asarray(ranking, dtype=np.intp)
     if sel.size == 0:  # nothing relevant: keep every column rather than fail (as TerrainClassifier)
