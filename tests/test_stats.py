@@ -15,7 +15,7 @@ from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import FeatureSpec, Windows, resolve_window, window_features
+from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.io import load_model, save_model, write_recording
 from proprioterrain.model import (
     STATS_TASKS,
@@ -30,7 +30,7 @@ from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
 from proprioterrain.stats import WindowStats, fit_front, sum_stats
 
-from conftest import synthetic_recording
+from conftest import shared_data, synthetic_recording
 
 CUTS = (0, 1, 2, 2, 40, 41, 300, 700)  # a one-row part, an empty one, uneven sizes
 
@@ -234,3 +234,28 @@ def test_cli_train_condense_and_extend_refusal(tmp_path: Path, capsys: pytest.Ca
     err = capsys.readouterr().err
     assert "condensed" in err and str(model_path) in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_real_borealtc_fcq_scaler_and_pca_from_per_run_statistics() -> None:
+    """Real data: one part per BorealTC run (S = N windows of its 250 rich candidates) gives the in-memory fit."""
+    from proprioterrain.borealtc import load_borealtc
+
+    data = load_borealtc(shared_data("borealtc"))
+    rate = float(np.median([r.recording.rate for r in data.runs]))
+    spec, window, terrains = families_spec(list(data.runs[0].recording.names), "rich"), round(1.7 * rate), data.terrains
+    wins = [
+        window_features([r.recording.with_labels(np.full(len(r.recording), r.terrain))], spec, window).training()
+        for r in data.runs
+    ]
+    X = np.concatenate([w.X for w in wins])
+    y = np.searchsorted(terrains, np.concatenate([w.labels for w in wins]))
+    total = sum_stats(WindowStats.from_windows(w.X, np.searchsorted(terrains, w.labels), len(terrains)) for w in wins)
+    ranking, _, _ = fcq_ranking(X, y)
+    assert ranking.size > 200
+    assert total.fcq_ranking()[0].tolist() == ranking.tolist()
+    sel = ranking[:22]
+    scaler = StandardScaler().fit(X[:, sel])
+    pca = PCA(svd_solver="full").fit((X[:, sel] - scaler.mean_) / scaler.scale_)
+    front = fit_front(total.select(sel))
+    assert np.abs(front.scale_std - scaler.scale_).max() <= 1e-9 * np.abs(scaler.scale_).max()
+    assert np.abs(front.components - pca.components_).max() < 1e-9
