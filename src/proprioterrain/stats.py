@@ -73,13 +73,14 @@ class WindowStats:
         means = np.zeros((n_classes, p))
         scatter = np.zeros((p, p))
         for c in np.flatnonzero(counts).tolist():
-            Xc = Xa[y == c]
+            Xc = Xa if counts[c] == n else Xa[y == c]  # a part is often one terrain: no copy then
             mean = Xc.mean(axis=0)
             centred = Xc - mean
-            mean = mean + centred.mean(axis=0)  # one refinement step: the two-pass mean's residual
-            centred = Xc - mean
-            means[c] = mean
+            residual = centred.mean(axis=0)  # one refinement step: the two-pass mean's residual
+            centred -= residual
+            means[c] = mean + residual
             scatter += centred.T @ centred
+            del centred
         return cls(
             counts=counts,
             means=means,
