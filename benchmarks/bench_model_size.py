@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--condense", type=int, default=2000, help="prototypes of the condensed models (2000)")
     parser.add_argument("--base-seeds", type=int, default=3, help="simulated base runs per terrain (3)")
     parser.add_argument("--held-out-seeds", type=int, default=3, help="held-out runs per terrain (3)")
-    parser.add_argument("--rounds", type=int, default=8, help="interleaved timing rounds (8)")
+    parser.add_argument("--rounds", type=int, default=16, help="interleaved timing rounds (16)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the derived hours' noise (0)")
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)
