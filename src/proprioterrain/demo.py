@@ -24,7 +24,7 @@ from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
 
-__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo", "simulate_with_mujoco"]
+__all__ = ["PAPER_RESULTS", "DemoPlan", "paper_kwargs", "plan_jobs", "plot_clusters", "run_demo", "simulate_with_mujoco"]
 
 TERRAINS = ("concrete", "grass", "rocks")
 #: the paper's offline figures (real Spot), for side-by-side printing
@@ -72,13 +72,13 @@ def _validation_accuracy(train_recs: Sequence[Recording], held_out_seed: int) ->
     """Paper-settings accuracy on one training seed held out (grouped, so adjacent windows don't leak)."""
     fit = [r for r in train_recs if r.meta.extra.get("seed") != held_out_seed]
     val = [r for r in train_recs if r.meta.extra.get("seed") == held_out_seed]
-    model = train(fit, **_paper_kwargs())
+    model = train(fit, **paper_kwargs())
     win = model.windows(val).training()
     pred, _ = model.predict_windows(win)
     return float(np.mean(pred == win.labels))
 
 
-def _paper_kwargs() -> dict[str, Any]:
+def paper_kwargs() -> dict[str, Any]:
     return {
         "window": PAPER["window"],
         "n_features": PAPER["n_features"],
@@ -87,15 +87,11 @@ def _paper_kwargs() -> dict[str, Any]:
     }
 
 
-def run_demo(
-    out: Path,
-    simulate: Simulate = simulate_with_mujoco,
-    plan: DemoPlan = DemoPlan(),
-    log: Callable[[str], None] = print,
-) -> dict[str, Any]:
-    """Simulate, train at the paper's settings, evaluate, write figures and ``results.json`` into ``out``."""
-    started = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
+def plan_jobs(plan: DemoPlan) -> list[dict[str, Any]]:
+    """The runs of ``plan``: one dict per run (``role``, ``terrain``, ``speed``, ``duration``, ``seed``).
+
+    Roles: ``train``, ``test-<speed>``, ``train-extra``, ``mixed``, ``operator``.
+    """
     jobs: list[dict[str, Any]] = []
     for terrain in TERRAINS:
         for seed in plan.train_seeds:
@@ -115,6 +111,19 @@ def run_demo(
                  "seed": plan.operator_seed})  # fmt: skip
     for job in jobs:
         job["seed"] += 1000 * plan.seed
+    return jobs
+
+
+def run_demo(
+    out: Path,
+    simulate: Simulate = simulate_with_mujoco,
+    plan: DemoPlan = DemoPlan(),
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Simulate, train at the paper's settings, evaluate, write figures and ``results.json`` into ``out``."""
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = plan_jobs(plan)
     log(
         f"simulating {len(jobs)} runs, {sum(j['duration'] for j in jobs):.0f} s of walking, on {plan.workers} "
         "process(es) (MuJoCo Spot)"
@@ -128,20 +137,20 @@ def run_demo(
 
     train_recs = by_role["train"]
     val_acc = float(np.mean([_validation_accuracy(train_recs, s + 1000 * plan.seed) for s in plan.train_seeds]))
-    model = train(train_recs, **_paper_kwargs())
+    model = train(train_recs, **paper_kwargs())
     save_model(model, out / "model.npz")
     plot_clusters(model, train_recs, out / "pca_clusters.png")
 
     results: dict[str, Any] = {
         "simulated": True,
         "note": "SIMULATED data (MuJoCo Spot, hand-written trot): not real-robot accuracy",
-        "settings": {**_paper_kwargs(), "rate_hz": model.rate_hz, "n_components": model.n_components},
+        "settings": {**paper_kwargs(), "rate_hz": model.rate_hz, "n_components": model.n_components},
         "plan": plan.__dict__ | {"train_seeds": list(plan.train_seeds), "test_seeds": list(plan.test_seeds)},
         "validation_accuracy": val_acc,
         "falls_cut": falls,
         "paper": PAPER_RESULTS,
     }
-    multi = train(train_recs + by_role.get("train-extra", []), **_paper_kwargs()) if plan.extra_train_speeds else None
+    multi = train(train_recs + by_role.get("train-extra", []), **paper_kwargs()) if plan.extra_train_speeds else None
     for speed in plan.test_speeds:
         win = model.windows(by_role[f"test-{speed}"]).labelled()
         pred, _ = model.predict_windows(win)

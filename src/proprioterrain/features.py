@@ -46,6 +46,7 @@ from proprioterrain.signals import UNLABELLED, Recording, feature_signals
 
 __all__ = [
     "FEATURE_KINDS",
+    "GAIT_KINDS",
     "PAPER_KINDS",
     "PRESETS",
     "RICH_KINDS",
@@ -79,8 +80,10 @@ RICH_KINDS = (
     "centroid",
     "entropy",
 )
-FEATURE_KINDS = PAPER_KINDS + RICH_KINDS
-PRESETS: dict[str, tuple[str, ...]] = {"paper": PAPER_KINDS, "rich": FEATURE_KINDS}
+GAIT_KINDS = ("cadence",)
+"""Kinds only gait windows compute (:mod:`proprioterrain.gait`): ``cadence``, touchdowns per sample."""
+FEATURE_KINDS = PAPER_KINDS + RICH_KINDS + GAIT_KINDS
+PRESETS: dict[str, tuple[str, ...]] = {"paper": PAPER_KINDS, "rich": PAPER_KINDS + RICH_KINDS}
 _CHUNK_VALUES = 4_000_000  # window×signal×N values materialised at once
 _CONSTANT = 1e-12  # σ at or below this fraction of max |x| is rounding: the window is constant
 

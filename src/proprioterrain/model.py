@@ -28,6 +28,7 @@ from proprioterrain import vote
 from proprioterrain.classifiers import CLASSIFIERS, GBTHead, SVMHead, fit_gbt, fit_svm, fit_temperature, softmax
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
+from proprioterrain.gait import GaitFeaturizer, GaitWindowing, gait_window_features, speed_spec
 from proprioterrain.paper import PAPER
 from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
@@ -117,9 +118,19 @@ class TerrainModel:
         return FeatureSpec.from_names(self.features)
 
     @property
+    def gait(self) -> GaitWindowing | None:
+        """The gait-window configuration (``params["gait"]``), None for the paper's fixed-N windows."""
+        params = self.params.get("gait")
+        return None if params is None else GaitWindowing.from_params(params)
+
+    @property
     def signals(self) -> list[str]:
-        """The raw signals the model reads: all an online buffer has to keep."""
-        return self.spec.signals
+        """The raw signals the model reads: all an online buffer has to keep (gait windows: also the contact
+        of the reference foot, and the body velocity for per-metre energies)."""
+        gait = self.gait
+        if gait is None:
+            return self.spec.signals
+        return list(GaitFeaturizer(self.spec, gait, self.rate_hz).signals)
 
     @property
     def n_components(self) -> int:
@@ -210,6 +221,11 @@ class TerrainModel:
         recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
         for i, rec in enumerate(recs):
             self.check_recording(rec, name=rec.meta.source or f"recording {i}")
+        gait = self.gait
+        if gait is not None:
+            if stride is not None:
+                raise InputError("a gait-window model has one window per touchdown: no stride to choose")
+            return gait_window_features(recs, self.spec, gait, self.rate_hz)
         return window_features(recs, self.spec, self.window, stride)
 
     def novelty(self, dist: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -542,6 +558,8 @@ def train(
     families: str | Sequence[str] = "paper",
     classifier: str = "knn",
     classifier_params: Mapping[str, Any] | None = None,
+    gait: GaitWindowing | None = None,
+    speed_features: bool = False,
 ) -> TerrainModel:
     """The offline phase: labelled recordings → S = N windows → fitted :class:`TerrainModel`.
 
@@ -550,13 +568,22 @@ def train(
     given, else the ``families`` preset (``"paper"``, ``"rich"``) or kinds over the shared signals.
     ``classifier`` picks the head (:class:`TerrainClassifier`), ``classifier_params`` its hyperparameters; an
     SVM/GBT head is calibrated on an inner split that holds out whole recordings when each terrain has several.
+    ``gait`` replaces the fixed N-sample windows by gait-cycle windows (:mod:`proprioterrain.gait`; ``window``
+    is then unused, the model's window is ``gait.max_samples``); ``speed_features`` adds the measured body speed
+    (and, with ``gait``, the cadence) to the candidates.
     """
     if not recordings:
         raise InputError("no recordings to train on")
     rate = common_rate(recordings)
     spec = spec or candidate_spec(recordings, families)
-    n = resolve_window(window, rate)
-    win = window_features(recordings, spec, n).training()
+    if speed_features:
+        spec = speed_spec(spec, gait)
+    if gait is None:
+        n = resolve_window(window, rate)
+        win = window_features(recordings, spec, n).training()
+    else:
+        n = gait.max_samples
+        win = gait_window_features(recordings, spec, gait, rate).training()
     classes = np.unique(win.labels)
     if classes.size < 2:
         raise InputError(f"need labelled windows of at least two terrains, found {classes.tolist() or 'none'}")
@@ -581,7 +608,8 @@ def train(
         "sklearn_version": sklearn.__version__,
         "numpy_version": np.__version__,
     }
-    return replace(fitted, features=tuple(names), window=n, rate_hz=rate, info=info)
+    params = {**fitted.params, **({"gait": gait.to_params()} if gait is not None else {})}
+    return replace(fitted, features=tuple(names), window=n, rate_hz=rate, info=info, params=params)
 
 
 def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel:
@@ -614,4 +642,5 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
         fitted = fit_head(fitted, X, y_idx, classifier=model.classifier, hyper=model.params)
     added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
     info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
-    return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info)
+    gait = {"gait": model.params["gait"]} if "gait" in model.params else {}
+    return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info, params={**fitted.params, **gait})

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 __all__ = [
     "AXES",
+    "CONTACT_MADE",
     "DOFS",
     "DRIVER_JOINTS",
     "FOOT_FIELDS",
@@ -52,6 +53,8 @@ JOINT_STATE_FIELDS = {"position": "position", "velocity": "velocity", "load": "e
 """Our quantity → ``sensor_msgs/JointState`` field, for the quantities the ROS drivers publish (no acceleration)."""
 
 # ---------------------------------------------------------------- feet
+CONTACT_MADE = 1.0
+"""``foot.<leg>.contact`` of a foot in contact (the SDK's ``CONTACT_MADE``; 2 is lost, 0 unknown)."""
 TERRAIN_FIELDS = {
     "ground_mu_est": "ground_mu_est",
     "slip_distance": "foot_slip_distance_rt_frame",

@@ -27,7 +27,7 @@ import numbers
 import os
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,13 +36,16 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
+from proprioterrain.gait import GaitFeaturizer
 from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
+from proprioterrain.schema import CONTACT_MADE
 
 __all__ = [
     "UNKNOWN",
     "EnergyMean",
     "ExponentialSmoothing",
+    "GaitBuffer",
     "MajoritySmoothing",
     "Prediction",
     "Rolling",
@@ -170,6 +173,59 @@ class Rolling:
         self.window.clear()
         self.obj.reset()
         self._since_exact = 0
+
+
+class GaitBuffer:
+    """The samples of the current gait window and the touchdowns of the reference foot, for gait-window models.
+
+    Holds at most ``max_samples + 1`` rows (the longest window plus the sample that completes it). After
+    :meth:`update`, :attr:`ready` is the feature row of the window the sample completed (a touchdown ``cycles``
+    after an earlier one, at most ``max_samples`` apart), else None: the same windows and the same row code
+    (:class:`~proprioterrain.gait.GaitFeaturizer`) as offline.
+    """
+
+    def __init__(self, featurizer: GaitFeaturizer) -> None:
+        self.featurizer = featurizer
+        self.size = featurizer.windowing.max_samples
+        self.window: deque[NDArray[np.float64]] = deque(maxlen=self.size + 1)
+        self._touchdowns: deque[int] = deque(maxlen=featurizer.windowing.cycles + 1)
+        self._count = 0
+        self._was_made = False
+        self.ready: NDArray[np.float64] | None = None
+        self.completed = 0  # windows completed since the last reset
+
+    def __len__(self) -> int:
+        return len(self.window)
+
+    @property
+    def full(self) -> bool:
+        """A window has been classified since the last reset (so there is a label to hold)."""
+        return self.completed > 0
+
+    def update(self, x: NDArray[np.float64]) -> None:
+        made = round(float(x[self.featurizer.contact_index])) == CONTACT_MADE
+        if self._count > 0 and made and not self._was_made:
+            self._touchdowns.append(self._count)
+        self._was_made = made
+        self.window.append(x)
+        self._count += 1
+        self.ready = None
+        tds = self._touchdowns
+        if len(tds) == tds.maxlen and tds[-1] == self._count - 1:
+            start, stop = tds[0], tds[-1]
+            if 2 <= stop - start <= self.size:
+                first = self._count - len(self.window)  # sample index of window[0]
+                rows = np.array(self.window)[start - first : stop - first]
+                self.ready = self.featurizer.row(rows)
+                self.completed += 1
+
+    def reset(self) -> None:
+        self.window.clear()
+        self._touchdowns.clear()
+        self._count = 0
+        self._was_made = False
+        self.ready = None
+        self.completed = 0
 
 
 # ---------------------------------------------------------------------------------------------------- smoothing
@@ -337,6 +393,12 @@ class StreamingClassifier:
         self._unknown_cost = self.costs[UNKNOWN]
         self._class_cost = [self.costs.get(c, self._unknown_cost) for c in self.classes]
 
+        gait = model.gait
+        self._gait = None if gait is None else GaitFeaturizer(model.spec, gait, self.rate_hz)
+        self._held: Prediction | None = None
+        self._last_gait_row: NDArray[np.float64] = np.empty(0)
+        self.fresh = False
+        """Whether the last prediction classified a new window (gait models hold it between touchdowns)."""
         # feature j = [energy of every signal, mean of every signal, rich kinds of the rich signals][take[j]]
         n = len(self.signals)
         pos = {s: i for i, s in enumerate(self.signals)}
@@ -347,7 +409,7 @@ class StreamingClassifier:
         rich_pos = {sig: i for i, sig in enumerate(rich_signals)}
         kind_pos = {k: i for i, k in enumerate(self._rich_kinds)}
         take = []
-        for kind, signal in parsed:
+        for kind, signal in [] if self._gait is not None else parsed:
             if kind == "energy":
                 take.append(pos[signal])
             elif kind == "mean":
@@ -369,7 +431,11 @@ class StreamingClassifier:
         self._zeros = dict.fromkeys(self.classes, 0.0)
 
         self._stats = EnergyMean(n)
-        self._rolling = Rolling(self._stats, self.window, recompute_every=recompute_every)
+        self._rolling: Rolling | GaitBuffer = (
+            Rolling(self._stats, self.window, recompute_every=recompute_every)
+            if self._gait is None
+            else GaitBuffer(self._gait)
+        )
         self._last_t: float | None = None
         self._reason = ""
 
@@ -400,6 +466,8 @@ class StreamingClassifier:
         if self._reason:
             return self._reason
         if not self._rolling.full:
+            if self._gait is not None:
+                return f"waiting for {self._gait.windowing.cycles + 1} touchdowns of {self._gait.windowing.contact}"
             return f"buffer filling ({len(self._rolling)}/{self.window})"
         return ""
 
@@ -413,6 +481,7 @@ class StreamingClassifier:
     def reset(self) -> None:
         """Forget every sample (the next ``window`` accepted samples refill the buffer)."""
         self._rolling.reset()
+        self._held = None
         self._last_t = None
         self._reason = ""
         if self.smoothing is not None:
@@ -426,7 +495,10 @@ class StreamingClassifier:
 
     def _row(self) -> NDArray[np.float64]:
         """Energy and mean from the running sums; the other kinds recomputed on the buffered window, vectorised
-        over its signals with the offline code (:func:`family_features` of one window)."""
+        over its signals with the offline code (:func:`family_features` of one window). Gait models: the row of
+        the last completed gait window."""
+        if isinstance(self._rolling, GaitBuffer):
+            return self._last_gait_row
         base = self._stats.stacked()
         if not self._rich_kinds:
             return np.asarray(base[self._take])
@@ -456,6 +528,7 @@ class StreamingClassifier:
         self._reason = ""
         if last is not None and t - last > self.max_gap:
             self._rolling.reset()
+            self._held = None
             if self.smoothing is not None:
                 self.smoothing.reset()
             self._reason = (
@@ -541,10 +614,25 @@ class StreamingClassifier:
     def _problem(self, t: float, novelty: float = math.nan) -> Prediction:
         return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), novelty, self._unknown_cost, self._reason)
 
-    def _classify(self, t: float) -> Prediction:
+    def _classify(self, t: float) -> Prediction | None:
+        if isinstance(self._rolling, GaitBuffer):
+            ready = self._rolling.ready
+            self.fresh = ready is not None
+            if ready is None:
+                held = self._held
+                return None if held is None else replace(held, time=t)
+            self._last_gait_row = ready
         if self._head:
-            return self._classify_head(t)
-        row = self._row() if self._rich_kinds else self._stats.stacked()[self._take]
+            return self._hold(self._classify_head(t))
+        return self._hold(self._classify_knn(t))
+
+    def _hold(self, pred: Prediction) -> Prediction:
+        if self._gait is not None:
+            self._held = pred if pred.ok else None
+        return pred
+
+    def _classify_knn(self, t: float) -> Prediction:
+        row = self._row() if self._rich_kinds or self._gait is not None else self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
         try:
             found_dist, found_idx = self._tree.query(z, k=self._k)

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from proprioterrain._geometry import quat_rotate
 from proprioterrain.errors import InputError
-from proprioterrain.schema import AXES, LEGS, POSE_FRAMES
+from proprioterrain.schema import AXES, CONTACT_MADE, LEGS, POSE_FRAMES
 from proprioterrain.signals import UNLABELLED
 
 __all__ = [
@@ -57,7 +57,6 @@ DEFAULT_EXTENT = 60.0
 DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
 UNVISITED = -1
-CONTACT_MADE = 1.0
 
 
 def footprint_signals(frame: str = "odom") -> tuple[str, ...]:

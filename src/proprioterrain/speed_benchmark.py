@@ -1,0 +1,221 @@
+"""``proprioterrain benchmark speeds``: the paper's pipeline and the speed-robust one, trained at 1.0 m/s only, tested
+at 0.3, 0.5, 1.0 and 1.5 m/s, on the mixed course and on operator runs (SIMULATED, MuJoCo Spot).
+
+The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per seed (``DemoPlan.seed``). The paper
+pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is chosen per seed by
+validation inside the 1.0 m/s training data only (leave one training seed out, mean accuracy): gait-cycle
+windows (1 or 2 cycles, energy per cycle, per sample or per metre walked) or the fixed window, each with and
+without the speed-aware features (:func:`proprioterrain.gait.speed_spec`); ties go to the earlier candidate.
+Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
+streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
+forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
+between them. ``lag_s`` is its median transition lag on the mixed course, ``flips_per_min`` its label changes
+per minute over the uniform-terrain test runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proprioterrain.demo import DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco
+from proprioterrain.evaluation import transition_lags
+from proprioterrain.gait import GaitWindowing
+from proprioterrain.model import TerrainModel, train
+from proprioterrain.replay import replay, summarize
+from proprioterrain.signals import UNLABELLED, Recording
+from proprioterrain.streaming import StreamingClassifier
+
+__all__ = ["KEYS", "SPEEDS", "Candidate", "SpeedPlan", "candidates", "run_speed_benchmark"]
+
+SPEEDS = (0.3, 0.5, 1.0, 1.5)
+KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
+POSITION = ("body.odom.position.x", "body.odom.position.y")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One robust-pipeline configuration: gait windows (None: the fixed window) and the speed-aware features."""
+
+    gait: GaitWindowing | None
+    speed_features: bool
+
+    @property
+    def name(self) -> str:
+        window = "fixed N" if self.gait is None else f"{self.gait.cycles} cycle(s), energy per {self.gait.energy_per}"
+        return window + (" + speed features" if self.speed_features else "")
+
+    def train(self, recordings: Sequence[Recording]) -> TerrainModel:
+        return train(recordings, **paper_kwargs(), gait=self.gait, speed_features=self.speed_features)
+
+
+def candidates() -> list[Candidate]:
+    """The configurations validation chooses among, in tie-break order."""
+    out = [
+        Candidate(GaitWindowing(cycles=k, energy_per=per), speed)
+        for k in (1, 2)
+        for per in ("cycle", "sample", "metre")
+        for speed in (False, True)
+    ]
+    return [*out, Candidate(None, True)]
+
+
+@dataclass(frozen=True)
+class SpeedPlan:
+    """How much to simulate per seed (the demo's plan at the four speeds, shorter test runs)."""
+
+    seeds: tuple[int, ...] = (7, 8)
+    train_seconds: float = 12.0
+    test_seconds: float = 30.0
+    course_seconds: float = 60.0
+    workers: int = 2
+    change_per_metre: float = 0.02
+
+    def demo_plan(self, seed: int) -> DemoPlan:
+        return DemoPlan(
+            train_seconds=self.train_seconds,
+            test_seconds=self.test_seconds,
+            test_speeds=SPEEDS,
+            mixed_seconds=self.course_seconds,
+            operator_seconds=self.course_seconds,
+            extra_train_speeds=(0.5,),
+            workers=self.workers,
+            seed=seed,
+        )
+
+
+def _validate(candidate: Candidate, train_recs: Sequence[Recording]) -> float:
+    """Mean accuracy over the folds that hold one training seed out (labelled pure windows of that seed)."""
+    seeds = sorted({int(r.meta.extra["seed"]) for r in train_recs})
+    scores = []
+    for held in seeds:
+        fit = [r for r in train_recs if r.meta.extra["seed"] != held]
+        val = [r for r in train_recs if r.meta.extra["seed"] == held]
+        model = candidate.train(fit)
+        win = model.windows(val).training()
+        pred, _ = model.predict_windows(win)
+        scores.append(float(np.mean(pred == win.labels)))
+    return float(np.mean(scores))
+
+
+def _hold(n: int, at: NDArray[np.intp], labels: NDArray[np.str_]) -> NDArray[np.str_]:
+    """Per-sample labels: ``labels[j]`` from sample ``at[j]`` until the next one ("" before the first)."""
+    out = np.full(n, "", dtype=object)
+    for j, a in enumerate(at.tolist()):
+        out[a : at[j + 1] if j + 1 < at.size else n] = labels[j]
+    return out.astype(str)
+
+
+def _filtered(model: TerrainModel, rec: Recording, change_per_metre: float) -> tuple[NDArray[np.str_], Any]:
+    """Forward-filtered labels of ``rec``'s windows (in time order) and the windows."""
+    from proprioterrain.smoothing import forward_filter
+
+    win = model.windows(rec)
+    _, proba = model.predict_windows(win)
+    xy = rec.values[:, rec.index_of(POSITION)][win.end]
+    metres = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])
+    post = forward_filter(proba, metres, change_per_metre=change_per_metre)
+    return np.asarray(model.classes)[post.argmax(axis=1)], win
+
+
+def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
+    scored = (truth != UNLABELLED) & (label != "")
+    return float(np.mean(truth[scored] == label[scored]))
+
+
+def _one_seed(
+    recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Callable[[str], None]
+) -> dict[str, Any]:
+    train_recs = recs_by_role["train"]
+    paper = train(train_recs, **paper_kwargs())
+    scored = [(_validate(c, train_recs), -i, c) for i, c in enumerate(candidates())]
+    best_score, _, best = max(scored, key=lambda t: (t[0], t[1]))
+    log(f"robust pipeline by validation: {best.name} ({best_score:.1%} on held-out training seeds)")
+    robust = best.train(train_recs)
+    multi = best.train(train_recs + recs_by_role["train-extra"])
+    out: dict[str, dict[str, float]] = {"paper": {}, "robust": {}, "robust_filtered": {}, "multispeed": {}}
+    flips, minutes = 0, 0.0
+    for speed in SPEEDS:
+        tests = recs_by_role[f"test-{speed}"]
+        key = f"{speed:.1f}"
+        for name, model in (("paper", paper), ("robust", robust), ("multispeed", multi)):
+            win = model.windows(tests).labelled()
+            pred, _ = model.predict_windows(win)
+            out[name][key] = float(np.mean(pred == win.labels))
+        right, total = 0, 0
+        for rec in tests:
+            labels, win = _filtered(robust, rec, plan.change_per_metre)
+            keep = win.labels != UNLABELLED
+            right += int(np.sum(labels[keep] == win.labels[keep]))
+            total += int(keep.sum())
+            flips += int(np.count_nonzero(labels[1:] != labels[:-1]))
+            minutes += float(rec.time[-1] - rec.time[0]) / 60.0
+        out["robust_filtered"][key] = right / max(1, total)
+    lag: list[float] = []
+    for role in ("mixed", "operator"):
+        rec = recs_by_role[role][0]
+        truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
+        for name, model in (("paper", paper), ("robust", robust), ("multispeed", multi)):
+            out[name][role] = float(summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"])
+        labels, win = _filtered(robust, rec, plan.change_per_metre)
+        held = _hold(len(rec), win.end + 1, labels)
+        out["robust_filtered"][role] = _per_sample(truth, held)
+        if role == "mixed":
+            shown = held != ""
+            lags = transition_lags(rec.time[shown], truth[shown], held[shown])
+            lag.extend(x["lag_s"] for x in lags if x["lag_s"] is not None)
+    return {
+        **out,
+        "lags": lag,
+        "flips": flips,
+        "minutes": minutes,
+        "chosen": best.name,
+        "validation": {c.name: s for s, _, c in scored},
+        "multispeed_note": "trained at 0.5 + 1.0 m/s (reported apart: the acceptance is about one training speed)",
+    }
+
+
+def run_speed_benchmark(
+    plan: SpeedPlan = SpeedPlan(),
+    simulate: Simulate = simulate_with_mujoco,
+    log: Callable[[str], None] = print,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Simulate every seed's runs in one pool, evaluate each seed, and pool the figures (mean over seeds)."""
+    jobs: list[dict[str, Any]] = []
+    owner: list[int] = []
+    for seed in plan.seeds:
+        for job in plan_jobs(plan.demo_plan(seed)):
+            jobs.append(job)
+            owner.append(seed)
+    log(f"simulating {len(jobs)} runs, {sum(j['duration'] for j in jobs):.0f} s of walking, seeds {list(plan.seeds)}")
+    recs = simulate(jobs, plan.workers)
+    per_seed: dict[int, dict[str, Any]] = {}
+    for seed in plan.seeds:
+        by_role: dict[str, list[Recording]] = {}
+        for job, rec, who in zip(jobs, recs, owner, strict=True):
+            if who == seed:
+                by_role.setdefault(job["role"], []).append(rec)
+        per_seed[seed] = _one_seed(by_role, plan, log)
+        if progress is not None:
+            progress(f"seed {seed}: robust = {per_seed[seed]['chosen']}")
+    result: dict[str, Any] = {"simulated": True, "note": "SIMULATED data (MuJoCo Spot): not real-robot accuracy"}
+    for name in ("paper", "robust", "robust_filtered", "multispeed"):
+        result[name] = {k: float(np.mean([r[name][k] for r in per_seed.values()])) for k in KEYS}
+    lags = [x for r in per_seed.values() for x in r["lags"]]
+    result["lag_s"] = float(np.median(lags)) if lags else None
+    minutes = sum(r["minutes"] for r in per_seed.values())
+    result["flips_per_min"] = sum(r["flips"] for r in per_seed.values()) / minutes if minutes else None
+    result["seeds"] = {str(s): {k: v for k, v in r.items() if k != "lags"} for s, r in per_seed.items()}
+    result["plan"] = {**plan.__dict__, "seeds": list(plan.seeds)}
+    return result
+
+
+def tiny_plan(seeds: Sequence[int], workers: int) -> SpeedPlan:
+    """A few seconds per run (tests and smoke checks)."""
+    return replace(SpeedPlan(), seeds=tuple(seeds), train_seconds=8.0, test_seconds=8.0, course_seconds=15.0,
+                   workers=workers)  # fmt: skip
