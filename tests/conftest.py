@@ -72,3 +72,25 @@ def synthetic_recording(
 @pytest.fixture
 def training_set() -> list[Recording]:
     return [synthetic_recording([t], seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+
+
+def with_gait(rec: Recording, *, seed: int, period: tuple[int, int] = (5, 9), speed: float = 1.0) -> Recording:
+    """``rec`` plus a trot's contact signal for every foot (1 made, 2 lost; each cycle 5–9 samples, the front
+    left foot down for the first half) and the body velocity in the trunk and odometry frames."""
+    rng = np.random.default_rng(seed)
+    n = len(rec)
+    contact = np.empty(n)
+    i = 0
+    while i < n:
+        length = int(rng.integers(period[0], period[1] + 1))
+        contact[i : i + length] = 2.0
+        contact[i : i + length // 2 + 1] = 1.0
+        i += length
+    cols = {name: rec.values[:, j] for j, name in enumerate(rec.names)}
+    for leg, shift in (("fl", 0), ("fr", 3), ("hl", 3), ("hr", 0)):
+        cols[f"foot.{leg}.contact"] = np.roll(contact, shift)
+    vx = speed + rng.normal(0, 0.02, n)
+    vy = rng.normal(0, 0.02, n)
+    for frame in ("body", "odom"):
+        cols[f"body.vel_{frame}.linear.x"], cols[f"body.vel_{frame}.linear.y"] = vx, vy
+    return Recording.from_arrays(rec.time, cols, labels=rec.labels, meta=rec.meta)

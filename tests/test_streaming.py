@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, energy_and_mean
+from proprioterrain.gait import GaitWindowing
 from proprioterrain.io import save_model
 from proprioterrain.mobility import default_profiles
 from proprioterrain.model import TerrainClassifier, TerrainModel, train
@@ -33,7 +34,7 @@ from proprioterrain.streaming import (
     parse_smoothing,
 )
 
-from conftest import TERRAIN_STYLE, synthetic_recording
+from conftest import TERRAIN_STYLE, synthetic_recording, with_gait
 
 DEFAULT_COSTS = default_profiles().costs()  # the streaming classifier's default: the shipped profiles' costs
 
@@ -510,3 +511,47 @@ def test_head_model_still_says_unknown_for_novel_windows() -> None:
         pred = clf.update(100.0 + i / 16.7, dict.fromkeys(fitted.signals, 1e3 * (i % 2)))
     assert pred is not None and pred.ok and pred.label == UNKNOWN and pred.novelty > 1.0
     assert pred.knn_label in fitted.classes and sum(pred.probabilities.values()) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("cycles", "per", "families", "classifier", "smoothing"),
+    [(1, "cycle", "paper", "knn", None), (2, "metre", "paper", "knn", "bayes:0.3:0.2:0.02"),
+     (2, "sample", "rich", "svm", None), (1, "sample", "energy,skew", "knn", "bayes")],
+)  # fmt: skip
+def test_gait_windows_match_offline(
+    cycles: int, per: str, families: str, classifier: str, smoothing: str | None
+) -> None:
+    """A gait-window model streamed: one fresh prediction per window the offline pipeline makes (labels identical,
+    probabilities within 1e-9, with and without the Bayes filter), the label held between touchdowns, gaps reset."""
+    recs = [with_gait(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    gait = GaitWindowing(cycles=cycles, energy_per=per, max_samples=16)
+    fitted = train(recs, n_features=12, variance=0.9, families=families, classifier=classifier, gait=gait,
+                   speed_features=True)  # fmt: skip
+    run = with_gait(
+        with_odometry(synthetic_recording(MIXED[:4], seconds_each=8.0, seed=7), seed=7, gaps=(150,)), seed=7
+    )
+    clf = StreamingClassifier(fitted, unknown_threshold=None, smoothing=smoothing)
+    values = run.values[:, run.index_of(clf.signals)]
+    preds, fresh = [], []
+    for t, v in zip(run.time.tolist(), values, strict=True):
+        preds.append(clf.update_array(t, v))
+        fresh.append(clf.fresh)
+    new = [p for p, f in zip(preds, fresh, strict=True) if f and p is not None and p.ok]
+    win = fitted.windows(run)
+    if smoothing is None:
+        labels, proba = fitted.predict_windows(win)
+    else:
+        _, proba = offline_filtered(fitted, run, parse_smoothing(smoothing))  # type: ignore[arg-type]
+        labels = np.asarray(fitted.classes)[proba.argmax(axis=1)]
+    assert len(new) == len(win) > 40
+    np.testing.assert_array_equal([p.knn_label for p in new], labels)
+    np.testing.assert_allclose([[p.probabilities[c] for c in fitted.classes] for p in new], proba, rtol=0, atol=1e-9)
+    # each fresh prediction comes at the touchdown after its window's last sample, and is held until the next one
+    t_new = np.array([p.time for p in new])
+    np.testing.assert_array_equal(t_new, run.time[win.end + 1])
+    held = [p for p, f in zip(preds, fresh, strict=True) if not f and p is not None and p.ok]
+    assert len(held) > len(new)
+    assert np.mean(np.asarray(labels) == win.labels) > 0.5  # chance is 1/3
+    # the gap (sample 150) resets: nothing to hold until a new window completes
+    gap = int(np.flatnonzero(np.diff(run.time) > 3 / run.rate)[0]) + 1
+    assert preds[gap] is not None and not preds[gap].ok and preds[gap + 1] is None

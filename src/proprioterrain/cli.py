@@ -676,9 +676,18 @@ def _run_tune(args: argparse.Namespace) -> int:
 
 
 def _add_benchmark(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol")
-    p.add_argument("dataset", choices=["borealtc"], help="which benchmark")
-    p.add_argument("--data", required=True, type=Path, help="the data set's folder")
+    p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol, or the simulated speed benchmark")
+    p.add_argument(
+        "dataset",
+        choices=["borealtc", "speeds"],
+        help="borealtc (needs --data), or speeds: paper vs robust pipeline trained at 1.0 m/s (SIMULATED)",
+    )
+    p.add_argument("--data", type=Path, help="the data set's folder (borealtc)")
+    p.add_argument("--seeds", default="7-8", help="speeds: simulation seeds, e.g. 7-8 or 3,5 (default 7-8)")
+    p.add_argument("--workers", type=_positive_int, default=2, help="speeds: simulation processes (default 2)")
+    p.add_argument("--train-seconds", type=float, default=12.0, help="speeds: s per training run (default 12)")
+    p.add_argument("--test-seconds", type=float, default=30.0, help="speeds: s per test run (default 30)")
+    p.add_argument("--course-seconds", type=float, default=60.0, help="speeds: s of mixed/operator run (default 60)")
     p.add_argument("--folds", type=_positive_int, default=5)
     p.add_argument(
         "--protocol",
@@ -706,9 +715,14 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from proprioterrain.borealtc import load_borealtc, run_benchmark
+    from proprioterrain.errors import InputError
     from proprioterrain.io import write_json
     from proprioterrain.progress import progress_bar
 
+    if args.dataset == "speeds":
+        return _run_speed_benchmark(args)
+    if args.data is None:
+        raise InputError("benchmark borealtc needs --data FOLDER")
     data = load_borealtc(args.data)
     for line in data.skipped:
         console.print(f"[yellow]skipped[/] {line}", highlight=False)
@@ -767,6 +781,39 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     out.print(table)
     if args.json:
         write_json(result, args.json)
+    return 0
+
+
+def _run_speed_benchmark(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.errors import InputError
+    from proprioterrain.io import write_json
+    from proprioterrain.speed_benchmark import KEYS, SpeedPlan, run_speed_benchmark
+
+    seconds = (args.train_seconds, args.test_seconds, args.course_seconds)
+    if min(seconds) < 5.0:
+        raise InputError("benchmark speeds: every run needs at least 5 s (--train/--test/--course-seconds)")
+    plan = SpeedPlan(tuple(_seed_list(args.seeds)), *seconds, workers=args.workers)
+    res = run_speed_benchmark(plan, log=lambda m: console.print(m, highlight=False))
+    table = Table(title=f"SIMULATED speed benchmark, trained at 1.0 m/s only (seeds {args.seeds}): accuracy")
+    table.add_column("pipeline")
+    for key in KEYS:
+        table.add_column(f"{key} m/s" if key[0].isdigit() else key, justify="right")
+    rows = (("paper (N = 9)", "paper"), ("robust", "robust"), ("robust + Bayes filter", "robust_filtered"),
+            ("beyond: robust trained at 0.5 + 1.0 m/s", "multispeed"))  # fmt: skip
+    for title, name in rows:
+        table.add_row(title, *[f"{res[name][k]:.1%}" for k in KEYS])
+    out.print(table)
+    lag = res["lag_s"]
+    out.print(
+        f"filtered robust: median transition lag {'—' if lag is None else f'{lag:.2f} s'} (mixed course), "
+        f"{res['flips_per_min']:.2f} flips per minute on uniform terrain; robust pipeline chosen by validation: "
+        + "; ".join(f"seed {s}: {r['chosen']}" for s, r in res["seeds"].items()),
+        highlight=False,
+    )
+    if args.json:
+        write_json(res, args.json)
     return 0
 
 

@@ -24,7 +24,15 @@ from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
 
-__all__ = ["PAPER_RESULTS", "DemoPlan", "paper_kwargs", "plan_jobs", "plot_clusters", "run_demo", "simulate_with_mujoco"]
+__all__ = [
+    "PAPER_RESULTS",
+    "DemoPlan",
+    "paper_kwargs",
+    "plan_jobs",
+    "plot_clusters",
+    "run_demo",
+    "simulate_with_mujoco",
+]
 
 TERRAINS = ("concrete", "grass", "rocks")
 #: the paper's offline figures (real Spot), for side-by-side printing

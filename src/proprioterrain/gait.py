@@ -59,7 +59,9 @@ class GaitWindowing:
         if self.foot not in LEGS:
             raise InputError(f"gait windows: foot {self.foot!r} is not one of {', '.join(LEGS)}")
         if self.cycles < 1 or self.max_samples < 2:
-            raise InputError(f"gait windows need cycles ≥ 1 and max_samples ≥ 2 (got {self.cycles}, {self.max_samples})")
+            raise InputError(
+                f"gait windows need cycles ≥ 1 and max_samples ≥ 2 (got {self.cycles}, {self.max_samples})"
+            )
         if self.energy_per not in ENERGY_PER:
             raise InputError(f"gait windows: energy_per {self.energy_per!r} is not one of {', '.join(ENERGY_PER)}")
 
@@ -70,12 +72,19 @@ class GaitWindowing:
 
     def to_params(self) -> dict[str, Any]:
         """The data-only form model files record (``params["gait"]``)."""
-        return {"foot": self.foot, "cycles": self.cycles, "energy_per": self.energy_per, "max_samples": self.max_samples}
+        return {
+            "foot": self.foot,
+            "cycles": self.cycles,
+            "energy_per": self.energy_per,
+            "max_samples": self.max_samples,
+        }
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> GaitWindowing:
         try:
-            return cls(str(params["foot"]), int(params["cycles"]), str(params["energy_per"]), int(params["max_samples"]))
+            return cls(
+                str(params["foot"]), int(params["cycles"]), str(params["energy_per"]), int(params["max_samples"])
+            )
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(f"bad gait window parameters {dict(params)!r}") from err
 
@@ -111,9 +120,7 @@ class GaitFeaturizer:
         rpos = {s: i for i, s in enumerate(self._rich_signals)}
         # column order of the row as built: energies, means, then each (kind, signal) of spec.other
         self._other = [(k, rpos.get(s, -1)) for k, s in spec.other]
-        self._divide = np.asarray(
-            [k in ENERGY_LIKE for k, _ in pairs], dtype=bool
-        )  # which columns energy_per divides
+        self._divide = np.asarray([k in ENERGY_LIKE for k, _ in pairs], dtype=bool)  # which columns energy_per divides
 
     def row(self, rows: NDArray[np.float64]) -> NDArray[np.float64]:
         """Features of one window whose samples are ``rows`` (length × :attr:`signals`), in the spec's order."""

@@ -9,14 +9,14 @@ without the speed-aware features (:func:`proprioterrain.gait.speed_spec`); ties 
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
-between them. ``lag_s`` is its median transition lag on the mixed course, ``flips_per_min`` its label changes
-per minute over the uniform-terrain test runs.
+between them (the filter's defaults). ``lag_s`` is its median transition lag on the mixed course,
+``flips_per_min`` its label changes per minute over the uniform-terrain test runs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,17 +24,18 @@ from numpy.typing import NDArray
 
 from proprioterrain.demo import DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco
 from proprioterrain.evaluation import transition_lags
+from proprioterrain.features import Windows
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import TerrainModel, train
 from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import UNLABELLED, Recording
-from proprioterrain.streaming import StreamingClassifier
+from proprioterrain.smoothing import CHANGE_PER_METRE, BayesFilter
+from proprioterrain.streaming import StreamingClassifier, offline_filtered
 
 __all__ = ["KEYS", "SPEEDS", "Candidate", "SpeedPlan", "candidates", "run_speed_benchmark"]
 
 SPEEDS = (0.3, 0.5, 1.0, 1.5)
 KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
-POSITION = ("body.odom.position.x", "body.odom.position.y")
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class SpeedPlan:
     test_seconds: float = 30.0
     course_seconds: float = 60.0
     workers: int = 2
-    change_per_metre: float = 0.02
+    change_per_metre: float = CHANGE_PER_METRE
 
     def demo_plan(self, seed: int) -> DemoPlan:
         return DemoPlan(
@@ -110,16 +111,11 @@ def _hold(n: int, at: NDArray[np.intp], labels: NDArray[np.str_]) -> NDArray[np.
     return out.astype(str)
 
 
-def _filtered(model: TerrainModel, rec: Recording, change_per_metre: float) -> tuple[NDArray[np.str_], Any]:
-    """Forward-filtered labels of ``rec``'s windows (in time order) and the windows."""
-    from proprioterrain.smoothing import forward_filter
-
-    win = model.windows(rec)
-    _, proba = model.predict_windows(win)
-    xy = rec.values[:, rec.index_of(POSITION)][win.end]
-    metres = np.concatenate([[0.0], np.hypot(*np.diff(xy, axis=0).T)])
-    post = forward_filter(proba, metres, change_per_metre=change_per_metre)
-    return np.asarray(model.classes)[post.argmax(axis=1)], win
+def _filtered(model: TerrainModel, rec: Recording, change_per_metre: float) -> tuple[NDArray[np.str_], Windows]:
+    """Forward-filtered labels of ``rec``'s windows (what the streaming classifier with the filter says at each
+    window) and the windows."""
+    _, post = offline_filtered(model, rec, BayesFilter(change_per_metre=change_per_metre))
+    return np.asarray(model.classes)[post.argmax(axis=1)], model.windows(rec)
 
 
 def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
@@ -127,9 +123,7 @@ def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
     return float(np.mean(truth[scored] == label[scored]))
 
 
-def _one_seed(
-    recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Callable[[str], None]
-) -> dict[str, Any]:
+def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Callable[[str], None]) -> dict[str, Any]:
     train_recs = recs_by_role["train"]
     paper = train(train_recs, **paper_kwargs())
     scored = [(_validate(c, train_recs), -i, c) for i, c in enumerate(candidates())]
@@ -160,7 +154,9 @@ def _one_seed(
         rec = recs_by_role[role][0]
         truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
         for name, model in (("paper", paper), ("robust", robust), ("multispeed", multi)):
-            out[name][role] = float(summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"])
+            out[name][role] = float(
+                summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"]
+            )
         labels, win = _filtered(robust, rec, plan.change_per_metre)
         held = _hold(len(rec), win.end + 1, labels)
         out["robust_filtered"][role] = _per_sample(truth, held)
@@ -213,9 +209,3 @@ def run_speed_benchmark(
     result["seeds"] = {str(s): {k: v for k, v in r.items() if k != "lags"} for s, r in per_seed.items()}
     result["plan"] = {**plan.__dict__, "seeds": list(plan.seeds)}
     return result
-
-
-def tiny_plan(seeds: Sequence[int], workers: int) -> SpeedPlan:
-    """A few seconds per run (tests and smoke checks)."""
-    return replace(SpeedPlan(), seeds=tuple(seeds), train_seconds=8.0, test_seconds=8.0, course_seconds=15.0,
-                   workers=workers)  # fmt: skip

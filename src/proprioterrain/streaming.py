@@ -393,6 +393,9 @@ class StreamingClassifier:
                 take.append(n + pos[signal])
             else:
                 take.append(2 * n + kind_pos[kind] * len(rich_signals) + rich_pos[signal])
+        if self._gait is not None:  # the featurizer's row is in the spec's order, the model's in mRMR order
+            spec_pos = {name: i for i, name in enumerate(model.spec.names)}
+            take = [spec_pos[name] for name in model.features]
         self._take = np.asarray(take, dtype=np.intp)
         self._head = model.head is not None
         self._log = log_mask(model.features) if model.params.get("log_energy") else None
@@ -476,7 +479,7 @@ class StreamingClassifier:
         over its signals with the offline code (:func:`family_features` of one window). Gait models: the row of
         the last completed gait window."""
         if isinstance(self._rolling, GaitBuffer):
-            return self._last_gait_row
+            return np.asarray(self._last_gait_row[self._take])
         base = self._stats.stacked()
         if not self._rich_kinds:
             return np.asarray(base[self._take])
