@@ -52,7 +52,11 @@ __all__ = [
     "BorealTC",
     "Method",
     "load_borealtc",
+    "per_metre",
     "run_benchmark",
+    "run_speed",
+    "run_speed_protocol",
+    "speed_terciles",
 ]
 
 STREAMS: dict[str, tuple[str, ...]] = {
@@ -446,3 +450,125 @@ def _us_per_window(est: TerrainClassifier, names: Sequence[str], rec: Recording,
 
 def _regroup(win: Windows, group: int) -> Windows:
     return Windows(win.X, win.names, win.time, win.labels, win.pure, np.full(len(win), group, dtype=np.intp), win.end)
+
+
+# ---------------------------------------------------------------------------------------------------- speed terciles
+WHEEL_SPEED = ("pro.velL", "pro.velR")
+MIN_METRES = 0.01  # distance floor of a window's per-metre energy (the robot standing)
+SPEED_VARIANTS = ("paper", "per-metre added", "per-metre instead")
+
+
+def run_speed(run: BorealRun) -> float:
+    """A run's measured speed: mean |(velL + velR)/2| over its samples (m/s)."""
+    rec = run.recording
+    vel = rec.values[:, rec.index_of(WHEEL_SPEED)]
+    return float(np.mean(np.abs(vel.mean(axis=1))))
+
+
+def speed_terciles(data: BorealTC) -> NDArray[np.intp]:
+    """Tercile (0 slow, 1, 2 fast) of each run by measured wheel speed, within its terrain (so every held-out
+    tercile holds every terrain, and training always sees each terrain)."""
+    out = np.zeros(len(data.runs), dtype=np.intp)
+    for terrain in data.terrains:
+        idx = np.array([i for i, r in enumerate(data.runs) if r.terrain == terrain])
+        ranked = idx[np.argsort([run_speed(data.runs[i]) for i in idx], kind="stable")]
+        for t, part in enumerate(np.array_split(ranked, 3)):
+            out[part] = t
+    return out
+
+
+def per_metre(win: Windows, window_s: float, variant: str) -> Windows:
+    """The speed-normalised energy variant of paper-feature windows: each ``energy:`` column divided by the
+    metres driven in the window (|mean wheel speed| × its length), added beside the energies or instead."""
+    if variant == "paper":
+        return win
+    speed = np.abs(win.columns([f"mean:{s}" for s in WHEEL_SPEED]).mean(axis=1))
+    metres = np.maximum(speed * window_s, MIN_METRES)
+    energy = [n for n in win.names if n.startswith("energy:")]
+    scaled = win.columns(energy) / metres[:, None]
+    names = [f"{n}/m" for n in energy]
+    if variant == "per-metre instead":
+        rest = [n for n in win.names if not n.startswith("energy:")]
+        return replace(win, X=np.hstack([scaled, win.columns(rest)]), names=tuple(names + rest))
+    return replace(win, X=np.hstack([win.X, scaled]), names=(*win.names, *names))
+
+
+def run_speed_protocol(
+    data: BorealTC,
+    *,
+    partition_s: float = 5.0,
+    window_s: float = 1.7,
+    stride_s: float = 0.1,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Leave one speed tercile out: train on the runs of two terciles, test on the third, each in turn.
+
+    ``paper`` is the paper's pipeline (energy + mean, FCQ 22, 65 % PCA, 5-NN, scaled); ``robust`` the same
+    estimator on the speed-aware candidates that win a validation inside the training terciles (train on one,
+    score on the other, both ways): the paper's, per-metre energies added, or per-metre energies instead.
+    """
+    rate = float(np.median([r.recording.rate for r in data.runs]))
+    window, stride = round(window_s * rate), max(1, round(stride_s * rate))
+    signals = list(data.runs[0].recording.names)
+    spec = FeatureSpec(energy=tuple(signals), mean=tuple(signals))
+    parts = _partitions(data, spec, partition_s, window)
+    parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
+    tercile = speed_terciles(data)
+    part_tercile = np.array([tercile[p.run] for p in parts])
+    K = min(int(PAPER["n_features"]), len(spec.names))
+    fit = _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)
+
+    def windows(idx: NDArray[np.intp], balanced: bool) -> Windows:
+        strides = _balanced_strides(parts, idx, stride) if balanced else dict.fromkeys(data.terrains, stride)
+        return _take(parts, idx, strides)
+
+    folds: list[dict[str, Any]] = []
+    for held in range(3):
+        train_t = [t for t in range(3) if t != held]
+        tr, te = np.flatnonzero(part_tercile != held), np.flatnonzero(part_tercile == held)
+        train, test = windows(tr, True), windows(te, False)
+        # validation inside the training terciles only: each trains on one and is scored on the other
+        val: dict[str, float] = {}
+        for variant in SPEED_VARIANTS:
+            accs = []
+            for a, b in (train_t, train_t[::-1]):
+                ia, ib = np.flatnonzero(part_tercile == a), np.flatnonzero(part_tercile == b)
+                pred, _ = fit(
+                    per_metre(windows(ia, True), window_s, variant), per_metre(windows(ib, False), window_s, variant)
+                )
+                accs.append(float(np.mean(pred == windows(ib, False).labels)))
+            val[variant] = float(np.mean(accs))
+        chosen = max(SPEED_VARIANTS, key=lambda v: val[v])  # ties: the earlier (the paper's) variant
+        paper_pred, _ = fit(train, test)
+        robust_pred, _ = fit(per_metre(train, window_s, chosen), per_metre(test, window_s, chosen))
+        speeds = [run_speed(data.runs[i]) for i in np.flatnonzero(tercile == held)]
+        fold: dict[str, Any] = {
+            "held_out_tercile": held,
+            "speed_range_m_s": [float(min(speeds)), float(max(speeds))],
+            "test_windows": len(test),
+            "paper": _scores(test.labels, paper_pred, data.terrains),
+            "robust": _scores(test.labels, robust_pred, data.terrains),
+            "robust_variant": chosen,
+            "validation": val,
+        }
+        folds.append(fold)
+        if progress:
+            progress(
+                f"tercile {held} held out: paper {fold['paper']['accuracy']:.4f}, robust "
+                f"{fold['robust']['accuracy']:.4f} ({chosen})"
+            )
+    return {
+        "dataset": "BorealTC",
+        "protocol": {
+            "name": "speed",
+            "partition_s": partition_s,
+            "window_s": window_s,
+            "stride_s": stride_s,
+            "terciles": "by mean |wheel speed| of each run, within its terrain",
+        },
+        "runs": len(data.runs),
+        "partitions": len(parts),
+        "folds": folds,
+        "paper": float(np.mean([f["paper"]["accuracy"] for f in folds])),
+        "robust": float(np.mean([f["robust"]["accuracy"] for f in folds])),
+    }

@@ -691,9 +691,10 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--folds", type=_positive_int, default=5)
     p.add_argument(
         "--protocol",
-        choices=["published", "runs"],
+        choices=["published", "runs", "speed"],
         default="published",
-        help="split by 5 s partitions as published, or keep whole runs together (a run not seen) (published)",
+        help="split by 5 s partitions as published, keep whole runs together (a run not seen), or leave one "
+        "wheel-speed tercile of runs out, paper vs speed-aware pipeline (published)",
     )
     p.add_argument(
         "--classifier",
@@ -733,6 +734,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         for run in data.runs:
             write_recording(run.recording, args.export / f"{run.terrain}_{run.run}.parquet")
         out.print(f"exported {len(data.runs)} labelled recordings to {args.export}", highlight=False)
+    if args.protocol == "speed":
+        return _boreal_speed(data, args)
     with progress_bar() as bar:
         task = bar.add_task("folds × pipelines", total=None)
 
@@ -781,6 +784,39 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     out.print(table)
     if args.json:
         write_json(result, args.json)
+    return 0
+
+
+def _boreal_speed(data: Any, args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.borealtc import run_speed_protocol
+    from proprioterrain.io import write_json
+    from proprioterrain.progress import progress_bar
+
+    with progress_bar() as bar:
+        task = bar.add_task("held-out speed terciles", total=3)
+
+        def step(msg: str) -> None:
+            bar.console.print(msg, highlight=False)
+            bar.advance(task)
+
+        res = run_speed_protocol(data, progress=step)
+    table = Table(title="BorealTC, leave one wheel-speed tercile of runs out (train on the other two): accuracy")
+    table.add_column("held-out tercile")
+    table.add_column("speed, m/s", justify="right")
+    table.add_column("paper", justify="right")
+    table.add_column("robust (speed-aware)", justify="right", style="bold")
+    table.add_column("robust features (chosen by validation)")
+    names = ("slow", "middle", "fast")
+    for f in res["folds"]:
+        lo, hi = f["speed_range_m_s"]
+        table.add_row(names[f["held_out_tercile"]], f"{lo:.2f}–{hi:.2f}", f"{f['paper']['accuracy']:.4f}",
+                      f"{f['robust']['accuracy']:.4f}", f["robust_variant"])  # fmt: skip
+    table.add_row("mean", "", f"{res['paper']:.4f}", f"{res['robust']:.4f}", "")
+    out.print(table)
+    if args.json:
+        write_json(res, args.json)
     return 0
 
 
