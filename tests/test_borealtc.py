@@ -7,9 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proprioterrain.borealtc import _outer_folds, load_borealtc, run_benchmark
+from proprioterrain.borealtc import (
+    SPEED_VARIANTS,
+    _outer_folds,
+    load_borealtc,
+    per_metre,
+    run_benchmark,
+    run_speed_protocol,
+    speed_terciles,
+)
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError
+from proprioterrain.features import FeatureSpec, window_features
 
 from conftest import shared_data
 
@@ -127,3 +136,41 @@ def test_real_borealtc_reaches_the_paper_pipeline_target(tmp_path: Path) -> None
     assert result["runs"] == 68
     assert paper["accuracy"] >= 0.85
     assert len(paper["folds"]) == 5
+
+
+def _write_speed_run(folder: Path, run: str, level: float, speed: float, seconds: float = 16.0) -> None:
+    """A run driven at ``speed`` m/s (both wheels), IMU noise growing with the speed."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(int(level * 100) + int(run))
+    t = np.arange(0, seconds, 0.01)
+    imu = np.column_stack([t, *[rng.normal(0, level * speed, t.size) for _ in range(6)]])
+    np.savetxt(folder / f"imu_{run}.csv", imu, delimiter=",", header="time,wx,wy,wz,ax,ay,az", comments="")
+    tp = np.arange(0.02, seconds, 1 / 6.5)
+    pro = np.column_stack([tp, np.full(tp.size, level), np.full(tp.size, level), np.full((2, tp.size), speed).T])
+    np.savetxt(folder / f"pro_{run}.csv", pro, delimiter=",", header="time,curL,curR,velL,velR", comments="")
+
+
+def test_speed_terciles_hold_each_terrain_out_at_each_speed(tmp_path: Path) -> None:
+    """Runs at 0.2/0.5/0.9 m/s (written out of order) fall in terciles 0/1/2 within each terrain; each held-out
+    tercile is tested on every terrain; per-metre energies are the energies over |speed| × 1.7 s."""
+    speeds = {"00": 0.9, "01": 0.2, "02": 0.5}
+    for c, level in (("A", 0.1), ("B", 1.0)):
+        for r, v in speeds.items():
+            _write_speed_run(tmp_path / c, r, level, v)
+    data = load_borealtc(tmp_path)
+    terciles = speed_terciles(data)
+    assert {(run.terrain, run.run): int(t) for run, t in zip(data.runs, terciles, strict=True)} == {
+        (c, r): {0.2: 0, 0.5: 1, 0.9: 2}[v] for c in "AB" for r, v in speeds.items()
+    }
+    result = run_speed_protocol(data)
+    assert [f["held_out_tercile"] for f in result["folds"]] == [0, 1, 2]
+    for fold in result["folds"]:
+        assert set(fold["paper"]["f1"]) == {"A", "B"} and fold["robust_variant"] in SPEED_VARIANTS
+        assert 0.0 <= fold["paper"]["accuracy"] <= 1.0 and 0.0 <= fold["robust"]["accuracy"] <= 1.0
+    rec = data.runs[0].recording
+    win = window_features(rec, FeatureSpec(energy=tuple(rec.names), mean=tuple(rec.names)), 170, 170)
+    scaled = per_metre(win, 1.7, "per-metre instead")
+    e = win.columns(["energy:imu.ax"])[:, 0]
+    speed = win.columns(["mean:pro.velL"])[:, 0]
+    np.testing.assert_allclose(scaled.columns(["energy:imu.ax/m"])[:, 0], e / (speed * 1.7), rtol=1e-12)
+    assert not any(n.startswith("energy:") and not n.endswith("/m") for n in scaled.names)

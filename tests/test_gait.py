@@ -106,3 +106,19 @@ def test_gait_model_file_records_the_windowing(tmp_path: Path) -> None:
     assert np.mean(model.predict_windows(a)[0] == a.labels) > 0.6
     with pytest.raises(InputError, match="stride"):
         model.windows(test, stride=1)
+
+
+def test_train_cli_gait_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from proprioterrain.cli import main
+    from proprioterrain.io import write_recording
+
+    for s, t in enumerate(TERRAIN_STYLE):
+        write_recording(with_gait(synthetic_recording([t], seed=s), seed=s), tmp_path / "train" / f"{t}.parquet")
+    model = tmp_path / "m.npz"
+    args = ["train", str(tmp_path / "train"), "--model", str(model), "--features", "6", "--variance", "0.9"]
+    assert main([*args, "--gait", "2:metre:hr", "--speed-features"]) == 0
+    assert load_model(model).gait == GaitWindowing(foot="hr", cycles=2, energy_per="metre")
+    capsys.readouterr()
+    assert main([*args, "--gait", "2:hourly"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "energy_per" in err and len(err.splitlines()) == 1

@@ -238,9 +238,37 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="candidate features: a preset (paper: energy + penetration mean; rich: every kind) "
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
+    p.add_argument(
+        "--gait",
+        metavar="CYCLES[:PER[:FOOT]]",
+        help="gait-cycle windows instead of N samples: CYCLES cycles of FOOT (fl), energy-like kinds per "
+        "cycle, sample or metre (cycle), e.g. 2:metre",
+    )
+    p.add_argument(
+        "--speed-features", action="store_true", help="add the measured body speed (and with --gait the cadence)"
+    )
     _add_classifier_options(p)
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
+
+
+def _gait_option(text: str | None) -> Any:
+    """``--gait CYCLES[:PER[:FOOT]]`` → a :class:`~proprioterrain.gait.GaitWindowing` (None when not given)."""
+    from proprioterrain.errors import InputError
+    from proprioterrain.gait import GaitWindowing
+
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        cycles = int(parts[0])
+    except ValueError:
+        raise InputError(f"--gait {text!r}: use CYCLES[:PER[:FOOT]], e.g. 2:metre:fl") from None
+    if len(parts) > 3:
+        raise InputError(f"--gait {text!r}: use CYCLES[:PER[:FOOT]], e.g. 2:metre:fl")
+    per = parts[1] if len(parts) > 1 else "cycle"
+    foot = parts[2] if len(parts) > 2 else "fl"
+    return GaitWindowing(foot=foot, cycles=cycles, energy_per=per)
 
 
 def _add_classifier_options(p: argparse.ArgumentParser) -> None:
@@ -301,13 +329,20 @@ def _run_train(args: argparse.Namespace) -> int:
         families=args.families,
         classifier=args.classifier,
         classifier_params=_classifier_params(args),
+        gait=_gait_option(args.gait),
+        speed_features=args.speed_features,
     )
     save_model(model, args.model)
     summary = _model_summary(model)
     out.print(
         f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
-        f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
-        f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
+        f"{len(model.classes)} terrains {', '.join(model.classes)}; "
+        + (
+            f"window {model.window} samples ({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); "
+            if model.gait is None
+            else f"gait windows {model.params['gait']} at {model.rate_hz:.2f} Hz; "
+        )
+        + f"{len(model.features)} features from "
         f"{len(model.signals)} signals → "
         + (
             f"{model.n_components} principal components; k = {model.n_neighbors}"

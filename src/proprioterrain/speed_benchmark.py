@@ -5,7 +5,8 @@ The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per se
 pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is chosen per seed by
 validation inside the 1.0 m/s training data only (leave one training seed out, mean accuracy): gait-cycle
 windows (1 or 2 cycles, energy per cycle, per sample or per metre walked) or the fixed window, each with and
-without the speed-aware features (:func:`proprioterrain.gait.speed_spec`); ties go to the earlier candidate.
+without the speed-aware features (:func:`proprioterrain.gait.speed_spec`; the fixed window without them is the
+paper's pipeline itself); ties go to the earlier candidate.
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
@@ -62,7 +63,7 @@ def candidates() -> list[Candidate]:
         for per in ("cycle", "sample", "metre")
         for speed in (False, True)
     ]
-    return [*out, Candidate(None, True)]
+    return [*out, Candidate(None, True), Candidate(None, False)]
 
 
 @dataclass(frozen=True)
