@@ -9,6 +9,7 @@ from scipy import stats
 from proprioterrain.errors import InputError
 from proprioterrain.features import (
     FEATURE_KINDS,
+    GAIT_KINDS,
     RICH_KINDS,
     FeatureSpec,
     default_spec,
@@ -247,7 +248,7 @@ def test_rich_preset_and_kind_lists() -> None:
     rich = families_spec(rec.names, "rich")
     signals = ["joint.fl_kn.load", "joint.fl_kn.velocity", "foot.fl.penetration_mean"]  # never cmd.*
     assert rich.signals == signals
-    assert len(rich.names) == len(FEATURE_KINDS) * 3 == 75
+    assert len(rich.names) == (len(FEATURE_KINDS) - len(GAIT_KINDS)) * 3 == 75  # cadence: gait windows only
     assert rich.names[:3] == [f"energy:{s}" for s in signals]
     assert rich.names[-1] == "entropy:foot.fl.penetration_mean"
     picked = families_spec(rec.names, "skew, energy")
@@ -255,7 +256,7 @@ def test_rich_preset_and_kind_lists() -> None:
     assert families_spec(rec.names, "paper,std").names == [*default_spec(rec.names).names] + [
         f"std:{s}" for s in signals
     ]
-    for bad in ("", "variance", "paper,fft"):
+    for bad in ("", "variance", "paper,fft", "cadence"):
         with pytest.raises(InputError, match="feature famil"):
             families_spec(rec.names, bad)
 

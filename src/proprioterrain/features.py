@@ -178,11 +178,11 @@ def families_spec(signals: Iterable[str], families: str | Sequence[str] = "paper
             pairs.update(default_spec(usable).pairs)
         elif item in PRESETS:
             pairs.update((k, s) for k in PRESETS[item] for s in usable)
-        elif item in FEATURE_KINDS:
+        elif item in PRESETS["rich"]:  # the gait kinds come with gait windows (gait.speed_spec), not per signal
             pairs.update((item, s) for s in usable)
         else:
             raise InputError(
-                f"unknown feature family {item!r} (presets: {', '.join(PRESETS)}; kinds: {', '.join(FEATURE_KINDS)})"
+                f"unknown feature family {item!r} (presets: {', '.join(PRESETS)}; kinds: {', '.join(PRESETS['rich'])})"
             )
     order = {s: i for i, s in enumerate(usable)}
     ranked = sorted(pairs, key=lambda p: (FEATURE_KINDS.index(p[0]), order[p[1]]))
