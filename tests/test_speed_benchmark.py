@@ -14,8 +14,8 @@ KEYS = {"0.3", "0.5", "1.0", "1.5", "mixed", "operator"}
 
 def test_benchmark_speeds_writes_the_issue_shape(tmp_path: Path) -> None:
     out = tmp_path / "speeds.json"
-    args = ["benchmark", "speeds", "--seeds", "900", "--train-seconds", "6", "--test-seconds", "6",
-            "--course-seconds", "12", "--json", str(out)]  # fmt: skip
+    args = ["benchmark", "speeds", "--seeds", "900", "--train-seconds", "5", "--test-seconds", "5",
+            "--course-seconds", "10", "--json", str(out)]  # fmt: skip
     assert main(args) == 0
     res = json.loads(out.read_text())
     for name in ("paper", "robust", "robust_filtered"):
