@@ -642,5 +642,5 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
         fitted = fit_head(fitted, X, y_idx, classifier=model.classifier, hyper=model.params)
     added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
     info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
-    gait = {"gait": model.params["gait"]} if "gait" in model.params else {}
-    return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info, params={**fitted.params, **gait})
+    kept = {k: model.params[k] for k in ("smoothing", "gait") if k in model.params}  # a filter, gait windows stay
+    return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info, params={**fitted.params, **kept})

@@ -11,7 +11,8 @@ Per-speed figures are offline window accuracies; mixed and operator runs are cla
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
 between them (the filter's defaults). ``lag_s`` is its median transition lag on the mixed course,
-``flips_per_min`` its label changes per minute over the uniform-terrain test runs.
+``flips_per_min`` its label changes per minute on the uniform-terrain test runs (mean over the runs; labels
+held between windows, :func:`proprioterrain.evaluation.flips_per_minute`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.demo import DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco
-from proprioterrain.evaluation import transition_lags
+from proprioterrain.evaluation import flips_per_minute, median_lag, transition_lags
 from proprioterrain.features import Windows
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import TerrainModel, train
@@ -115,7 +116,7 @@ def _hold(n: int, at: NDArray[np.intp], labels: NDArray[np.str_]) -> NDArray[np.
 def _filtered(model: TerrainModel, rec: Recording, change_per_metre: float) -> tuple[NDArray[np.str_], Windows]:
     """Forward-filtered labels of ``rec``'s windows (what the streaming classifier with the filter says at each
     window) and the windows."""
-    _, post = offline_filtered(model, rec, BayesFilter(change_per_metre=change_per_metre))
+    _, post = offline_filtered(model, rec, BayesFilter(change_per_metre=change_per_metre), unknown_threshold=None)
     return np.asarray(model.classes)[post.argmax(axis=1)], model.windows(rec)
 
 
@@ -133,7 +134,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
     robust = best.train(train_recs)
     multi = best.train(train_recs + recs_by_role["train-extra"])
     out: dict[str, dict[str, float]] = {"paper": {}, "robust": {}, "robust_filtered": {}, "multispeed": {}}
-    flips, minutes = 0, 0.0
+    flips: list[float] = []
     for speed in SPEEDS:
         tests = recs_by_role[f"test-{speed}"]
         key = f"{speed:.1f}"
@@ -147,10 +148,11 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             keep = win.labels != UNLABELLED
             right += int(np.sum(labels[keep] == win.labels[keep]))
             total += int(keep.sum())
-            flips += int(np.count_nonzero(labels[1:] != labels[:-1]))
-            minutes += float(rec.time[-1] - rec.time[0]) / 60.0
+            truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
+            fpm = flips_per_minute(rec.time, truth, _hold(len(rec), win.end + 1, labels))
+            flips.extend([] if fpm is None else [fpm])
         out["robust_filtered"][key] = right / max(1, total)
-    lag: list[float] = []
+    lag: list[dict[str, Any]] = []
     for role in ("mixed", "operator"):
         rec = recs_by_role[role][0]
         truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
@@ -164,12 +166,11 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
         if role == "mixed":
             shown = held != ""
             lags = transition_lags(rec.time[shown], truth[shown], held[shown])
-            lag.extend(x["lag_s"] for x in lags if x["lag_s"] is not None)
+            lag.extend(lags)
     return {
         **out,
         "lags": lag,
-        "flips": flips,
-        "minutes": minutes,
+        "flips_per_min": flips,
         "chosen": best.name,
         "validation": {c.name: s for s, _, c in scored},
         "multispeed_note": "trained at 0.5 + 1.0 m/s (reported apart: the acceptance is about one training speed)",
@@ -203,10 +204,9 @@ def run_speed_benchmark(
     result: dict[str, Any] = {"simulated": True, "note": "SIMULATED data (MuJoCo Spot): not real-robot accuracy"}
     for name in ("paper", "robust", "robust_filtered", "multispeed"):
         result[name] = {k: float(np.mean([r[name][k] for r in per_seed.values()])) for k in KEYS}
-    lags = [x for r in per_seed.values() for x in r["lags"]]
-    result["lag_s"] = float(np.median(lags)) if lags else None
-    minutes = sum(r["minutes"] for r in per_seed.values())
-    result["flips_per_min"] = sum(r["flips"] for r in per_seed.values()) / minutes if minutes else None
+    result["lag_s"] = median_lag([x for r in per_seed.values() for x in r["lags"]])
+    flips = [x for r in per_seed.values() for x in r["flips_per_min"]]
+    result["flips_per_min"] = float(np.mean(flips)) if flips else None
     result["seeds"] = {str(s): {k: v for k, v in r.items() if k != "lags"} for s, r in per_seed.items()}
     result["plan"] = {**plan.__dict__, "seeds": list(plan.seeds)}
     return result

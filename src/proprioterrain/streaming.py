@@ -19,6 +19,9 @@ walked, which also reads the planar body velocity :data:`~proprioterrain.smoothi
 for stability; it is off by default, which keeps the outputs equal to the offline ones. When it is on, each
 prediction also carries the raw (unsmoothed) label and probabilities, and the Bayes filter's output equals
 :func:`~proprioterrain.smoothing.forward_filter` over the offline windows (:func:`offline_filtered`).
+``unknown`` under the Bayes filter: a novel window (novelty above the threshold) is ``unknown`` on the raw
+output and gives the filter no evidence (a flat emission; the prior still moves with the distance), so the
+filtered label is always the belief's most likely known terrain.
 
 No file or ROS access here: :meth:`StreamingClassifier.load` merely delegates to :func:`proprioterrain.io.load_model`.
 """
@@ -53,11 +56,11 @@ from proprioterrain.smoothing import (
     Smoothing,
     forward_filter,
     parse_smoothing,
-    sample_metres,
-    window_metres,
+    window_distances,
 )
 
 __all__ = [
+    "FROM_MODEL",
     "UNKNOWN",
     "BayesFilter",
     "EnergyMean",
@@ -409,6 +412,7 @@ class StreamingClassifier:
         self._novelty_threshold = float(model.novelty_threshold)
         self._n_classes = len(self.classes)
         self._zeros = dict.fromkeys(self.classes, 0.0)
+        self._flat = np.full(self._n_classes, 1.0 / self._n_classes)  # a novel window's emission: no evidence
 
         self._stats = EnergyMean(n)
         self._rolling: Rolling | GaitBuffer = (
@@ -631,14 +635,15 @@ class StreamingClassifier:
         votes = [int(self._train_labels[found_idx])] if self._k == 1 else self._train_labels[found_idx].tolist()
         proba, weighted, best, novelty = vote.vote_one(votes, dist, self._n_classes, self._novelty_threshold)
         raw_label, raw_proba = "", None
+        novel = novelty > self.unknown_threshold
         if self.smoothing is not None:
-            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_label = UNKNOWN if novel else self.classes[best]
             raw_proba = dict(zip(self.classes, proba, strict=True))
-            smoothed = self.smoothing(np.array(proba), best, self._walked)
+            smoothed = self.smoothing(self._flat if novel and self._distance else np.array(proba), best, self._walked)
             self._walked = 0.0
             proba, best = smoothed.tolist(), int(smoothed.argmax())
         knn_label = self.classes[best]
-        if novelty > self.unknown_threshold:
+        if novel and not self._distance:
             label, cost = UNKNOWN, self._unknown_cost
         else:
             label, cost = knn_label, self._class_cost[best]
@@ -673,14 +678,15 @@ class StreamingClassifier:
         best = int(proba.argmax())
         values = proba.tolist()
         raw_label, raw_proba = "", None
+        novel = novelty > self.unknown_threshold
         if self.smoothing is not None:
-            raw_label = UNKNOWN if novelty > self.unknown_threshold else self.classes[best]
+            raw_label = UNKNOWN if novel else self.classes[best]
             raw_proba = dict(zip(self.classes, values, strict=True))
-            smoothed = self.smoothing(proba, best, self._walked)
+            smoothed = self.smoothing(self._flat if novel and self._distance else proba, best, self._walked)
             self._walked = 0.0
             values, best = smoothed.tolist(), int(smoothed.argmax())
         head_label = self.classes[best]
-        if novelty > self.unknown_threshold:
+        if novel and not self._distance:
             label, cost = UNKNOWN, self._unknown_cost
         else:
             label, cost = head_label, self._class_cost[best]
@@ -700,35 +706,30 @@ def offline_filtered(
     recordings: Recording | list[Recording],
     smoothing: BayesFilter,
     *,
+    unknown_threshold: float | None = 1.0,
     stride: int = 1,
     max_gap_periods: float = 2.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The offline windows' raw probabilities and their :func:`forward_filter` output, as (raw, filtered).
 
     What a :class:`StreamingClassifier` with ``smoothing`` gives at stride 1 (a gait model: at every touchdown that
-    completes a window): the filter restarts at every
-    recording and gap, and walks the distance of the samples between window ends. A recording without
+    completes a window): the filter restarts at every recording and gap, walks the distance of the samples between
+    the samples where windows are classified, and takes no evidence from the windows whose novelty exceeds
+    ``unknown_threshold`` (None: never). A recording without
     :data:`~proprioterrain.smoothing.SPEED_SIGNALS` is refused (one line).
     """
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
     gait = model.gait is not None  # a gait window is classified at the touchdown after its last sample
     win = model.windows(recs, stride=None if gait else stride)
     _, proba = model.predict_windows(win)
-    metres = np.empty(len(win))
-    for g, rec in enumerate(recs):
-        missing = [s for s in SPEED_SIGNALS if s not in rec.names]
-        if missing:
-            name = rec.meta.source or f"recording {g}"
-            raise InputError(f"{name}: the bayes filter needs the body velocity for the distance: lacks {missing[0]}")
-        rows = np.flatnonzero(win.groups == g)
-        vx, vy = (rec.values[:, rec.index_of([s])[0]] for s in SPEED_SIGNALS)
-        per = sample_metres(rec.time, vx, vy)
-        bounds = np.array([a for a, _ in rec.segments(max_gap_periods)])
-        at = win.end[rows] + int(gait)
-        starts = bounds[np.searchsorted(bounds, at, side="right") - 1]
-        metres[rows] = window_metres(per, at, starts)
+    emission = proba
+    if unknown_threshold is not None:
+        dist, _ = model.kneighbors(model.project(win.columns(model.features)))
+        novel = model.novelty(dist) > unknown_threshold
+        emission = np.where(novel[:, None], 1.0 / proba.shape[1], proba)
+    metres = window_distances(recs, win.groups, win.end + int(gait), max_gap_periods=max_gap_periods)
     filtered = forward_filter(
-        proba,
+        emission,
         metres,
         change_per_metre=smoothing.change_per_metre,
         floor=smoothing.floor,
