@@ -8,6 +8,12 @@ from pathlib import Path
 import pytest
 
 from proprioterrain.cli import main
+from proprioterrain.gait import GaitWindowing
+from proprioterrain.model import train
+from proprioterrain.speed_benchmark import _filtered
+from proprioterrain.streaming import StreamingClassifier
+
+from conftest import TERRAIN_STYLE, synthetic_recording, with_gait
 
 KEYS = {"0.3", "0.5", "1.0", "1.5", "mixed", "operator"}
 
@@ -32,3 +38,22 @@ def test_benchmark_speeds_refuses_tiny_runs(capsys: pytest.CaptureFixture[str]) 
     assert main(["benchmark", "speeds", "--test-seconds", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "at least 5 s" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("gait", [None, GaitWindowing(cycles=2)])
+def test_filtered_labels_line_up_with_the_streamed_windows(gait: GaitWindowing | None) -> None:
+    """The filtered robust labels are one per window the streaming classifier classifies, at its sample."""
+    recs = [with_gait(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
+    model = train(recs, n_features=8, variance=0.9, gait=gait)
+    run = with_gait(synthetic_recording(["grass", "rocks"], seconds_each=6.0, seed=5), seed=5)
+    labels, win, at = _filtered(model, run, 0.1)
+    clf = StreamingClassifier(model, unknown_threshold=None, smoothing="bayes:0.1")
+    values = run.values[:, run.index_of(clf.signals)]
+    fresh = []
+    for i, (t, v) in enumerate(zip(run.time.tolist(), values, strict=True)):
+        pred = clf.update_array(t, v)
+        if pred is not None and pred.ok and (gait is None or clf.fresh):
+            fresh.append((i, pred.label))
+    assert len(labels) == len(win) == len(at) == len(fresh) > 10
+    assert [i for i, _ in fresh] == at.tolist()
+    assert [lab for _, lab in fresh] == labels.tolist()

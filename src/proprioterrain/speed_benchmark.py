@@ -113,11 +113,15 @@ def _hold(n: int, at: NDArray[np.intp], labels: NDArray[np.str_]) -> NDArray[np.
     return out.astype(str)
 
 
-def _filtered(model: TerrainModel, rec: Recording, change_per_metre: float) -> tuple[NDArray[np.str_], Windows]:
-    """Forward-filtered labels of ``rec``'s windows (what the streaming classifier with the filter says at each
-    window) and the windows."""
+def _filtered(
+    model: TerrainModel, rec: Recording, change_per_metre: float
+) -> tuple[NDArray[np.str_], Windows, NDArray[np.intp]]:
+    """Forward-filtered labels of the windows the streaming classifier with the filter classifies (a gait model's
+    windows, else every stride-1 window), the windows, and the sample at which each is classified."""
     _, post = offline_filtered(model, rec, BayesFilter(change_per_metre=change_per_metre), unknown_threshold=None)
-    return np.asarray(model.classes)[post.argmax(axis=1)], model.windows(rec)
+    gait = model.gait is not None
+    win = model.windows(rec) if gait else model.windows(rec, stride=1)
+    return np.asarray(model.classes)[post.argmax(axis=1)], win, win.end + int(gait)
 
 
 def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
@@ -144,12 +148,12 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][key] = float(np.mean(pred == win.labels))
         right, total = 0, 0
         for rec in tests:
-            labels, win = _filtered(robust, rec, plan.change_per_metre)
+            labels, win, at = _filtered(robust, rec, plan.change_per_metre)
             keep = win.labels != UNLABELLED
             right += int(np.sum(labels[keep] == win.labels[keep]))
             total += int(keep.sum())
             truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
-            fpm = flips_per_minute(rec.time, truth, _hold(len(rec), win.end + 1, labels))
+            fpm = flips_per_minute(rec.time, truth, _hold(len(rec), at, labels))
             flips.extend([] if fpm is None else [fpm])
         out["robust_filtered"][key] = right / max(1, total)
     lag: list[dict[str, Any]] = []
@@ -160,8 +164,8 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][role] = float(
                 summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"]
             )
-        labels, win = _filtered(robust, rec, plan.change_per_metre)
-        held = _hold(len(rec), win.end + 1, labels)
+        labels, win, at = _filtered(robust, rec, plan.change_per_metre)
+        held = _hold(len(rec), at, labels)
         out["robust_filtered"][role] = _per_sample(truth, held)
         if role == "mixed":
             shown = held != ""
