@@ -8,6 +8,10 @@ classified exactly as the offline pipeline classifies the same window (``model.w
 energy and mean are recomputed on the buffered window each sample by the offline code (vectorised over the
 signals); an SVM or LightGBM model gives its calibrated probabilities, with novelty still from the neighbour index.
 
+A gait-window model (:mod:`proprioterrain.gait`) keeps a :class:`GaitBuffer` instead: it classifies at each
+touchdown of the reference foot that completes a window, with the offline row code, and returns that prediction
+again (time stamp updated, :attr:`StreamingClassifier.fresh` False) on the samples in between.
+
 Bad input never raises. A sample with a NaN/inf or missing signal, an unreadable value or a stamp that is not
 after the last accepted one is skipped; a stamp more than ``max_gap_periods`` model periods after the last one
 resets the window (no window may span a gap, as offline). Either way :meth:`StreamingClassifier.update`
