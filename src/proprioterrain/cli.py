@@ -238,6 +238,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="candidate features: a preset (paper: energy + penetration mean; rich: every kind) "
         "or a comma list of kinds, e.g. energy,std,skew (paper)",
     )
+    p.add_argument(
+        "--gait",
+        metavar="CYCLES[:PER[:FOOT]]",
+        help="gait-cycle windows instead of N samples: CYCLES cycles of FOOT (fl), energy-like kinds per "
+        "cycle, sample or metre (cycle), e.g. 2:metre",
+    )
+    p.add_argument(
+        "--speed-features", action="store_true", help="add the measured body speed (and with --gait the cadence)"
+    )
     _add_classifier_options(p)
     p.add_argument(
         "--smoothing",
@@ -254,6 +263,25 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
     p.set_defaults(run=_run_train)
+
+
+def _gait_option(text: str | None) -> Any:
+    """``--gait CYCLES[:PER[:FOOT]]`` → a :class:`~proprioterrain.gait.GaitWindowing` (None when not given)."""
+    from proprioterrain.errors import InputError
+    from proprioterrain.gait import GaitWindowing
+
+    if text is None:
+        return None
+    parts = text.split(":")
+    try:
+        cycles = int(parts[0])
+    except ValueError:
+        raise InputError(f"--gait {text!r}: use CYCLES[:PER[:FOOT]], e.g. 2:metre:fl") from None
+    if len(parts) > 3:
+        raise InputError(f"--gait {text!r}: use CYCLES[:PER[:FOOT]], e.g. 2:metre:fl")
+    per = parts[1] if len(parts) > 1 else "cycle"
+    foot = parts[2] if len(parts) > 2 else "fl"
+    return GaitWindowing(foot=foot, cycles=cycles, energy_per=per)
 
 
 def _add_classifier_options(p: argparse.ArgumentParser) -> None:
@@ -320,6 +348,8 @@ def _run_train(args: argparse.Namespace) -> int:
         classifier=args.classifier,
         classifier_params=_classifier_params(args),
         condense=args.condense,
+        gait=_gait_option(args.gait),
+        speed_features=args.speed_features,
     )
     if smoothing != "none":
         model = replace(model, params={**model.params, "smoothing": smoothing})
@@ -327,8 +357,13 @@ def _run_train(args: argparse.Namespace) -> int:
     summary = _model_summary(model)
     out.print(
         f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
-        f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
-        f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
+        f"{len(model.classes)} terrains {', '.join(model.classes)}; "
+        + (
+            f"window {model.window} samples ({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); "
+            if model.gait is None
+            else f"gait windows {model.params['gait']} at {model.rate_hz:.2f} Hz; "
+        )
+        + f"{len(model.features)} features from "
         f"{len(model.signals)} signals → "
         + (
             f"{model.n_components} principal components; k = {model.n_neighbors}"
@@ -701,15 +736,25 @@ def _run_tune(args: argparse.Namespace) -> int:
 
 
 def _add_benchmark(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol")
-    p.add_argument("dataset", choices=["borealtc"], help="which benchmark")
-    p.add_argument("--data", required=True, type=Path, help="the data set's folder")
+    p = sub.add_parser("benchmark", help="reproduce a published benchmark protocol, or the simulated speed benchmark")
+    p.add_argument(
+        "dataset",
+        choices=["borealtc", "speeds"],
+        help="borealtc (needs --data), or speeds: paper vs robust pipeline trained at 1.0 m/s (SIMULATED)",
+    )
+    p.add_argument("--data", type=Path, help="the data set's folder (borealtc)")
+    p.add_argument("--seeds", default="7-8", help="speeds: simulation seeds, e.g. 7-8 or 3,5 (default 7-8)")
+    p.add_argument("--workers", type=_positive_int, default=2, help="speeds: simulation processes (default 2)")
+    p.add_argument("--train-seconds", type=float, default=12.0, help="speeds: s per training run (default 12)")
+    p.add_argument("--test-seconds", type=float, default=30.0, help="speeds: s per test run (default 30)")
+    p.add_argument("--course-seconds", type=float, default=60.0, help="speeds: s of mixed/operator run (default 60)")
     p.add_argument("--folds", type=_positive_int, default=5)
     p.add_argument(
         "--protocol",
-        choices=["published", "runs"],
+        choices=["published", "runs", "speed"],
         default="published",
-        help="split by 5 s partitions as published, or keep whole runs together (a run not seen) (published)",
+        help="split by 5 s partitions as published, keep whole runs together (a run not seen), or leave one "
+        "wheel-speed tercile of runs out, paper vs speed-aware pipeline (published)",
     )
     p.add_argument(
         "--classifier",
@@ -731,9 +776,14 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from proprioterrain.borealtc import load_borealtc, run_benchmark
+    from proprioterrain.errors import InputError
     from proprioterrain.io import write_json
     from proprioterrain.progress import progress_bar
 
+    if args.dataset == "speeds":
+        return _run_speed_benchmark(args)
+    if args.data is None:
+        raise InputError("benchmark borealtc needs --data FOLDER")
     data = load_borealtc(args.data)
     for line in data.skipped:
         console.print(f"[yellow]skipped[/] {line}", highlight=False)
@@ -744,6 +794,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         for run in data.runs:
             write_recording(run.recording, args.export / f"{run.terrain}_{run.run}.parquet")
         out.print(f"exported {len(data.runs)} labelled recordings to {args.export}", highlight=False)
+    if args.protocol == "speed":
+        return _boreal_speed(data, args)
     with progress_bar() as bar:
         task = bar.add_task("folds × pipelines", total=None)
 
@@ -792,6 +844,73 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     out.print(table)
     if args.json:
         write_json(result, args.json)
+    return 0
+
+
+def _boreal_speed(data: Any, args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.borealtc import run_speed_protocol
+    from proprioterrain.io import write_json
+    from proprioterrain.progress import progress_bar
+
+    with progress_bar() as bar:
+        task = bar.add_task("held-out speed terciles", total=3)
+
+        def step(msg: str) -> None:
+            bar.console.print(msg, highlight=False)
+            bar.advance(task)
+
+        res = run_speed_protocol(data, progress=step)
+    table = Table(title="BorealTC, leave one wheel-speed tercile of runs out (train on the other two): accuracy")
+    table.add_column("held-out tercile")
+    table.add_column("speed, m/s", justify="right")
+    table.add_column("paper", justify="right")
+    table.add_column("robust (speed-aware)", justify="right", style="bold")
+    table.add_column("robust features (chosen by validation)")
+    names = ("slow", "middle", "fast")
+    for f in res["folds"]:
+        lo, hi = f["speed_range_m_s"]
+        table.add_row(names[f["held_out_tercile"]], f"{lo:.2f}–{hi:.2f}", f"{f['paper']['accuracy']:.4f}",
+                      f"{f['robust']['accuracy']:.4f}", f["robust_variant"])  # fmt: skip
+    table.add_row("mean", "", f"{res['paper']:.4f}", f"{res['robust']:.4f}", "")
+    out.print(table)
+    if args.json:
+        write_json(res, args.json)
+    return 0
+
+
+def _run_speed_benchmark(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from proprioterrain.errors import InputError
+    from proprioterrain.io import write_json
+    from proprioterrain.speed_benchmark import KEYS, SpeedPlan, run_speed_benchmark
+
+    seconds = (args.train_seconds, args.test_seconds, args.course_seconds)
+    if min(seconds) < 5.0:
+        raise InputError("benchmark speeds: every run needs at least 5 s (--train/--test/--course-seconds)")
+    plan = SpeedPlan(tuple(_seed_list(args.seeds)), *seconds, workers=args.workers)
+    res = run_speed_benchmark(plan, log=lambda m: console.print(m, highlight=False))
+    table = Table(title=f"SIMULATED speed benchmark, trained at 1.0 m/s only (seeds {args.seeds}): accuracy")
+    table.add_column("pipeline")
+    for key in KEYS:
+        table.add_column(f"{key} m/s" if key[0].isdigit() else key, justify="right")
+    rows = (("paper (N = 9)", "paper"), ("robust", "robust"), ("robust + Bayes filter", "robust_filtered"),
+            ("beyond: robust trained at 0.5 + 1.0 m/s", "multispeed"))  # fmt: skip
+    for title, name in rows:
+        table.add_row(title, *[f"{res[name][k]:.1%}" for k in KEYS])
+    out.print(table)
+    lag, flips = res["lag_s"], res["flips_per_min"]
+    chosen = "; ".join(f"seed {s}: {r['chosen']}" for s, r in res["seeds"].items())
+    out.print(
+        f"filtered robust: median transition lag {'—' if lag is None else f'{lag:.2f} s'} (mixed course), "
+        f"{'—' if flips is None else f'{flips:.2f}'} flips per minute on uniform terrain; "
+        f"robust pipeline chosen by validation: {chosen}",
+        highlight=False,
+    )
+    if args.json:
+        write_json(res, args.json)
     return 0
 
 

@@ -46,6 +46,7 @@ from proprioterrain.signals import UNLABELLED, Recording, feature_signals
 
 __all__ = [
     "FEATURE_KINDS",
+    "GAIT_KINDS",
     "PAPER_KINDS",
     "PRESETS",
     "RICH_KINDS",
@@ -79,8 +80,10 @@ RICH_KINDS = (
     "centroid",
     "entropy",
 )
-FEATURE_KINDS = PAPER_KINDS + RICH_KINDS
-PRESETS: dict[str, tuple[str, ...]] = {"paper": PAPER_KINDS, "rich": FEATURE_KINDS}
+GAIT_KINDS = ("cadence",)
+"""Kinds only gait windows compute (:mod:`proprioterrain.gait`): ``cadence``, touchdowns per sample."""
+FEATURE_KINDS = PAPER_KINDS + RICH_KINDS + GAIT_KINDS
+PRESETS: dict[str, tuple[str, ...]] = {"paper": PAPER_KINDS, "rich": PAPER_KINDS + RICH_KINDS}
 _CHUNK_VALUES = 4_000_000  # window×signal×N values materialised at once
 _CONSTANT = 1e-12  # σ at or below this fraction of max |x| is rounding: the window is constant
 
@@ -175,11 +178,11 @@ def families_spec(signals: Iterable[str], families: str | Sequence[str] = "paper
             pairs.update(default_spec(usable).pairs)
         elif item in PRESETS:
             pairs.update((k, s) for k in PRESETS[item] for s in usable)
-        elif item in FEATURE_KINDS:
+        elif item in PRESETS["rich"]:  # the gait kinds come with gait windows (gait.speed_spec), not per signal
             pairs.update((item, s) for s in usable)
         else:
             raise InputError(
-                f"unknown feature family {item!r} (presets: {', '.join(PRESETS)}; kinds: {', '.join(FEATURE_KINDS)})"
+                f"unknown feature family {item!r} (presets: {', '.join(PRESETS)}; kinds: {', '.join(PRESETS['rich'])})"
             )
     order = {s: i for i, s in enumerate(usable)}
     ranked = sorted(pairs, key=lambda p: (FEATURE_KINDS.index(p[0]), order[p[1]]))

@@ -8,6 +8,10 @@ classified exactly as the offline pipeline classifies the same window (``model.w
 energy and mean are recomputed on the buffered window each sample by the offline code (vectorised over the
 signals); an SVM or LightGBM model gives its calibrated probabilities, with novelty still from the neighbour index.
 
+A gait-window model (:mod:`proprioterrain.gait`) keeps a :class:`GaitBuffer` instead: it classifies at each
+touchdown of the reference foot that completes a window, with the offline row code, and returns that prediction
+again (time stamp updated, :attr:`StreamingClassifier.fresh` False) on the samples in between.
+
 Bad input never raises. A sample with a NaN/inf or missing signal, an unreadable value or a stamp that is not
 after the last accepted one is skipped; a stamp more than ``max_gap_periods`` model periods after the last one
 resets the window (no window may span a gap, as offline). Either way :meth:`StreamingClassifier.update`
@@ -33,7 +37,7 @@ import numbers
 import os
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -42,8 +46,10 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
+from proprioterrain.gait import GaitFeaturizer
 from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
+from proprioterrain.schema import CONTACT_MADE
 from proprioterrain.signals import Recording
 from proprioterrain.smoothing import (
     SPEED_SIGNALS,
@@ -63,6 +69,7 @@ __all__ = [
     "BayesFilter",
     "EnergyMean",
     "ExponentialSmoothing",
+    "GaitBuffer",
     "MajoritySmoothing",
     "Prediction",
     "Rolling",
@@ -203,6 +210,59 @@ class Rolling:
         self._since_exact = 0
 
 
+class GaitBuffer:
+    """The samples of the current gait window and the touchdowns of the reference foot, for gait-window models.
+
+    Holds at most ``max_samples + 1`` rows (the longest window plus the sample that completes it). After
+    :meth:`update`, :attr:`ready` is the feature row of the window the sample completed (a touchdown ``cycles``
+    after an earlier one, at most ``max_samples`` apart), else None: the same windows and the same row code
+    (:class:`~proprioterrain.gait.GaitFeaturizer`) as offline.
+    """
+
+    def __init__(self, featurizer: GaitFeaturizer) -> None:
+        self.featurizer = featurizer
+        self.size = featurizer.windowing.max_samples
+        self.window: deque[NDArray[np.float64]] = deque(maxlen=self.size + 1)
+        self._touchdowns: deque[int] = deque(maxlen=featurizer.windowing.cycles + 1)
+        self._count = 0
+        self._was_made = False
+        self.ready: NDArray[np.float64] | None = None
+        self.completed = 0  # windows completed since the last reset
+
+    def __len__(self) -> int:
+        return len(self.window)
+
+    @property
+    def full(self) -> bool:
+        """A window has been classified since the last reset (so there is a label to hold)."""
+        return self.completed > 0
+
+    def update(self, x: NDArray[np.float64]) -> None:
+        made = round(float(x[self.featurizer.contact_index])) == CONTACT_MADE
+        if self._count > 0 and made and not self._was_made:
+            self._touchdowns.append(self._count)
+        self._was_made = made
+        self.window.append(x)
+        self._count += 1
+        self.ready = None
+        tds = self._touchdowns
+        if len(tds) == tds.maxlen and tds[-1] == self._count - 1:
+            start, stop = tds[0], tds[-1]
+            if 2 <= stop - start <= self.size:
+                first = self._count - len(self.window)  # sample index of window[0]
+                rows = np.array(self.window)[start - first : stop - first]
+                self.ready = self.featurizer.row(rows)
+                self.completed += 1
+
+    def reset(self) -> None:
+        self.window.clear()
+        self._touchdowns.clear()
+        self._count = 0
+        self._was_made = False
+        self.ready = None
+        self.completed = 0
+
+
 # ---------------------------------------------------------------------------------------------------- output
 @dataclass(frozen=True, slots=True)
 class Prediction:
@@ -317,6 +377,12 @@ class StreamingClassifier:
         self._unknown_cost = self.costs[UNKNOWN]
         self._class_cost = [self.costs.get(c, self._unknown_cost) for c in self.classes]
 
+        gait = model.gait
+        self._gait = None if gait is None else GaitFeaturizer(model.spec, gait, self.rate_hz)
+        self._held: Prediction | None = None
+        self._last_gait_row: NDArray[np.float64] = np.empty(0)
+        self.fresh = False
+        """Whether the last prediction classified a new window (gait models hold it between touchdowns)."""
         # feature j = [energy of every signal, mean of every signal, rich kinds of the rich signals][take[j]]
         n = len(self.signals)
         pos = {s: i for i, s in enumerate(self.signals)}
@@ -327,13 +393,16 @@ class StreamingClassifier:
         rich_pos = {sig: i for i, sig in enumerate(rich_signals)}
         kind_pos = {k: i for i, k in enumerate(self._rich_kinds)}
         take = []
-        for kind, signal in parsed:
+        for kind, signal in [] if self._gait is not None else parsed:
             if kind == "energy":
                 take.append(pos[signal])
             elif kind == "mean":
                 take.append(n + pos[signal])
             else:
                 take.append(2 * n + kind_pos[kind] * len(rich_signals) + rich_pos[signal])
+        if self._gait is not None:  # the featurizer's row is in the spec's order, the model's in mRMR order
+            spec_pos = {name: i for i, name in enumerate(model.spec.names)}
+            take = [spec_pos[name] for name in model.features]
         self._take = np.asarray(take, dtype=np.intp)
         self._head = model.head is not None
         self._log = log_mask(model.features) if model.params.get("log_energy") else None
@@ -350,7 +419,11 @@ class StreamingClassifier:
         self._flat = np.full(self._n_classes, 1.0 / self._n_classes)  # a novel window's emission: no evidence
 
         self._stats = EnergyMean(n)
-        self._rolling = Rolling(self._stats, self.window, recompute_every=recompute_every)
+        self._rolling: Rolling | GaitBuffer = (
+            Rolling(self._stats, self.window, recompute_every=recompute_every)
+            if self._gait is None
+            else GaitBuffer(self._gait)
+        )
         self._last_t: float | None = None
         self._reason = ""
 
@@ -381,6 +454,8 @@ class StreamingClassifier:
         if self._reason:
             return self._reason
         if not self._rolling.full:
+            if self._gait is not None:
+                return f"waiting for {self._gait.windowing.cycles + 1} touchdowns of {self._gait.windowing.contact}"
             return f"buffer filling ({len(self._rolling)}/{self.window})"
         return ""
 
@@ -394,6 +469,7 @@ class StreamingClassifier:
     def reset(self) -> None:
         """Forget every sample (the next ``window`` accepted samples refill the buffer)."""
         self._rolling.reset()
+        self._held = None
         self._last_t = None
         self._reason = ""
         self._walked = math.inf
@@ -408,7 +484,10 @@ class StreamingClassifier:
 
     def _row(self) -> NDArray[np.float64]:
         """Energy and mean from the running sums; the other kinds recomputed on the buffered window, vectorised
-        over its signals with the offline code (:func:`family_features` of one window)."""
+        over its signals with the offline code (:func:`family_features` of one window). Gait models: the row of
+        the last completed gait window."""
+        if isinstance(self._rolling, GaitBuffer):
+            return np.asarray(self._last_gait_row[self._take])
         base = self._stats.stacked()
         if not self._rich_kinds:
             return np.asarray(base[self._take])
@@ -438,6 +517,7 @@ class StreamingClassifier:
         self._reason = ""
         if last is not None and t - last > self.max_gap:
             self._rolling.reset()
+            self._held = None
             self._walked = math.inf
             if self.smoothing is not None:
                 self.smoothing.reset()
@@ -528,10 +608,25 @@ class StreamingClassifier:
     def _problem(self, t: float, novelty: float = math.nan) -> Prediction:
         return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), novelty, self._unknown_cost, self._reason)
 
-    def _classify(self, t: float) -> Prediction:
+    def _classify(self, t: float) -> Prediction | None:
+        if isinstance(self._rolling, GaitBuffer):
+            ready = self._rolling.ready
+            self.fresh = ready is not None
+            if ready is None:
+                held = self._held
+                return None if held is None else replace(held, time=t)
+            self._last_gait_row = ready
         if self._head:
-            return self._classify_head(t)
-        row = self._row() if self._rich_kinds else self._stats.stacked()[self._take]
+            return self._hold(self._classify_head(t))
+        return self._hold(self._classify_knn(t))
+
+    def _hold(self, pred: Prediction) -> Prediction:
+        if self._gait is not None:
+            self._held = pred if pred.ok else None
+        return pred
+
+    def _classify_knn(self, t: float) -> Prediction:
+        row = self._row() if self._rich_kinds or self._gait is not None else self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
         try:
             found_dist, found_idx = self._tree.query(z, k=self._k)
@@ -621,20 +716,22 @@ def offline_filtered(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The offline windows' raw probabilities and their :func:`forward_filter` output, as (raw, filtered).
 
-    What a :class:`StreamingClassifier` with ``smoothing`` gives at stride 1: the filter restarts at every
-    recording and gap, walks the distance of the samples between window ends, and takes no evidence from the
-    windows whose novelty exceeds ``unknown_threshold`` (None: never). A recording without
+    What a :class:`StreamingClassifier` with ``smoothing`` gives at stride 1 (a gait model: at every touchdown that
+    completes a window): the filter restarts at every recording and gap, walks the distance of the samples between
+    the samples where windows are classified, and takes no evidence from the windows whose novelty exceeds
+    ``unknown_threshold`` (None: never). A recording without
     :data:`~proprioterrain.smoothing.SPEED_SIGNALS` is refused (one line).
     """
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
-    win = model.windows(recs, stride=stride)
+    gait = model.gait is not None  # a gait window is classified at the touchdown after its last sample
+    win = model.windows(recs, stride=None if gait else stride)
     _, proba = model.predict_windows(win)
     emission = proba
     if unknown_threshold is not None:
         dist, _ = model.kneighbors(model.project(win.columns(model.features)))
         novel = model.novelty(dist) > unknown_threshold
         emission = np.where(novel[:, None], 1.0 / proba.shape[1], proba)
-    metres = window_distances(recs, win.groups, win.end, max_gap_periods=max_gap_periods)
+    metres = window_distances(recs, win.groups, win.end + int(gait), max_gap_periods=max_gap_periods)
     filtered = forward_filter(
         emission,
         metres,
