@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import stats
 
 from proprioterrain.errors import InputError
 from proprioterrain.features import (
     FEATURE_KINDS,
     RICH_KINDS,
+    FeaturePlan,
     FeatureSpec,
     default_spec,
     energy_and_mean,
@@ -300,3 +304,115 @@ def test_rich_stride_one_equals_stride_n_at_aligned_ends() -> None:
     aligned = np.isin(dense.end, sparse.end)
     assert sparse.end.tolist() == [7, 15, 23, 31, 39, 47]
     np.testing.assert_allclose(dense.X[aligned], sparse.X, rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------- the plan
+def _full_before_the_plan(values: np.ndarray, window: int, stride: int) -> dict[str, np.ndarray]:
+    """Every kind on every signal as the package computed them before :class:`FeaturePlan` (a frozen copy of
+    that code: ``energy_and_mean`` and ``_rich_block`` on the whole sliding view), windows × signals each."""
+    view = sliding_window_view(values, window, axis=0)[::stride]
+    n = window
+    mu = view.mean(axis=-1)
+    dev = view - mu[..., None]
+    out = {"energy": np.einsum("msk,msk->ms", dev, dev), "mean": mu}
+    dev2 = dev * dev
+    var = dev2.mean(axis=-1)
+    scale = np.abs(view).max(axis=-1)
+    const = np.sqrt(var) <= 1e-12 * scale
+    safe = np.where(const, 1.0, var)
+    out["std"] = np.sqrt(var)
+    out["rms"] = np.sqrt(np.einsum("msk,msk->ms", view, view) / n)
+    out["min"], out["max"] = view.min(axis=-1), view.max(axis=-1)
+    out["ptp"] = out["max"] - out["min"]
+    out["skew"] = np.where(const, 0.0, (dev2 * dev).mean(axis=-1) / safe**1.5)
+    out["kurtosis"] = np.where(const, 0.0, (dev2 * dev2).mean(axis=-1) / safe**2 - 3.0)
+    above = dev > 0
+    out["mcr"] = np.where(const, 0.0, np.count_nonzero(above[..., 1:] != above[..., :-1], axis=-1) / (n - 1))
+    diff = np.diff(view, axis=-1)
+    out["denergy"] = np.einsum("msk,msk->ms", diff, diff)
+    spectrum = np.fft.rfft(dev, axis=-1)
+    weight = np.full(spectrum.shape[-1], 2.0 / n)
+    weight[0] = 0.0
+    if n % 2 == 0:
+        weight[-1] = 1.0 / n
+    power = (spectrum.real**2 + spectrum.imag**2) * weight
+    rel = np.arange(n // 2 + 1) / (n / 2.0)
+    bounds = [int(np.searchsorted(rel, edge, side="right")) for edge in BAND_EDGES]
+    total = power.sum(axis=-1)
+    flat = const | (total <= 0)
+    tsafe = np.where(flat, 1.0, total)
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        band = power[..., a:b].sum(axis=-1)
+        out[f"band{i}"], out[f"share{i}"] = band, np.where(flat, 0.0, band / tsafe)
+    share = power[..., 1:] / tsafe[..., None]
+    out["centroid"] = np.where(flat, 0.0, share @ rel[1:])
+    bins = share.shape[-1]
+    plogp = np.where(share > 0, share * np.log(np.where(share > 0, share, 1.0)), 0.0)
+    entropy = -plogp.sum(axis=-1) / np.log(bins) if bins > 1 else np.zeros_like(total)
+    out["entropy"] = np.where(flat, 0.0, entropy)
+    return out
+
+
+def _plan_signals() -> tuple[list[str], np.ndarray]:
+    """Six signals: noise, a sine, a drifting offset (odometry-like), a constant, a spiky one, an alternating one."""
+    rng = np.random.default_rng(11)
+    n = 160
+    t = np.arange(n)
+    columns = [
+        rng.normal(size=n),
+        np.sin(t / 2.5) + 0.05 * rng.normal(size=n),
+        1e4 + 0.3 * t + rng.normal(0, 0.01, n),
+        np.full(n, 7.5),
+        rng.exponential(size=n) ** 3,
+        (-1.0) ** t + 0.01 * rng.normal(size=n),
+    ]
+    return [f"s{j}" for j in range(len(columns))], np.column_stack(columns)
+
+
+@pytest.mark.parametrize(("window", "stride"), [(2, 1), (9, 1), (9, 9), (28, 3), (33, 33), (50, 7)])
+def test_plan_equals_the_full_computation_for_every_family(window: int, stride: int) -> None:
+    """Each kind asked for on a random subset of the signals, in a shuffled order: the plan computes only those
+    columns, and each equals the full computation's (every kind on every signal) to 1e-12."""
+    signals, values = _plan_signals()
+    rng = np.random.default_rng(window * 100 + stride)
+    names = [f"{k}:{s}" for k in FEATURE_KINDS for s in signals if rng.random() < 0.4]
+    names += [f"{k}:s2" for k in FEATURE_KINDS if f"{k}:s2" not in names]  # every kind at least once
+    names = [names[i] for i in rng.permutation(len(names))]
+    plan = FeaturePlan(names)
+    assert set(plan.kinds) == set(FEATURE_KINDS) and len(plan) == len(names)
+    cols = [signals.index(s) for s in plan.signals]
+    got = plan.compute(values[:, cols], window, stride)
+    full = _full_before_the_plan(values, window, stride)
+    assert got.shape == (full["energy"].shape[0], len(names))
+    # the deviations about a window's mean are only known to rounding of max |x| (the full computation's own
+    # mean already differs in its last bits with the number of signals in the array): on the drifting signal,
+    # 1e4 ± 1, a dimensionless kind is defined to 1e-12 · max|x|/σ, an energy-like one to that times the energy
+    magnitude = np.maximum(np.abs(full["min"]), np.abs(full["max"]))
+    condition = magnitude / np.maximum(full["std"], 1e-300)
+    condition[~np.isfinite(condition) | (full["std"] <= 1e-12 * magnitude)] = 1.0
+    unit = {k: full["energy"] for k in ("energy", "denergy", *(f"band{i}" for i in range(6)))}
+    unit |= {k: magnitude for k in ("mean", "std", "rms", "min", "max", "ptp")}
+    for c, name in enumerate(names):
+        kind, signal = parse_feature_name(name)
+        j = signals.index(signal)
+        atol = 1e-12 * condition[:, j] * (unit[kind][:, j] if kind in unit else 1.0)
+        error = np.abs(got[:, c] - full[kind][:, j])
+        assert np.all(error <= atol + 1e-12 * np.abs(full[kind][:, j])), (name, float(error.max()))
+    # one window through :meth:`FeaturePlan.window` (the streaming path) is the same row
+    last = values[(got.shape[0] - 1) * stride : (got.shape[0] - 1) * stride + window][:, cols]
+    np.testing.assert_allclose(plan.window(last), got[-1], rtol=1e-12, atol=1e-12)
+
+
+def test_plan_computes_only_what_it_is_asked_for() -> None:
+    """One kind on one signal: the kinds and signals it needs, nothing else; the paper's kinds stay bit for bit."""
+    _, values = _plan_signals()
+    plan = FeaturePlan(["band3:s1"])
+    assert plan.kinds == ("band3",) and plan.signals == ("s1",)
+    full = _full_before_the_plan(values, 16, 4)
+    np.testing.assert_allclose(plan.compute(values[:, [1]], 16, 4)[:, 0], full["band3"][:, 1], rtol=1e-12)
+    # the paper's kinds: bit for bit the code before the plan on the same columns (what the paper pipeline ran)
+    paper = FeaturePlan(["energy:s2", "mean:s0", "energy:s0"])
+    got = paper.compute(values[:, [2, 0]], 9, 1)
+    full = _full_before_the_plan(values[:, [2, 0]], 9, 1)
+    assert np.array_equal(got, np.column_stack([full["energy"][:, 0], full["mean"][:, 1], full["energy"][:, 1]]))
+    assert FeaturePlan([]).compute(values[:, :0], 9, 1).shape == (len(values) - 8, 0)

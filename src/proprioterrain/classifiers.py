@@ -17,6 +17,7 @@ documented text format (HGB has none but pickle/skops).
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -71,17 +72,31 @@ def _pairs(n_classes: int) -> NDArray[np.intp]:
     return np.array([(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)], dtype=np.intp).reshape(-1, 2)
 
 
-def ovr_scores(ovo: NDArray[np.float64], n_classes: int) -> NDArray[np.float64]:
-    """scikit-learn's one-vs-rest transform of one-vs-one decisions: votes plus a squashed confidence sum."""
+@functools.lru_cache(maxsize=16)
+def _pair_matrices(n_classes: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pairs × classes indicators of each pair's first class and of its second class."""
     pairs = _pairs(n_classes)
+    first = np.zeros((pairs.shape[0], n_classes))
+    second = np.zeros((pairs.shape[0], n_classes))
+    rows = np.arange(pairs.shape[0])
+    first[rows, pairs[:, 0]] = 1.0
+    second[rows, pairs[:, 1]] = 1.0
+    first.setflags(write=False)
+    second.setflags(write=False)
+    return first, second
+
+
+def ovr_scores(ovo: NDArray[np.float64], n_classes: int) -> NDArray[np.float64]:
+    """scikit-learn's one-vs-rest transform of one-vs-one decisions: votes plus a squashed confidence sum.
+
+    Pair (i, j) gives its vote to i when positive, else to j; its decision adds to i's confidence and is taken
+    from j's. As matrix products with the pairs' class indicators (this runs on every streamed sample).
+    """
+    first, second = _pair_matrices(n_classes)
     d = np.atleast_2d(ovo)
     win_i = (d > 0).astype(np.float64)
-    votes = np.zeros((d.shape[0], n_classes))
-    conf = np.zeros((d.shape[0], n_classes))
-    np.add.at(votes.T, pairs[:, 0], win_i.T)
-    np.add.at(votes.T, pairs[:, 1], (1.0 - win_i).T)
-    np.add.at(conf.T, pairs[:, 0], d.T)
-    np.add.at(conf.T, pairs[:, 1], -d.T)
+    votes = win_i @ first + (1.0 - win_i) @ second
+    conf = d @ first - d @ second
     return np.asarray(votes + conf / (3.0 * (np.abs(conf) + 1.0)))
 
 

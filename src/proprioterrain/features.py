@@ -33,9 +33,9 @@ share 0; a window with a single non-DC bin has entropy 0.
 from __future__ import annotations
 
 import functools
-import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -49,6 +49,7 @@ __all__ = [
     "PAPER_KINDS",
     "PRESETS",
     "RICH_KINDS",
+    "FeaturePlan",
     "FeatureSpec",
     "Windows",
     "default_spec",
@@ -224,22 +225,10 @@ def energy_and_mean(
     Vectorised over windows and signals; computed from deviations about each window's own mean (two-pass), so
     large offsets such as odometry positions lose no precision. Chunked to bound memory for ``stride = 1``.
     """
-    n, s = values.shape
-    if n < window:
-        empty = np.empty((0, s))
-        return empty, empty.copy()
-    view = sliding_window_view(values, window, axis=0)[::stride]  # (m, s, N)
-    m = view.shape[0]
-    energy = np.empty((m, s))
-    mean = np.empty((m, s))
-    step = max(1, _CHUNK_VALUES // max(1, s * window))
-    for a in range(0, m, step):
-        block = view[a : a + step]
-        mu = block.mean(axis=-1)
-        dev = block - mu[..., None]
-        energy[a : a + step] = np.einsum("msk,msk->ms", dev, dev)
-        mean[a : a + step] = mu
-    return energy, mean
+    s = values.shape[1]
+    cols = [str(j) for j in range(s)]
+    out = FeaturePlan([*(f"energy:{c}" for c in cols), *(f"mean:{c}" for c in cols)]).compute(values, window, stride)
+    return out[:, :s], out[:, s:]
 
 
 @functools.lru_cache(maxsize=64)
@@ -252,61 +241,213 @@ def _band_bins(n: int) -> tuple[NDArray[np.float64], tuple[int, ...]]:
     return rel, bounds
 
 
-def _rich_block(block: NDArray[np.float64], kinds: Sequence[str]) -> dict[str, NDArray[np.float64]]:
-    """The rich ``kinds`` of windows ``block`` (windows × signals × N), each windows × signals."""
-    n = block.shape[-1]
-    mu = block.mean(axis=-1)
-    dev = block - mu[..., None]
-    dev2 = dev * dev
-    var = dev2.mean(axis=-1)
-    scale = np.abs(block).max(axis=-1)
-    const = np.sqrt(var) <= _CONSTANT * scale
-    safe = np.where(const, 1.0, var)
-    want = set(kinds)
-    out: dict[str, NDArray[np.float64]] = {}
-    if "std" in want:
-        out["std"] = np.sqrt(var)
-    if "rms" in want:
-        out["rms"] = np.sqrt(np.einsum("msk,msk->ms", block, block) / n)
-    if want & {"min", "ptp"}:
-        out["min"] = block.min(axis=-1)
-    if want & {"max", "ptp"}:
-        out["max"] = block.max(axis=-1)
-    if "ptp" in want:
-        out["ptp"] = out["max"] - out["min"]
-    if "skew" in want:
-        out["skew"] = np.where(const, 0.0, (dev2 * dev).mean(axis=-1) / safe**1.5)
-    if "kurtosis" in want:
-        out["kurtosis"] = np.where(const, 0.0, (dev2 * dev2).mean(axis=-1) / safe**2 - 3.0)
-    if "mcr" in want:
-        above = dev > 0
-        flips = np.count_nonzero(above[..., 1:] != above[..., :-1], axis=-1)
-        out["mcr"] = np.where(const, 0.0, flips / (n - 1))
-    if "denergy" in want:
-        diff = np.diff(block, axis=-1)
-        out["denergy"] = np.einsum("msk,msk->ms", diff, diff)
-    if want & {*_BANDS, *_SHARES, "centroid", "entropy"}:
+_MOMENT_KINDS = ("skew", "kurtosis", "mcr")  # need the deviations' powers or signs
+_SPECTRAL_KINDS = (*_BANDS, *_SHARES, "centroid", "entropy")  # need the rFFT of the deviations
+_CONSTANT_KINDS = (*_MOMENT_KINDS, *_SPECTRAL_KINDS)  # fixed at 0 for a constant window
+_DEV_KINDS = ("energy", "std", "rms", *_CONSTANT_KINDS)  # read the deviations or the energy
+
+
+def _positions(idx: Sequence[int], n: int) -> NDArray[np.intp] | None:
+    """``idx`` as an index array, or None when it is every one of ``n`` in order (then no copy is needed)."""
+    return None if list(idx) == list(range(n)) else np.asarray(idx, dtype=np.intp)
+
+
+def _pick(values: NDArray[Any], idx: NDArray[np.intp] | None) -> NDArray[Any]:
+    """``values[:, idx]`` (axis 1 is the signals), or ``values`` itself when ``idx`` is None."""
+    return values if idx is None else values[:, idx]
+
+
+class FeaturePlan:
+    """How to compute exactly the columns ``names`` (``<kind>:<signal>``) of windows, and nothing else.
+
+    A fitted model knows its selected columns. The plan computes only their kinds, each kind on only the group
+    of signals that need it or a sibling kind, and shares what kinds of the same signal have in common: one
+    two-pass mean and energy (the operations of :func:`energy_and_mean`, so the paper's kinds come out bit for
+    bit), one minimum and maximum (which also give max |x| for the constant-window test), one set of
+    deviation powers for skew, kurtosis and mcr, one rFFT for the spectral kinds. Input windows hold the plan's
+    :attr:`signals` in that order. :func:`window_features`, :meth:`TerrainModel.windows` and the streaming
+    classifier all compute through a plan; its values equal the full computation of every kind on every signal
+    (the module docstring's definitions) to rounding.
+    """
+
+    def __init__(self, names: Sequence[str]) -> None:
+        pairs = [parse_feature_name(n) for n in names]
+        self.names: tuple[str, ...] = tuple(names)
+        self.signals: tuple[str, ...] = tuple(dict.fromkeys(s for _, s in pairs))
+        pos = {s: i for i, s in enumerate(self.signals)}
+        n = len(self.signals)
+        wanted: dict[str, set[int]] = {}
+        for kind, signal in pairs:
+            wanted.setdefault(kind, set()).add(pos[signal])
+        self.kinds: tuple[str, ...] = tuple(k for k in FEATURE_KINDS if k in wanted)
+
+        def union(kinds: Iterable[str]) -> list[int]:
+            return sorted({i for k in kinds for i in wanted.get(k, ())})
+
+        groups = {
+            "all": list(range(n)),
+            "extreme": union(("min", "max", "ptp", *_CONSTANT_KINDS)),
+            "constant": union(_CONSTANT_KINDS),
+            "moment": union(_MOMENT_KINDS),
+            "spectral": union(_SPECTRAL_KINDS),
+            "diff": union(("denergy",)),
+        }
+        self._group = {k: self._group_of(k) for k in self.kinds}
+        in_ext = {sig: j for j, sig in enumerate(groups["extreme"])}
+        in_const = {sig: j for j, sig in enumerate(groups["constant"])}
+        self._idx = {g: _positions(v, n) for g, v in groups.items()}
+        self._const_of_ext = _positions([in_ext[i] for i in groups["constant"]], len(groups["extreme"]))
+        self._const_sub = {
+            g: _positions([in_const[i] for i in groups[g]], len(groups["constant"])) for g in ("moment", "spectral")
+        }
+        self._need_dev = any(k in wanted for k in _DEV_KINDS)
+        self._need_mean = self._need_dev or "mean" in wanted
+        self._bands = [i for i in range(len(_BANDS)) if _BANDS[i] in wanted or _SHARES[i] in wanted]
+        # every kind is computed on its whole group, in kind order; ``_take`` gathers the asked-for columns
+        offset: dict[str, int] = {}
+        width = 0
+        for kind in self.kinds:
+            offset[kind] = width
+            width += len(groups[self._group[kind]])
+        local = {g: {sig: j for j, sig in enumerate(v)} for g, v in groups.items()}
+        self._take = np.asarray([offset[k] + local[self._group[k]][pos[s]] for k, s in pairs], dtype=np.intp)
+        self._paper_only = set(self.kinds) <= set(PAPER_KINDS)
+
+    @staticmethod
+    def _group_of(kind: str) -> str:
+        if kind in ("min", "max", "ptp"):
+            return "extreme"
+        if kind in _MOMENT_KINDS:
+            return "moment"
+        if kind in _SPECTRAL_KINDS:
+            return "spectral"
+        if kind == "denergy":
+            return "diff"
+        return "all"  # energy, mean, std, rms: from the shared mean and energy
+
+    @staticmethod
+    @functools.lru_cache(maxsize=32)
+    def of(names: tuple[str, ...]) -> FeaturePlan:
+        """The plan of ``names``, built once per distinct tuple (building one parses every name)."""
+        return FeaturePlan(names)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def window(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The feature row of one window ``values`` (N samples × :attr:`signals`)."""
+        row: NDArray[np.float64] = self._block(np.asarray(values, dtype=np.float64).T[None])[0]
+        return row
+
+    def compute(self, values: NDArray[np.float64], window: int, stride: int) -> NDArray[np.float64]:
+        """Feature rows of every window of ``values`` (samples × :attr:`signals`), windows × :attr:`names`;
+        vectorised over windows and signals, chunked to bound memory for ``stride = 1``."""
+        n, s = values.shape
+        if n < window:
+            return np.empty((0, len(self.names)))
+        view = sliding_window_view(values, window, axis=0)[::stride]  # (m, s, N)
+        m = view.shape[0]
+        out = np.empty((m, len(self.names)))
+        temporaries = 1 if self._paper_only else 8  # the paper's: the chunks of energy_and_mean before the plan
+        step = max(1, _CHUNK_VALUES // (temporaries * max(1, s * window)))
+        for a in range(0, m, step):
+            out[a : a + step] = self._block(view[a : a + step])
+        return out
+
+    def _block(self, block: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Feature rows of the windows ``block`` (windows × signals × N)."""
+        n = block.shape[-1]
+        kinds, idx = self.kinds, self._idx
+        if not kinds:
+            return np.empty((block.shape[0], 0))
+        got: dict[str, NDArray[np.float64]] = {}
+        mu = dev = var = np.empty(0)
+        if self._need_mean:
+            mu = block.mean(axis=-1)
+            got["mean"] = mu
+        if self._need_dev:
+            dev = block - mu[..., None]
+            energy = np.einsum("msk,msk->ms", dev, dev)
+            var = energy / n
+            got["energy"] = energy
+            if "std" in kinds:
+                got["std"] = np.sqrt(var)
+            if "rms" in kinds:
+                got["rms"] = np.sqrt(var + mu * mu)
+        ext = _pick(block, idx["extreme"])
+        if ext.shape[1]:
+            got["min"], got["max"] = ext.min(axis=-1), ext.max(axis=-1)
+            if "ptp" in kinds:
+                got["ptp"] = got["max"] - got["min"]
+        if "denergy" in kinds:
+            diff = np.diff(_pick(block, idx["diff"]), axis=-1)
+            got["denergy"] = np.einsum("msk,msk->ms", diff, diff)
+        if idx["constant"] is None or idx["constant"].size:
+            scale = _pick(np.maximum(np.abs(got["min"]), np.abs(got["max"])), self._const_of_ext)
+            var_c = _pick(var, idx["constant"])
+            const = np.sqrt(var_c) <= _CONSTANT * scale  # σ is rounding: the window is constant
+            if any(k in kinds for k in _MOMENT_KINDS):
+                self._moments(got, _pick(dev, idx["moment"]), _pick(var_c, self._const_sub["moment"]),
+                              _pick(const, self._const_sub["moment"]))  # fmt: skip
+            if any(k in kinds for k in _SPECTRAL_KINDS):
+                self._spectrum(got, _pick(dev, idx["spectral"]), _pick(const, self._const_sub["spectral"]))
+        return np.concatenate([got[k] for k in kinds], axis=1)[:, self._take]
+
+    def _moments(
+        self,
+        got: dict[str, NDArray[np.float64]],
+        dev: NDArray[np.float64],
+        var: NDArray[np.float64],
+        const: NDArray[np.bool_],
+    ) -> None:
+        kinds = self.kinds
+        safe = np.where(const, 1.0, var)
+        if "skew" in kinds or "kurtosis" in kinds:
+            dev2 = dev * dev
+            if "skew" in kinds:
+                got["skew"] = np.where(const, 0.0, (dev2 * dev).mean(axis=-1) / safe**1.5)
+            if "kurtosis" in kinds:
+                got["kurtosis"] = np.where(const, 0.0, (dev2 * dev2).mean(axis=-1) / safe**2 - 3.0)
+        if "mcr" in kinds:
+            above = dev > 0
+            flips = np.count_nonzero(above[..., 1:] != above[..., :-1], axis=-1)
+            got["mcr"] = np.where(const, 0.0, flips / (dev.shape[-1] - 1))
+
+    def _spectrum(
+        self, got: dict[str, NDArray[np.float64]], dev: NDArray[np.float64], const: NDArray[np.bool_]
+    ) -> None:
+        n = dev.shape[-1]
         spectrum = np.fft.rfft(dev, axis=-1)
-        weight = np.full(spectrum.shape[-1], 2.0 / n)
-        weight[0] = 0.0  # DC: the deviations have none
-        if n % 2 == 0:
-            weight[-1] = 1.0 / n
+        weight = _power_weights(n)
         power = (spectrum.real**2 + spectrum.imag**2) * weight  # sums to the energy over the bins
         rel, bounds = _band_bins(n)
         total = power.sum(axis=-1)
         flat = const | (total <= 0)
         tsafe = np.where(flat, 1.0, total)
-        for i, (a, b) in enumerate(itertools.pairwise(bounds)):
-            band = power[..., a:b].sum(axis=-1)
-            out[_BANDS[i]] = band
-            out[_SHARES[i]] = np.where(flat, 0.0, band / tsafe)
-        share = power[..., 1:] / tsafe[..., None]
-        out["centroid"] = np.where(flat, 0.0, share @ rel[1:])
-        bins = share.shape[-1]
-        plogp = np.where(share > 0, share * np.log(np.where(share > 0, share, 1.0)), 0.0)
-        entropy = -plogp.sum(axis=-1) / np.log(bins) if bins > 1 else np.zeros_like(total)
-        out["entropy"] = np.where(flat, 0.0, entropy)
-    return {k: out[k] for k in kinds}
+        for i in self._bands:
+            band = power[..., bounds[i] : bounds[i + 1]].sum(axis=-1)
+            got[_BANDS[i]] = band
+            got[_SHARES[i]] = np.where(flat, 0.0, band / tsafe)
+        if "centroid" in self.kinds or "entropy" in self.kinds:
+            share = power[..., 1:] / tsafe[..., None]
+            got["centroid"] = np.where(flat, 0.0, share @ rel[1:])
+            if "entropy" in self.kinds:
+                bins = share.shape[-1]
+                plogp = np.where(share > 0, share * np.log(np.where(share > 0, share, 1.0)), 0.0)
+                entropy = -plogp.sum(axis=-1) / np.log(bins) if bins > 1 else np.zeros_like(total)
+                got["entropy"] = np.where(flat, 0.0, entropy)
+
+
+@functools.lru_cache(maxsize=64)
+def _power_weights(n: int) -> NDArray[np.float64]:
+    """One-sided power weight of each rFFT bin of an ``n``-sample window: ``c_k / n`` (DC 0: no deviation has
+    any; ``c_k = 2``, but 1 at Nyquist), so that the weighted powers sum to the energy (Parseval)."""
+    weight = np.full(n // 2 + 1, 2.0 / n)
+    weight[0] = 0.0
+    if n % 2 == 0:
+        weight[-1] = 1.0 / n
+    weight.setflags(write=False)
+    return weight
 
 
 def family_features(
@@ -314,22 +455,14 @@ def family_features(
 ) -> dict[str, NDArray[np.float64]]:
     """The rich ``kinds`` (see the module docstring) of every window of ``values`` (samples × signals).
 
-    Each is windows × signals; vectorised over windows and signals, chunked like :func:`energy_and_mean`.
+    Each is windows × signals: a :class:`FeaturePlan` of every asked-for kind on every signal.
     """
     bad = [k for k in kinds if k not in RICH_KINDS]
     if bad:
         raise InputError(f"not a rich feature kind: {bad[0]!r}")
-    n, s = values.shape
-    if n < window:
-        return {k: np.empty((0, s)) for k in kinds}
-    view = sliding_window_view(values, window, axis=0)[::stride]  # (m, s, N)
-    m = view.shape[0]
-    out = {k: np.empty((m, s)) for k in kinds}
-    step = max(1, _CHUNK_VALUES // (8 * max(1, s * window)))  # ~8 temporaries of the block's size
-    for a in range(0, m, step):
-        for k, v in _rich_block(view[a : a + step], kinds).items():
-            out[k][a : a + step] = v
-    return out
+    s = values.shape[1]
+    out = FeaturePlan([f"{k}:{j}" for k in kinds for j in range(s)]).compute(values, window, stride)
+    return {k: out[:, i * s : (i + 1) * s] for i, k in enumerate(kinds)}
 
 
 @dataclass(frozen=True)
@@ -419,37 +552,24 @@ def window_features(
     stride = window if stride is None else stride
     if window < 2 or stride < 1:
         raise InputError(f"window must be ≥ 2 and stride ≥ 1 (got {window}, {stride})")
-    # both statistics come out of one pass over the signals either feature kind needs
-    signals = list(dict.fromkeys([*spec.energy, *spec.mean]))
-    pos = {name: i for i, name in enumerate(signals)}
-    take_e, take_m = [pos[x] for x in spec.energy], [pos[x] for x in spec.mean]
-    rich_signals = list(dict.fromkeys(s for _, s in spec.other))
-    rich_kinds = [k for k in spec.kinds if k not in PAPER_KINDS]
-    parts: list[Windows] = []
     names = tuple(spec.names)
+    plan = FeaturePlan.of(names)
+    parts: list[Windows] = []
     for g, rec in enumerate(recs):
-        idx = rec.index_of(signals)
-        idx_r = rec.index_of(rich_signals)
-        column = {sig: j for j, sig in enumerate(rich_signals)}
+        idx = rec.index_of(plan.signals)
         labels = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
         runs = _label_runs(labels)
         for a, b in rec.segments(max_gap_periods):
             if b - a < window:
                 continue
-            seg = rec.values[a:b]
-            energy, mean = energy_and_mean(seg[:, idx], window, stride)
-            e, mu = energy[:, take_e], mean[:, take_m]
-            blocks = [e, mu]
-            if spec.other:
-                rich = family_features(seg[:, idx_r], window, stride, rich_kinds)
-                blocks.append(np.column_stack([rich[k][:, column[sig]] for k, sig in spec.other]))
-            starts = a + np.arange(e.shape[0]) * stride
+            X = plan.compute(rec.values[a:b][:, idx], window, stride)
+            starts = a + np.arange(X.shape[0]) * stride
             ends = starts + window - 1
             lab = labels[ends]
             pure = (runs[ends] <= starts) & (lab != UNLABELLED)
             parts.append(
                 Windows(
-                    np.hstack(blocks),
+                    X,
                     names,
                     rec.time[ends],
                     lab,
@@ -468,4 +588,4 @@ def window_features(
             np.empty(0, dtype=np.intp),
             np.empty(0, dtype=np.intp),
         )
-    return Windows.concat(parts)
+    return parts[0] if len(parts) == 1 else Windows.concat(parts)

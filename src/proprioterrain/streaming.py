@@ -4,9 +4,12 @@
 ``N`` samples whose per-signal mean and energy (eq. 1 and 2) come from running sums, recomputed exactly every
 ``recompute_every`` samples so rounding never accumulates. Each accepted sample, once the window is full, is
 classified exactly as the offline pipeline classifies the same window (``model.windows(rec, stride=1)`` then
-``model.predict_windows``): same features, same projection, same k-d tree, so the same labels. Kinds other than
-energy and mean are recomputed on the buffered window each sample by the offline code (vectorised over the
-signals); an SVM or LightGBM model gives its calibrated probabilities, with novelty still from the neighbour index.
+``model.predict_windows``): same features, same projection, same k-d tree, so the same labels. The model's other
+columns are computed each sample on the buffered window (a view of the ring, no copy) by the offline code, a
+:class:`~proprioterrain.features.FeaturePlan` of exactly those columns; the spectral ones by one rFFT of the window,
+which at N = 9–50 costs 10–15 µs more than a sliding DFT would but stays equal to the offline values with no drift
+(``benchmarks/bench_rich.py`` times both). An SVM or LightGBM model gives its calibrated probabilities, with novelty
+still from the neighbour index.
 
 Bad input never raises. A sample with a NaN/inf or missing signal, an unreadable value or a stamp that is not
 after the last accepted one is skipped; a stamp more than ``max_gap_periods`` model periods after the last one
@@ -35,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from proprioterrain import vote
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import RICH_KINDS, family_features, parse_feature_name
+from proprioterrain.features import PAPER_KINDS, FeaturePlan, parse_feature_name
 from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
 
@@ -136,7 +139,9 @@ class Rolling:
     arrives (``obj.replace(old, new)``, a fused ``revert`` + ``update``). Every ``recompute_every`` updates on a
     full window, ``obj`` is rebuilt exactly from the window.
 
-    Memory is the ``deque`` of ``size`` rows of the tracked signals.
+    The window is a ring of ``2 · size`` rows in which every input is written twice, ``size`` rows apart, so the
+    last ``size`` inputs are always one contiguous block (:attr:`window`, a view, oldest first): the other
+    statistics of the window read it without a copy. Memory: ``2 · size`` rows of the tracked signals.
     """
 
     def __init__(self, obj: _Statistic, size: int, *, recompute_every: int = 256) -> None:
@@ -145,29 +150,46 @@ class Rolling:
         self.obj = obj
         self.size = size
         self.recompute_every = recompute_every
-        self.window: deque[NDArray[np.float64]] = deque(maxlen=size)
+        self._ring = np.empty((2 * size, 0))
+        self._start = 0  # ring row of the oldest input
+        self._len = 0
         self._since_exact = 0
 
     def __len__(self) -> int:
-        return len(self.window)
+        return self._len
 
     @property
     def full(self) -> bool:
-        return len(self.window) == self.size
+        return self._len == self.size
+
+    @property
+    def window(self) -> NDArray[np.float64]:
+        """The inputs in the window, oldest first (len × signals; a read-only view, valid until the next update)."""
+        view = self._ring[self._start : self._start + self._len]
+        view.flags.writeable = False
+        return view
 
     def update(self, x: NDArray[np.float64]) -> None:
-        if len(self.window) == self.size:
-            self.obj.replace(self.window[0], x)
+        if self._ring.shape[1] != x.shape[0]:
+            self._ring = np.empty((2 * self.size, x.shape[0]))
+        ring, size = self._ring, self.size
+        if self._len == size:
+            slot = self._start
+            self.obj.replace(ring[slot], x)
+            self._start = slot + 1 if slot + 1 < size else 0
         else:
+            slot = self._len
             self.obj.update(x)
-        self.window.append(x)
+            self._len += 1
+        ring[slot] = x
+        ring[slot + size] = x
         self._since_exact += 1
-        if self._since_exact >= self.recompute_every and len(self.window) == self.size:
-            self.obj.recompute(np.array(self.window))
+        if self._since_exact >= self.recompute_every and self._len == size:
+            self.obj.recompute(ring[self._start : self._start + size])
             self._since_exact = 0
 
     def reset(self) -> None:
-        self.window.clear()
+        self._start = self._len = 0
         self.obj.reset()
         self._since_exact = 0
 
@@ -337,23 +359,24 @@ class StreamingClassifier:
         self._unknown_cost = self.costs[UNKNOWN]
         self._class_cost = [self.costs.get(c, self._unknown_cost) for c in self.classes]
 
-        # feature j = [energy of every signal, mean of every signal, rich kinds of the rich signals][take[j]]
+        # feature j = [energy of every signal, mean of every signal, the plan's columns][take[j]]: energy and mean
+        # from the running sums, every other kind by a plan of just the model's other columns on the window
         n = len(self.signals)
         pos = {s: i for i, s in enumerate(self.signals)}
         parsed = [parse_feature_name(name) for name in model.features]
-        self._rich_kinds = [k for k in RICH_KINDS if any(kind == k for kind, _ in parsed)]
-        rich_signals = list(dict.fromkeys(sig for kind, sig in parsed if kind in RICH_KINDS))
-        self._rich_idx = np.asarray([pos[sig] for sig in rich_signals], dtype=np.intp)
-        rich_pos = {sig: i for i, sig in enumerate(rich_signals)}
-        kind_pos = {k: i for i, k in enumerate(self._rich_kinds)}
+        others = [name for name, (kind, _) in zip(model.features, parsed, strict=True) if kind not in PAPER_KINDS]
+        self._plan = FeaturePlan(others) if others else None
+        self._plan_idx = np.asarray([pos[s] for s in (self._plan.signals if self._plan else ())], dtype=np.intp)
+        self._plan_all = self._plan_idx.tolist() == list(range(n))
+        column = {name: 2 * n + j for j, name in enumerate(others)}
         take = []
-        for kind, signal in parsed:
+        for name, (kind, signal) in zip(model.features, parsed, strict=True):
             if kind == "energy":
                 take.append(pos[signal])
             elif kind == "mean":
                 take.append(n + pos[signal])
             else:
-                take.append(2 * n + kind_pos[kind] * len(rich_signals) + rich_pos[signal])
+                take.append(column[name])
         self._take = np.asarray(take, dtype=np.intp)
         self._head = model.head is not None
         self._log = log_mask(model.features) if model.params.get("log_energy") else None
@@ -425,14 +448,14 @@ class StreamingClassifier:
         return self._row()
 
     def _row(self) -> NDArray[np.float64]:
-        """Energy and mean from the running sums; the other kinds recomputed on the buffered window, vectorised
-        over its signals with the offline code (:func:`family_features` of one window)."""
+        """Energy and mean from the running sums; the model's other columns by its plan on the buffered window
+        (the offline code, :class:`FeaturePlan`, on a view of the ring)."""
         base = self._stats.stacked()
-        if not self._rich_kinds:
+        if self._plan is None:
             return np.asarray(base[self._take])
-        window = np.array(self._rolling.window)[:, self._rich_idx]
-        rich = family_features(window, self.window, 1, self._rich_kinds)
-        return np.asarray(np.concatenate([base, *(rich[k][0] for k in self._rich_kinds)])[self._take])
+        window = self._rolling.window
+        rich = self._plan.window(window if self._plan_all else window[:, self._plan_idx])
+        return np.asarray(np.concatenate((base, rich))[self._take])
 
     # ------------------------------------------------------------------ input
     def _push(self, t: float, x: NDArray[np.float64]) -> int:
@@ -544,7 +567,7 @@ class StreamingClassifier:
     def _classify(self, t: float) -> Prediction:
         if self._head:
             return self._classify_head(t)
-        row = self._row() if self._rich_kinds else self._stats.stacked()[self._take]
+        row = self._row() if self._plan is not None else self._stats.stacked()[self._take]
         z = ((row - self._centre) / self._scale_std) @ self._components_t
         try:
             found_dist, found_idx = self._tree.query(z, k=self._k)
@@ -581,15 +604,15 @@ class StreamingClassifier:
         if self._log is not None:
             row[self._log] = np.log10(np.maximum(row[self._log], 0.0) + 1e-12)
         z = (row - self.model.scale_mean) / self._scale_std
-        if not np.all(np.isfinite(z)):
+        if not np.isfinite(z).all():
             return self._out_of_range(t)
         proba = self.model.proba_from_standardised(z[None, :])[0]
         point = (z - self.model.pca_mean) @ self._components_t
         found_dist, _ = self._tree.query(point, k=self._k)
         dist = np.atleast_1d(np.asarray(found_dist, dtype=np.float64))
-        if not np.all(np.isfinite(dist)):
+        if not np.isfinite(dist).all():
             return self._out_of_range(t)
-        novelty = float(vote.novelty(dist[None, :], self._novelty_threshold)[0])
+        novelty = float(dist.mean() / self._novelty_threshold)  # vote.novelty of one row, without its overhead
         best = int(proba.argmax())
         values = proba.tolist()
         if self.smoothing is not None:
