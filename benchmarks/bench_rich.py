@@ -1,20 +1,26 @@
-"""Benchmark: latency of the rich pipeline (rich families → FCQ → standardise → RBF-SVM, calibrated), one thread.
+"""Benchmark: latency of the rich pipelines (rich families → FCQ → standardise → RBF-SVM or LightGBM, calibrated),
+one thread, each against the same fitted pipeline through scikit-learn's ``predict`` in the same run.
 
-Two measurements in one run, each against the same fitted pipeline through scikit-learn:
+1. **per window** (BorealTC's shape: 10 signals, 1.7 s at 100 Hz = 170 samples), for the SVM and the LightGBM
+   head: ours = the model's :class:`FeaturePlan` (only the selected columns) on the raw window plus
+   :meth:`TerrainModel.predict_proba`; baseline = every candidate family on every signal the model reads (the
+   full computation, then the selected columns) plus ``Pipeline([log, StandardScaler, SVC | LGBMClassifier])
+   .predict``, the estimator refitted on the same rows (same support vectors, same trees; labels must agree).
+   Also timed: ours through :func:`window_features` (the offline path, with its recording bookkeeping).
+   Goal: median ≤ 1 ms.
+2. **streaming** on a 144-signal Spot-like model (N = 28, 1.7 s at 16.7 Hz), both heads: p99 of
+   :meth:`StreamingClassifier.update_array` per sample, goal ≤ 1 ms; baseline: the window's full features plus
+   the scikit-learn pipeline's ``predict`` (and ``predict`` alone).
+3. **spectrum per sample**: the rFFT of the window (what the plan does) against a sliding DFT update, at N = 9,
+   17, 28, 50 over 40 signals.
 
-1. **per window** (BorealTC's shape: 10 signals, 1.7 s at 100 Hz = 170 samples): the window's features
-   (:func:`window_features` of the model's spec) plus :meth:`TerrainModel.predict_proba` (NumPy one-vs-one RBF
-   decision, temperature softmax) — median, goal ≤ 1 ms; beside it the same features plus
-   ``Pipeline([StandardScaler, SVC]).predict`` holding the same support vectors;
-2. **streaming** on a 144-signal Spot-like model (N = 28, 1.7 s at 16.7 Hz): p99 of
-   :meth:`StreamingClassifier.update_array` per sample, goal ≤ 1 ms; and the ratio to scikit-learn's
-   ``predict`` on one window's feature row.
-
-Both sides must give the same labels (exit status 1 otherwise). The machine is shared: the load average is
-recorded, and CPU time of the thread is reported beside wall time.
+Every call is timed on both clocks, wall (``perf_counter_ns``) and CPU time of the thread (``thread_time_ns``):
+the machine is shared, so under load the CPU figures are the ones that say what the code costs; the load average
+is recorded. Exit status 1 when ours and the baseline disagree on a label.
 
     OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/bench_rich.py
-    .venv/bin/python benchmarks/bench_rich.py --train-windows 300 --samples 200 --json /tmp/r.json  # smoke
+    .venv/bin/python benchmarks/bench_rich.py --train-windows 300 --windows 50 --samples 200 \
+        --sklearn-samples 50 --json /tmp/r.json  # smoke
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +39,12 @@ import sklearn
 from numpy.typing import NDArray
 from rich.console import Console
 from sklearn.pipeline import Pipeline
-from sklearn.preprocessing import StandardScaler
+from sklearn.preprocessing import FunctionTransformer, StandardScaler
 from sklearn.svm import SVC
 from threadpoolctl import threadpool_limits
 
-from proprioterrain.features import window_features
+from proprioterrain.classifiers import SEED
+from proprioterrain.features import FeaturePlan, FeatureSpec, families_spec, window_features
 from proprioterrain.io import write_json
 from proprioterrain.model import TerrainModel, train
 from proprioterrain.signals import Recording, RecordingMeta
@@ -75,15 +83,29 @@ def make_recording(names: list[str], n: int, rate: float, seed: int) -> Recordin
 
 
 def sklearn_pipeline(model: TerrainModel) -> Pipeline:
-    """StandardScaler → SVC holding the model's scaler and support vectors (log columns are given to it)."""
-    assert model.head is not None and hasattr(model.head, "support_vectors")
+    """log10 of the energy-like columns → StandardScaler → ``SVC`` or ``LGBMClassifier``, the estimator refitted on
+    the model's own standardised training rows (same data, same library: same support vectors, same trees)."""
     rows = model.standardise(model.train_features)
-    svc = SVC(C=float(model.params["C"]), gamma=float(model.head.gamma), decision_function_shape="ovr", break_ties=True)
-    svc.fit(rows, np.asarray(model.classes)[model.train_labels])  # same data, same libsvm: same support vectors
+    y = np.asarray(model.classes)[model.train_labels]
+    estimator: Any
+    if model.classifier == "svm":
+        gamma = float(model.head.gamma)  # type: ignore[union-attr]
+        estimator = SVC(C=float(model.params["C"]), gamma=gamma, decision_function_shape="ovr", break_ties=True)
+    else:
+        from lightgbm import LGBMClassifier
+
+        p = model.params
+        estimator = LGBMClassifier(
+            objective="multiclass", learning_rate=float(p["learning_rate"]), num_leaves=int(p["num_leaves"]),
+            n_estimators=int(p["rounds_used"]), min_child_samples=20, colsample_bytree=0.8, subsample=0.8,
+            subsample_freq=1, reg_lambda=1.0, n_jobs=1, random_state=SEED, deterministic=True, force_row_wise=True,
+            verbose=-1,
+        )  # fmt: skip
+    estimator.fit(rows, y)
     scaler = StandardScaler()
     scaler.mean_, scaler.scale_, scaler.var_ = model.scale_mean, model.scale_std, model.scale_std**2
     scaler.n_features_in_, scaler.n_samples_seen_ = len(model.features), int(model.train_features.shape[0])
-    return Pipeline([("scale", scaler), ("svm", svc)])
+    return Pipeline([("log", FunctionTransformer(model.prepare)), ("scale", scaler), ("head", estimator)])
 
 
 def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
@@ -96,71 +118,136 @@ def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
     }
 
 
-def fit(names: list[str], rate: float, window: int, train_windows: int, features: int, seed: int) -> TerrainModel:
+class Timer:
+    """Wall and thread-CPU nanoseconds of each timed call."""
+
+    def __init__(self, n: int) -> None:
+        self.wall = np.zeros(n, dtype=np.int64)
+        self.cpu = np.zeros(n, dtype=np.int64)
+
+    def time(self, i: int, call: Callable[..., Any], *args: Any) -> Any:
+        w, c = time.perf_counter_ns(), time.thread_time_ns()
+        out = call(*args)
+        self.cpu[i], self.wall[i] = time.thread_time_ns() - c, time.perf_counter_ns() - w
+        return out
+
+    def report(self, skip: int = 0) -> dict[str, Any]:
+        return {"wall": summary(self.wall[skip:]), "cpu": summary(self.cpu[skip:])}
+
+
+def fit(
+    names: list[str], rate: float, window: int, train_windows: int, features: int, seed: int, classifier: str
+) -> TerrainModel:
     rec = make_recording(names, train_windows * window, rate, seed)
+    params = {"C": 10.0, "gamma": 0.25} if classifier == "svm" else {"n_rounds": 300}
     return train(
         [rec],
         window=window,
         n_features=features,
         variance=0.99,
         families="rich",
-        classifier="svm",
-        classifier_params={"C": 10.0, "gamma": 0.25},
+        classifier=classifier,
+        classifier_params=params,
     )
 
 
+def plan_then_head(model: TerrainModel, plan: FeaturePlan, raw: NDArray[np.float64]) -> NDArray[np.float64]:
+    return model.predict_proba(plan.window(raw)[None])
+
+
+def offline_then_head(model: TerrainModel, piece: Recording) -> NDArray[np.float64]:
+    return model.predict_proba(window_features(piece, model.spec, model.window).columns(model.features))
+
+
+def full_then_sklearn(pipe: Pipeline, model: TerrainModel, full: FeatureSpec, piece: Recording) -> Any:
+    """The baseline: every candidate family on every signal, the model's columns, the scikit-learn pipeline."""
+    return pipe.predict(window_features(piece, full, model.window).columns(model.features))[0]
+
+
 def per_window(model: TerrainModel, rec: Recording, n: int) -> dict[str, Any]:
-    """Features + classification of one window, ours against the sklearn pipeline's ``predict``."""
+    """Features + classification of one window: ours (the plan) against the full features + sklearn ``predict``."""
     pipe = sklearn_pipeline(model)
-    spec, N = model.spec, model.window
-    ours_ns, theirs_ns, cpu_ns = (np.empty(n, dtype=np.int64) for _ in range(3))
+    N = model.window
+    plan = FeaturePlan.of(model.features)
+    cols = rec.index_of(plan.signals)
+    full = families_spec(model.signals, "rich")  # every candidate family on the signals the model reads
+    ours, offline, theirs = Timer(n), Timer(n), Timer(n)
     same = 0
     for i in range(n):
-        piece = rec.slice(i * 7, i * 7 + N)
-        start, cpu = time.perf_counter_ns(), time.thread_time_ns()
-        X = window_features(piece, spec, N).columns(model.features)
-        proba = model.predict_proba(X)
-        ours_ns[i], cpu_ns[i] = time.perf_counter_ns() - start, time.thread_time_ns() - cpu
-        start = time.perf_counter_ns()
-        Xs = window_features(piece, spec, N).columns(model.features)
-        label = pipe.predict(model.prepare(Xs))[0]
-        theirs_ns[i] = time.perf_counter_ns() - start
+        a = i * 7
+        raw = rec.values[a : a + N]
+        proba = ours.time(i, plan_then_head, model, plan, raw[:, cols])
+        piece = rec.slice(a, a + N)
+        offline.time(i, offline_then_head, model, piece)
+        label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
         same += int(model.classes[int(proba.argmax())] == label)
-    ours, theirs = summary(ours_ns), summary(theirs_ns)
-    return {
-        "ours": ours,
-        "ours_cpu": summary(cpu_ns),
-        "sklearn": theirs,
-        "ratio_p50": theirs["p50_us"] / ours["p50_us"],
-        "agreement": same / n,
-    }
+    out: dict[str, Any] = {"ours": ours.report(), "ours_window_features": offline.report(), "sklearn": theirs.report()}
+    out["ratio_p50_cpu"] = out["sklearn"]["cpu"]["p50_us"] / out["ours"]["cpu"]["p50_us"]
+    out["ratio_p50_wall"] = out["sklearn"]["wall"]["p50_us"] / out["ours"]["wall"]["p50_us"]
+    out["agreement"] = same / n
+    out["features_selected"], out["features_full"] = len(model.features), len(full.names)
+    return out
 
 
 def streaming(model: TerrainModel, rec: Recording, n_sklearn: int) -> dict[str, Any]:
+    """p99 per sample of the streaming classifier; sklearn: the window's full features + ``predict``."""
     clf = StreamingClassifier(model, unknown_threshold=None)
     values = np.ascontiguousarray(rec.values[:, rec.index_of(clf.signals)])
     stamps = rec.time.tolist()
-    times = np.empty(len(values), dtype=np.int64)
+    ours = Timer(len(values))
     labels: list[str] = []
     for i in range(len(values)):
-        start = time.perf_counter_ns()
-        pred = clf.update_array(stamps[i], values[i])
-        times[i] = time.perf_counter_ns() - start
+        pred = ours.time(i, clf.update_array, stamps[i], values[i])
         if pred is not None:
             labels.append(pred.knn_label)
-    ours = summary(times[model.window - 1 :])
     pipe = sklearn_pipeline(model)
-    win = model.windows(rec.slice(0, n_sklearn + model.window - 1), stride=1)
-    X = model.prepare(win.columns(model.features))
-    sk_ns = np.empty(len(X), dtype=np.int64)
-    theirs: list[str] = []
-    for i in range(len(X)):
-        start = time.perf_counter_ns()
-        theirs.append(str(pipe.predict(X[i : i + 1])[0]))
-        sk_ns[i] = time.perf_counter_ns() - start
-    sk = summary(sk_ns)
-    agree = float(np.mean(np.asarray(labels[: len(theirs)]) == np.asarray(theirs)))
-    return {"ours": ours, "sklearn_predict": sk, "ratio_p99": sk["p99_us"] / ours["p99_us"], "agreement": agree}
+    full = families_spec(model.signals, "rich")
+    N = model.window
+    theirs, predict_only = Timer(n_sklearn), Timer(n_sklearn)
+    agree = 0
+    for i in range(n_sklearn):
+        piece = rec.slice(i, i + N)
+        label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
+        predict_only.time(i, pipe.predict, window_features(piece, model.spec, N).columns(model.features))
+        agree += int(labels[i] == label)
+    out: dict[str, Any] = {
+        "ours": ours.report(skip=N - 1),
+        "sklearn_features_predict": theirs.report(),
+        "sklearn_predict_only": predict_only.report(),
+    }
+    for clock in ("wall", "cpu"):
+        out[f"ratio_p99_{clock}"] = out["sklearn_features_predict"][clock]["p99_us"] / out["ours"][clock]["p99_us"]
+    out["agreement"] = agree / n_sklearn
+    out["signals_read"], out["features_selected"] = len(model.signals), len(model.features)
+    out["kinds_selected"] = len({f.partition(":")[0] for f in model.features})
+    return out
+
+
+def spectrum(n_signals: int, repeats: int) -> dict[str, Any]:
+    """CPU µs per sample: rFFT of the window's deviations against a sliding DFT update ``(X + new − old)·w``."""
+    rng = np.random.default_rng(0)
+    out: dict[str, Any] = {}
+    for n in (9, 17, 28, 50):
+        x = rng.normal(size=(1, n_signals, n))
+        new, old = rng.normal(size=n_signals), rng.normal(size=n_signals)
+        spec = np.fft.rfft(x[0], axis=-1)
+        twiddle = np.exp(2j * np.pi * np.arange(n // 2 + 1) / n)
+
+        row = {}
+        start = time.thread_time_ns()
+        for _ in range(repeats):
+            dev = x - x.mean(axis=-1)[..., None]
+            s = np.fft.rfft(dev, axis=-1)
+            _ = s.real**2 + s.imag**2
+        row["rfft_us"] = (time.thread_time_ns() - start) / repeats / 1000.0
+        start = time.thread_time_ns()
+        for _ in range(repeats):
+            spec += (new - old)[:, None]
+            spec *= twiddle
+            _ = spec.real**2 + spec.imag**2
+        row["sliding_dft_us"] = (time.thread_time_ns() - start) / repeats / 1000.0
+        out[str(n)] = row
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,48 +257,67 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--windows", type=int, default=500, help="single windows timed (500)")
     parser.add_argument("--samples", type=int, default=5000, help="streamed samples timed (5,000)")
     parser.add_argument("--sklearn-samples", type=int, default=500, help="sklearn predictions timed (500)")
+    parser.add_argument("--heads", default="svm,gbt", help="heads timed (svm,gbt)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)
     console = Console(soft_wrap=True)
     load_before = os.getloadavg()
+    heads = [h.strip() for h in args.heads.split(",") if h.strip()]
+    results: dict[str, Any] = {}
+    goals: dict[str, bool] = {}
+    ok = True
     with threadpool_limits(limits=1):
-        boreal = fit(BOREAL, 100.0, 170, args.train_windows, args.features, args.seed)
-        window = per_window(boreal, make_recording(BOREAL, args.windows * 7 + 170, 100.0, args.seed + 1), args.windows)
-        spot = fit(SPOT, 16.7, 28, args.train_windows, args.features, args.seed)
-        stream = streaming(spot, make_recording(SPOT, args.samples, 16.7, args.seed + 1), args.sklearn_samples)
+        boreal_rec = make_recording(BOREAL, args.windows * 7 + 170, 100.0, args.seed + 1)
+        spot_rec = make_recording(SPOT, max(args.samples, args.sklearn_samples + 28), 16.7, args.seed + 1)
+        for head in heads:
+            boreal = fit(BOREAL, 100.0, 170, args.train_windows, args.features, args.seed, head)
+            window = per_window(boreal, boreal_rec, args.windows)
+            spot = fit(SPOT, 16.7, 28, args.train_windows, args.features, args.seed, head)
+            stream = streaming(spot, spot_rec, args.sklearn_samples)
+            results[head] = {"per_window": window, "streaming": stream}
+            ok &= window["agreement"] == 1.0 and stream["agreement"] == 1.0
+            w, s = window["ours"], stream["ours"]
+            console.print(
+                f"{head} per window (10 signals, N 170, {window['features_selected']} of {window['features_full']} "
+                f"columns): ours p50 {w['cpu']['p50_us']:.0f} µs CPU ({w['wall']['p50_us']:.0f} wall; via "
+                f"window_features {window['ours_window_features']['cpu']['p50_us']:.0f}), full features + sklearn "
+                f"{window['sklearn']['cpu']['p50_us']:.0f} µs CPU, ratio {window['ratio_p50_cpu']:.1f}× CPU "
+                f"({window['ratio_p50_wall']:.1f}× wall), agree {window['agreement']:.1%}",
+                highlight=False,
+            )
+            console.print(
+                f"{head} streaming ({len(SPOT)}-signal model, {stream['signals_read']} read, "
+                f"{stream['kinds_selected']} kinds, N 28): p99 {s['cpu']['p99_us']:.0f} µs CPU "
+                f"({s['wall']['p99_us']:.0f} wall), p50 {s['cpu']['p50_us']:.0f}; full features + sklearn predict "
+                f"p99 {stream['sklearn_features_predict']['cpu']['p99_us']:.0f} µs CPU, ratio "
+                f"{stream['ratio_p99_cpu']:.1f}× CPU ({stream['ratio_p99_wall']:.1f}× wall); predict alone p99 "
+                f"{stream['sklearn_predict_only']['cpu']['p99_us']:.0f}; agree {stream['agreement']:.1%}",
+                highlight=False,
+            )
+            for clock in ("cpu", "wall"):
+                goals[f"{head} per window median ≤ 1 ms ({clock})"] = w[clock]["p50_us"] <= GOAL_US
+                goals[f"{head} streaming p99 ≤ 1 ms, 144 signals ({clock})"] = s[clock]["p99_us"] <= GOAL_US
+        results["spectrum_per_sample_40_signals"] = spectrum(40, 2000)
     load_after = os.getloadavg()
-    goals = {
-        "per window median ≤ 1 ms": window["ours"]["p50_us"] <= GOAL_US,
-        "streaming p99 ≤ 1 ms (144 signals)": stream["ours"]["p99_us"] <= GOAL_US,
-    }
-    console.print(
-        f"per window (10 signals, N 170, K {len(boreal.features)}, {boreal.head.support_vectors.shape[0]} SVs): "  # type: ignore[union-attr]
-        f"ours p50 {window['ours']['p50_us']:.0f} µs (CPU {window['ours_cpu']['p50_us']:.0f}), sklearn "
-        f"{window['sklearn']['p50_us']:.0f} µs, ratio {window['ratio_p50']:.1f}×, agree {window['agreement']:.1%}",
-        highlight=False,
-    )
-    console.print(
-        f"streaming ({len(SPOT)}-signal model, {len(spot.signals)} read, N 28): p50 {stream['ours']['p50_us']:.0f} µs, "
-        f"p99 {stream['ours']['p99_us']:.0f} µs; sklearn predict p99 {stream['sklearn_predict']['p99_us']:.0f} µs, "
-        f"ratio {stream['ratio_p99']:.1f}×, agree {stream['agreement']:.1%}; load {load_before[0]:.1f} → "
-        f"{load_after[0]:.1f}",
-        highlight=False,
-    )
+    for n, row in results["spectrum_per_sample_40_signals"].items():
+        console.print(
+            f"spectrum N {n}: rFFT of the window {row['rfft_us']:.1f} µs, sliding DFT {row['sliding_dft_us']:.1f} µs",
+            highlight=False,
+        )
+    console.print(f"load average {load_before[0]:.1f} → {load_after[0]:.1f}", highlight=False)
     for goal, met in goals.items():
         console.print(f"goal {goal}: {'[green]met[/]' if met else '[red]not met[/]'}")
     result = {
         "benchmark": "rich",
         "config": vars(args) | {"json": str(args.json)},
-        "per_window": window,
-        "streaming": stream,
+        **results,
         "spot_signals": len(SPOT),
         "goals": goals,
         "load_average": {"before": load_before, "after": load_after},
         "platform": {"python": sys.version.split()[0], "machine": platform.machine(), "sklearn": sklearn.__version__},
     }
     write_json(result, args.json)
-    ok = window["agreement"] == 1.0 and stream["agreement"] == 1.0
     return 0 if ok else 1
 
 
