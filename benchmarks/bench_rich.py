@@ -139,7 +139,7 @@ def fit(
     names: list[str], rate: float, window: int, train_windows: int, features: int, seed: int, classifier: str
 ) -> TerrainModel:
     rec = make_recording(names, train_windows * window, rate, seed)
-    params = {"C": 10.0, "gamma": 0.25} if classifier == "svm" else {"n_rounds": 300}
+    params = {"C": 10.0, "gamma": 0.25} if classifier == "svm" else {"n_rounds": 600}
     return train(
         [rec],
         window=window,

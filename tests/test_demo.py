@@ -68,3 +68,21 @@ def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
     lags = [t["lag_s"] for t in res["mixed_transitions"] if t["lag_s"] is not None]
     assert res["mixed_lag_s"] == (pytest.approx(np.mean(lags)) if lags else None)
     assert all(0.0 <= lag <= plan.mixed_seconds for lag in lags)
+
+    # the rich pipeline, side by side on the same runs: its own key, its numbers recomputed from its model file
+    rich = res["rich"]
+    rich_model = load_model(tmp_path / "model_rich.npz")
+    assert rich_model.classifier == rich["settings"]["classifier"] and rich_model.window == 9
+    assert any(not n.startswith(("energy:", "mean:")) for n in rich_model.features)  # rich kinds, not the paper's
+    assert 0.0 <= rich["validation_accuracy"] <= 1.0
+    for speed in plan.test_speeds:
+        win = rich_model.windows(seen[f"test-{speed}"]).labelled()
+        pred, _ = rich_model.predict_windows(win)
+        assert rich[f"accuracy_{speed}"] == float(np.mean(pred == win.labels))
+    clf = StreamingClassifier(rich_model, unknown_threshold=None)
+    got = [(t, p.label) for t, v in zip(mixed.time.tolist(), mixed.values[:, mixed.index_of(clf.signals)], strict=True)
+           if (p := clf.update_array(t, v)) is not None and p.ok]  # fmt: skip
+    scored = [(truth[t], label) for t, label in got if truth[t]]
+    assert rich["mixed_accuracy"] == pytest.approx(np.mean([a == b for a, b in scored]), abs=1e-12)
+    assert 0.0 <= rich["operator_accuracy"] <= 1.0 and 0.0 <= rich["operator_unknown_fraction"] <= 1.0
+    assert json.loads((tmp_path / "results.json").read_text())["rich"]["mixed_accuracy"] == rich["mixed_accuracy"]

@@ -365,30 +365,44 @@ def _run_demo(args: argparse.Namespace) -> int:
     res = run_demo(
         args.out, plan=DemoPlan(workers=args.workers, seed=args.seed), log=lambda m: console.print(m, highlight=False)
     )
-    paper = res["paper"]
+    paper, rich = res["paper"], res.get("rich", {})
     table = Table(title="SIMULATED results (MuJoCo Spot, not a real robot) beside the paper's real-Spot figures")
     table.add_column("experiment")
-    table.add_column("simulated", justify="right", style="bold")
+    table.add_column("simulated, paper pipeline", justify="right", style="bold")
+    table.add_column("simulated, rich pipeline", justify="right", style="bold")
     table.add_column("paper (real Spot)", justify="right")
-    table.add_row("validation accuracy (held-out training seed)", pct(res["validation_accuracy"]),
-                  pct(paper["validation_accuracy"]))  # fmt: skip
-    table.add_row("offline test at 1.0 m/s (training speed)", pct(res["accuracy_1.0"]), pct(paper["accuracy_1.0"]))
-    table.add_row("offline test at 0.5 m/s", pct(res["accuracy_0.5"]), pct(paper["accuracy_0.5"]))
-    table.add_row("mixed terrain at 1 m/s (S = 1)", pct(res["mixed_accuracy"]), pct(paper["mixed_accuracy"]))
-    lag = res["mixed_lag_s"]
-    table.add_row("mean transition lag (mixed course)", "—" if lag is None else f"{lag:.2f} s", '"noticeable"')
-    table.add_row("operator run: speed changes and turns (S = 1)", pct(res["operator_accuracy"]), "87 % (online)")
-    table.add_row(
-        "beyond: operator run with the novelty check",
-        f"{pct(res['operator_accuracy_with_unknown'])}, {pct(res['operator_unknown_fraction'])} unknown",
-        "",
-    )
+
+    def row(name: str, key: str, published: str) -> None:
+        table.add_row(name, pct(res[key]), pct(rich[key]) if key in rich else "—", published)
+
+    row("validation accuracy (paper: held-out training seed; rich: tune split)", "validation_accuracy",
+        pct(paper["validation_accuracy"]))  # fmt: skip
+    row("offline test at 1.0 m/s (training speed)", "accuracy_1.0", pct(paper["accuracy_1.0"]))
+    row("offline test at 0.5 m/s", "accuracy_0.5", pct(paper["accuracy_0.5"]))
+    row("mixed terrain at 1 m/s (S = 1)", "mixed_accuracy", pct(paper["mixed_accuracy"]))
+
+    def lag(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f} s"
+
+    table.add_row("mean transition lag (mixed course)", lag(res["mixed_lag_s"]),
+                  lag(rich["mixed_lag_s"]) if "mixed_lag_s" in rich else "—", '"noticeable"')  # fmt: skip
+    row("operator run: speed changes and turns (S = 1)", "operator_accuracy", "87 % (online)")
+
+    def guarded(r: dict[str, Any]) -> str:
+        if "operator_accuracy_with_unknown" not in r:
+            return "—"
+        return f"{pct(r['operator_accuracy_with_unknown'])}, {pct(r['operator_unknown_fraction'])} unknown"
+
+    table.add_row("beyond: operator run with the novelty check", guarded(res), guarded(rich), "")
     if "accuracy_1.5" in res:
-        table.add_row("offline test at 1.5 m/s (fast)", pct(res["accuracy_1.5"]), '"performed poorly" (online)')
+        row("offline test at 1.5 m/s (fast)", "accuracy_1.5", '"performed poorly" (online)')
     for speed in (0.5, 1.0, 1.5):
         if f"multispeed_accuracy_{speed}" in res:
             table.add_row(
-                f"beyond: trained at 0.5 + 1.0 m/s, test at {speed} m/s", pct(res[f"multispeed_accuracy_{speed}"]), ""
+                f"beyond: trained at 0.5 + 1.0 m/s, test at {speed} m/s",
+                pct(res[f"multispeed_accuracy_{speed}"]),
+                "—",
+                "",
             )
     out.print(table)
     s = res["settings"]
@@ -398,6 +412,13 @@ def _run_demo(args: argparse.Namespace) -> int:
         f"falls cut from the data: {res['falls_cut']}; {res['seconds']['total']:.0f} s in all",
         highlight=False,
     )
+    if rich:
+        r = rich["settings"]
+        out.print(
+            f"rich pipeline: N = {r['window']}, {r['n_features']} of {r['candidates']} candidate features, "
+            f"{r['classifier']} head (chosen on the training runs' validation split)",
+            highlight=False,
+        )
     out.print(f"figures and results.json in {args.out}/", highlight=False)
     if args.json:
         write_json(res, args.json)

@@ -4,6 +4,11 @@ Mirrors Section III of the paper: ~30 s of walking per terrain at 1 m/s for trai
 validation split held out by seed); 60 s per terrain at 1.0 and 0.5 m/s with other seeds for testing ("another
 day"); and a mixed course concrete → grass → rocks at 1 m/s, classified at every sample (S = 1) to measure the lag
 at transitions. Every figure it prints is SIMULATED and says so.
+
+Beside the paper's pipeline the same runs, with the same train/test split, go through the rich one (every feature
+family, FCQ K, then an RBF-SVM or LightGBM head): its window, K and head are chosen by ``tune``'s grouped
+validation split of the training runs only (:func:`proprioterrain.tuning.tune_heads`), then refitted on all of
+them. ``results.json`` keeps the paper pipeline's keys and holds the rich pipeline's under ``"rich"``.
 """
 
 from __future__ import annotations
@@ -18,13 +23,13 @@ import numpy as np
 
 from proprioterrain.evaluation import classification_metrics
 from proprioterrain.io import save_model, write_json
-from proprioterrain.model import PAPER, TerrainModel, train
+from proprioterrain.model import PAPER, TerrainModel, candidate_spec, train
 from proprioterrain.plots import cluster_figure, plot_confusion, plot_timeline, save_figure
 from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
 
-__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo", "simulate_with_mujoco"]
+__all__ = ["PAPER_RESULTS", "DemoPlan", "plot_clusters", "run_demo", "simulate_with_mujoco", "train_rich"]
 
 TERRAINS = ("concrete", "grass", "rocks")
 #: the paper's offline figures (real Spot), for side-by-side printing
@@ -76,6 +81,21 @@ def _validation_accuracy(train_recs: Sequence[Recording], held_out_seed: int) ->
     win = model.windows(val).training()
     pred, _ = model.predict_windows(win)
     return float(np.mean(pred == win.labels))
+
+
+def train_rich(train_recs: Sequence[Recording]) -> tuple[TerrainModel, dict[str, Any]]:
+    """The rich pipeline at the paper's window: K and the head (SVM or LightGBM, with C, γ or the trees' rounds)
+    chosen on the tune command's grouped validation split of ``train_recs``, then refitted on all of them."""
+    from proprioterrain import tuning
+
+    spec = candidate_spec(train_recs, "rich")
+    best = tuning.tune_heads(train_recs, [PAPER["window"]], spec=spec).best()
+    hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
+    model = train(
+        train_recs, window=best["window"], n_features=best["n_features"], variance=0.99, spec=spec,
+        classifier=best["classifier"], classifier_params=hyper,
+    )  # fmt: skip
+    return model, best
 
 
 def _paper_kwargs() -> dict[str, Any]:
@@ -142,6 +162,27 @@ def run_demo(
         "paper": PAPER_RESULTS,
     }
     multi = train(train_recs + by_role.get("train-extra", []), **_paper_kwargs()) if plan.extra_train_speeds else None
+    rich_started = time.perf_counter()
+    rich_model, chosen = train_rich(train_recs)
+    rich: dict[str, Any] = {
+        "pipeline": "rich families → FCQ K → RBF-SVM or LightGBM, chosen on a grouped validation split of the "
+        "training runs",
+        "settings": {
+            "window": rich_model.window,
+            "n_features": len(rich_model.features),
+            "classifier": rich_model.classifier,
+            "candidates": rich_model.info.get("n_candidates"),
+            **{k: v for k, v in chosen.items() if k in ("C", "gamma", "learning_rate", "num_leaves", "n_rounds")},
+        },
+        "validation_accuracy": float(chosen["validation_accuracy"]),
+    }
+    for speed in plan.test_speeds:
+        rwin = rich_model.windows(by_role[f"test-{speed}"]).labelled()
+        rpred, _ = rich_model.predict_windows(rwin)
+        rmetrics = classification_metrics(rwin.labels, rpred, labels=rich_model.classes)
+        rich[f"accuracy_{speed}"] = rmetrics["accuracy"]
+        rich[f"metrics_{speed}"] = rmetrics
+    rich_seconds = time.perf_counter() - rich_started
     for speed in plan.test_speeds:
         win = model.windows(by_role[f"test-{speed}"]).labelled()
         pred, _ = model.predict_windows(win)
@@ -169,6 +210,19 @@ def run_demo(
     guarded = summarize(replay(StreamingClassifier(model), by_role["operator"][0]))
     results["operator_unknown_fraction"] = guarded["n_unknown"] / max(1, guarded["n_predictions"])
     results["operator_accuracy_with_unknown"] = guarded["accuracy"]
-    results["seconds"] = {"simulation": sim_seconds, "total": time.perf_counter() - started}
+    # the rich pipeline on the same online runs, every sample
+    rich_started = time.perf_counter()
+    rich_online = StreamingClassifier(rich_model, unknown_threshold=None)
+    for role in ("mixed", "operator"):
+        summary = summarize(replay(rich_online, by_role[role][0]))
+        rich[f"{role}_accuracy"] = summary["accuracy"]
+        rich[f"{role}_lag_s"] = summary["lag_s"]
+    guarded = summarize(replay(StreamingClassifier(rich_model), by_role["operator"][0]))
+    rich["operator_unknown_fraction"] = guarded["n_unknown"] / max(1, guarded["n_predictions"])
+    rich["operator_accuracy_with_unknown"] = guarded["accuracy"]
+    rich_seconds += time.perf_counter() - rich_started
+    results["rich"] = rich
+    save_model(rich_model, out / "model_rich.npz")
+    results["seconds"] = {"simulation": sim_seconds, "rich": rich_seconds, "total": time.perf_counter() - started}
     write_json(results, out / "results.json")
     return results
