@@ -85,6 +85,21 @@ def test_gbt_text_header_must_match_the_model() -> None:
         GBTHead(head.text.replace("max_feature_idx=5", "max_feature_idx=9"), 3, X.shape[1])
 
 
+def test_gbt_one_row_scores_equal_lightgbm_predict() -> None:
+    """The one-row fast path (streaming) gives LightGBM's own raw scores, bit for bit, and checks its input."""
+    import lightgbm as lgb
+
+    X, y = blobs(4, n=120)
+    head, _ = fit_gbt(X, y, n_classes=4, learning_rate=0.1, num_leaves=7, n_rounds=30)
+    booster = lgb.Booster(model_str=head.text)
+    want = booster.predict(X, raw_score=True, num_threads=1)
+    for i in range(0, 120, 7):
+        assert np.array_equal(head.scores(X[i]), want[i : i + 1])
+    assert np.array_equal(head.scores(X), want)
+    with pytest.raises(ModelError, match="features"):
+        head.scores(X[0, :-1])
+
+
 # ---------------------------------------------------------------------------------------------------- models
 @pytest.fixture(scope="module")
 def recordings() -> list:

@@ -17,6 +17,7 @@ documented text format (HGB has none but pickle/skops).
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import re
 from collections.abc import Mapping
@@ -169,6 +170,8 @@ def fit_svm(Z: NDArray[np.float64], y_idx: NDArray[np.intp], *, C: float, gamma:
     return SVMHead(np.ascontiguousarray(svc.support_vectors_, dtype=np.float64), dual, icpt, n_support, float(gamma))
 
 
+_C_FLOAT64, _C_RAW_SCORE = 1, 1  # LightGBM's C API codes (C_API_DTYPE_FLOAT64, C_API_PREDICT_RAW_SCORE)
+_PREDICT_PARAMETERS = ctypes.c_char_p(b"num_threads=1")
 _HEADER = re.compile(r"^(num_class|num_tree_per_iteration|max_feature_idx)=(-?\d+)$", re.MULTILINE)
 
 
@@ -197,8 +200,42 @@ class GBTHead:
         object.__setattr__(self, "_booster", booster)
 
     def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
-        raw = self._booster.predict(np.atleast_2d(Z), raw_score=True, num_threads=1)
+        Z = np.atleast_2d(Z)
+        if Z.shape[0] == 1:
+            return self._one_row(Z[0])[None, :]
+        raw = self._booster.predict(Z, raw_score=True, num_threads=1)
         return np.asarray(raw, dtype=np.float64).reshape(-1, self.n_classes)
+
+    def _one_row(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Raw scores of one row straight through LightGBM's C predictor (``LGBM_BoosterPredictForMat``, what
+        ``Booster.predict`` calls): the Python wrapper's per-call checks and copies cost more than 600 rounds of
+        trees on one row, and the streaming classifier calls this on every sample."""
+        from lightgbm.basic import _LIB, _safe_call
+
+        row = np.ascontiguousarray(z, dtype=np.float64)
+        if row.shape != (self.n_features,):
+            raise ModelError(f"LightGBM: a row of {row.size} features, the model has {self.n_features}")
+        out = np.empty(self.n_classes)
+        written = ctypes.c_int64(0)
+        _safe_call(
+            _LIB.LGBM_BoosterPredictForMat(
+                self._booster._handle,
+                row.ctypes.data_as(ctypes.c_void_p),
+                ctypes.c_int(_C_FLOAT64),
+                ctypes.c_int32(1),
+                ctypes.c_int32(row.size),
+                ctypes.c_int(1),  # row-major
+                ctypes.c_int(_C_RAW_SCORE),
+                ctypes.c_int(0),  # from the first iteration
+                ctypes.c_int(-1),  # to the last
+                _PREDICT_PARAMETERS,
+                ctypes.byref(written),
+                out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            )
+        )
+        if written.value != self.n_classes:
+            raise ModelError(f"LightGBM returned {written.value} scores for {self.n_classes} classes")
+        return out
 
     def arrays(self) -> dict[str, NDArray[Any]]:
         return {"lightgbm_text": np.frombuffer(self.text.encode(), dtype=np.uint8)}
