@@ -113,6 +113,7 @@ def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
     return {
         "n": int(us.size),
         "p50_us": float(np.percentile(us, 50)),
+        "p90_us": float(np.percentile(us, 90)),
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(us.max()),
     }
@@ -289,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
             console.print(
                 f"{head} streaming ({len(SPOT)}-signal model, {stream['signals_read']} read, "
                 f"{stream['kinds_selected']} kinds, N 28): p99 {s['cpu']['p99_us']:.0f} µs CPU "
-                f"({s['wall']['p99_us']:.0f} wall), p50 {s['cpu']['p50_us']:.0f}; full features + sklearn predict "
+                f"({s['wall']['p99_us']:.0f} wall), p50 {s['cpu']['p50_us']:.0f}, p90 {s['cpu']['p90_us']:.0f}; "
+                "full features + sklearn predict "
                 f"p99 {stream['sklearn_features_predict']['cpu']['p99_us']:.0f} µs CPU, ratio "
                 f"{stream['ratio_p99_cpu']:.1f}× CPU ({stream['ratio_p99_wall']:.1f}× wall); predict alone p99 "
                 f"{stream['sklearn_predict_only']['cpu']['p99_us']:.0f}; agree {stream['agreement']:.1%}",
