@@ -119,21 +119,39 @@ def summary(ns: NDArray[np.int64]) -> dict[str, float | int]:
     }
 
 
+PASSES = 3
+
+
 class Timer:
-    """Wall and thread-CPU nanoseconds of each timed call."""
+    """Wall and thread-CPU nanoseconds of each timed call, over :data:`PASSES` identical passes.
+
+    ``wall``/``cpu`` are the first pass, as measured; ``cpu_best`` is each call's least CPU time over the passes
+    (``timeit``'s rule): on a shared machine a call the scheduler preempted resumes with cold caches and costs
+    several times more CPU, so the best of three is what the code costs, call by call (the slow calls of the
+    code itself, such as the periodic exact recomputation, are slow in every pass and stay in it).
+    """
 
     def __init__(self, n: int) -> None:
         self.wall = np.zeros(n, dtype=np.int64)
         self.cpu = np.zeros(n, dtype=np.int64)
+        self.cpu_best = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
+        self.first = True
 
     def time(self, i: int, call: Callable[..., Any], *args: Any) -> Any:
         w, c = time.perf_counter_ns(), time.thread_time_ns()
         out = call(*args)
-        self.cpu[i], self.wall[i] = time.thread_time_ns() - c, time.perf_counter_ns() - w
+        cpu, wall = time.thread_time_ns() - c, time.perf_counter_ns() - w
+        if self.first:
+            self.cpu[i], self.wall[i] = cpu, wall
+        self.cpu_best[i] = min(self.cpu_best[i], cpu)
         return out
 
     def report(self, skip: int = 0) -> dict[str, Any]:
-        return {"wall": summary(self.wall[skip:]), "cpu": summary(self.cpu[skip:])}
+        return {
+            "wall": summary(self.wall[skip:]),
+            "cpu": summary(self.cpu[skip:]),
+            f"cpu_best_of_{PASSES}": summary(self.cpu_best[skip:]),
+        }
 
 
 def fit(
@@ -172,18 +190,23 @@ def per_window(model: TerrainModel, rec: Recording, n: int) -> dict[str, Any]:
     plan = FeaturePlan.of(model.features)
     cols = rec.index_of(plan.signals)
     full = families_spec(model.signals, "rich")  # every candidate family on the signals the model reads
-    ours, offline, theirs = Timer(n), Timer(n), Timer(n)
+    timers = ours, offline, theirs = Timer(n), Timer(n), Timer(n)
     same = 0
-    for i in range(n):
-        a = i * 7
-        raw = rec.values[a : a + N]
-        proba = ours.time(i, plan_then_head, model, plan, raw[:, cols])
-        piece = rec.slice(a, a + N)
-        offline.time(i, offline_then_head, model, piece)
-        label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
-        same += int(model.classes[int(proba.argmax())] == label)
+    for step in range(PASSES):
+        for i in range(n):
+            a = i * 7
+            raw = rec.values[a : a + N]
+            proba = ours.time(i, plan_then_head, model, plan, raw[:, cols])
+            piece = rec.slice(a, a + N)
+            offline.time(i, offline_then_head, model, piece)
+            label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
+            same += int(model.classes[int(proba.argmax())] == label) if step == 0 else 0
+        for timer in timers:
+            timer.first = False
     out: dict[str, Any] = {"ours": ours.report(), "ours_window_features": offline.report(), "sklearn": theirs.report()}
     out["ratio_p50_cpu"] = out["sklearn"]["cpu"]["p50_us"] / out["ours"]["cpu"]["p50_us"]
+    best = f"cpu_best_of_{PASSES}"
+    out["ratio_p50_cpu_best"] = out["sklearn"][best]["p50_us"] / out["ours"][best]["p50_us"]
     out["ratio_p50_wall"] = out["sklearn"]["wall"]["p50_us"] / out["ours"]["wall"]["p50_us"]
     out["agreement"] = same / n
     out["features_selected"], out["features_full"] = len(model.features), len(full.names)
@@ -197,26 +220,31 @@ def streaming(model: TerrainModel, rec: Recording, n_sklearn: int) -> dict[str, 
     stamps = rec.time.tolist()
     ours = Timer(len(values))
     labels: list[str] = []
-    for i in range(len(values)):
-        pred = ours.time(i, clf.update_array, stamps[i], values[i])
-        if pred is not None:
-            labels.append(pred.knn_label)
+    for _ in range(PASSES):  # reset: every pass sees the same stream from an empty buffer
+        clf.reset()
+        for i in range(len(values)):
+            pred = ours.time(i, clf.update_array, stamps[i], values[i])
+            if pred is not None and ours.first:
+                labels.append(pred.knn_label)
+        ours.first = False
     pipe = sklearn_pipeline(model)
     full = families_spec(model.signals, "rich")
     N = model.window
     theirs, predict_only = Timer(n_sklearn), Timer(n_sklearn)
     agree = 0
-    for i in range(n_sklearn):
-        piece = rec.slice(i, i + N)
-        label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
-        predict_only.time(i, pipe.predict, window_features(piece, model.spec, N).columns(model.features))
-        agree += int(labels[i] == label)
+    for _ in range(PASSES):
+        for i in range(n_sklearn):
+            piece = rec.slice(i, i + N)
+            label = theirs.time(i, full_then_sklearn, pipe, model, full, piece)
+            predict_only.time(i, pipe.predict, window_features(piece, model.spec, N).columns(model.features))
+            agree += int(labels[i] == label) if theirs.first else 0
+        theirs.first = predict_only.first = False
     out: dict[str, Any] = {
         "ours": ours.report(skip=N - 1),
         "sklearn_features_predict": theirs.report(),
         "sklearn_predict_only": predict_only.report(),
     }
-    for clock in ("wall", "cpu"):
+    for clock in ("wall", "cpu", f"cpu_best_of_{PASSES}"):
         out[f"ratio_p99_{clock}"] = out["sklearn_features_predict"][clock]["p99_us"] / out["ours"][clock]["p99_us"]
     out["agreement"] = agree / n_sklearn
     out["signals_read"], out["features_selected"] = len(model.signals), len(model.features)
@@ -279,25 +307,29 @@ def main(argv: list[str] | None = None) -> int:
             results[head] = {"per_window": window, "streaming": stream}
             ok &= window["agreement"] == 1.0 and stream["agreement"] == 1.0
             w, s = window["ours"], stream["ours"]
+            best = f"cpu_best_of_{PASSES}"
             console.print(
                 f"{head} per window (10 signals, N 170, {window['features_selected']} of {window['features_full']} "
-                f"columns): ours p50 {w['cpu']['p50_us']:.0f} µs CPU ({w['wall']['p50_us']:.0f} wall; via "
-                f"window_features {window['ours_window_features']['cpu']['p50_us']:.0f}), full features + sklearn "
-                f"{window['sklearn']['cpu']['p50_us']:.0f} µs CPU, ratio {window['ratio_p50_cpu']:.1f}× CPU "
-                f"({window['ratio_p50_wall']:.1f}× wall), agree {window['agreement']:.1%}",
+                f"columns), median µs: ours CPU {w['cpu']['p50_us']:.0f} (best of {PASSES} "
+                f"{w[best]['p50_us']:.0f}, wall {w['wall']['p50_us']:.0f}; via window_features CPU "
+                f"{window['ours_window_features']['cpu']['p50_us']:.0f}); full features + sklearn CPU "
+                f"{window['sklearn']['cpu']['p50_us']:.0f} (best {window['sklearn'][best]['p50_us']:.0f}); ratio "
+                f"{window['ratio_p50_cpu']:.1f}× CPU, {window['ratio_p50_cpu_best']:.1f}× best, "
+                f"{window['ratio_p50_wall']:.1f}× wall; agree {window['agreement']:.1%}",
                 highlight=False,
             )
             console.print(
                 f"{head} streaming ({len(SPOT)}-signal model, {stream['signals_read']} read, "
-                f"{stream['kinds_selected']} kinds, N 28): p99 {s['cpu']['p99_us']:.0f} µs CPU "
-                f"({s['wall']['p99_us']:.0f} wall), p50 {s['cpu']['p50_us']:.0f}, p90 {s['cpu']['p90_us']:.0f}; "
-                "full features + sklearn predict "
-                f"p99 {stream['sklearn_features_predict']['cpu']['p99_us']:.0f} µs CPU, ratio "
-                f"{stream['ratio_p99_cpu']:.1f}× CPU ({stream['ratio_p99_wall']:.1f}× wall); predict alone p99 "
-                f"{stream['sklearn_predict_only']['cpu']['p99_us']:.0f}; agree {stream['agreement']:.1%}",
+                f"{stream['kinds_selected']} kinds, N 28), per sample µs: CPU p50 {s['cpu']['p50_us']:.0f} p90 "
+                f"{s['cpu']['p90_us']:.0f} p99 {s['cpu']['p99_us']:.0f}; best of {PASSES} p50 {s[best]['p50_us']:.0f} "
+                f"p99 {s[best]['p99_us']:.0f}; wall p99 {s['wall']['p99_us']:.0f}; full features + sklearn predict "
+                f"CPU p99 {stream['sklearn_features_predict']['cpu']['p99_us']:.0f} (best "
+                f"{stream['sklearn_features_predict'][best]['p99_us']:.0f}), ratio {stream['ratio_p99_cpu']:.1f}× "
+                f"CPU, {stream[f'ratio_p99_{best}']:.1f}× best, {stream['ratio_p99_wall']:.1f}× wall; predict alone "
+                f"CPU p99 {stream['sklearn_predict_only']['cpu']['p99_us']:.0f}; agree {stream['agreement']:.1%}",
                 highlight=False,
             )
-            for clock in ("cpu", "wall"):
+            for clock in ("cpu", best, "wall"):
                 goals[f"{head} per window median ≤ 1 ms ({clock})"] = w[clock]["p50_us"] <= GOAL_US
                 goals[f"{head} streaming p99 ≤ 1 ms, 144 signals ({clock})"] = s[clock]["p99_us"] <= GOAL_US
         results["spectrum_per_sample_40_signals"] = spectrum(40, 2000)
