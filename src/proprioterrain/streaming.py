@@ -170,14 +170,16 @@ class Rolling:
         return view
 
     def update(self, x: NDArray[np.float64]) -> None:
-        if self._ring.shape[1] != x.shape[0]:
-            self._ring = np.empty((2 * self.size, x.shape[0]))
-        ring, size = self._ring, self.size
+        size = self.size
         if self._len == size:
+            ring = self._ring
             slot = self._start
             self.obj.replace(ring[slot], x)
             self._start = slot + 1 if slot + 1 < size else 0
         else:
+            if self._len == 0 and self._ring.shape[1] != x.shape[0]:
+                self._ring = np.empty((2 * size, x.shape[0]))
+            ring = self._ring
             slot = self._len
             self.obj.update(x)
             self._len += 1
