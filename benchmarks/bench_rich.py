@@ -252,6 +252,17 @@ def streaming(model: TerrainModel, rec: Recording, n_sklearn: int) -> dict[str, 
     return out
 
 
+def size(model: TerrainModel) -> dict[str, Any]:
+    """What the head holds: support vectors, or the trees' rounds (early-stopped on an inner split; one recording
+    of near-duplicate windows rarely stops early, so these trees are many more than on real data)."""
+    if model.classifier == "svm":
+        return {"support_vectors": int(model.head.support_vectors.shape[0])}  # type: ignore[union-attr]
+    return {
+        "rounds_used": int(model.params["rounds_used"]),
+        "trees": int(model.params["rounds_used"]) * len(model.classes),
+    }
+
+
 def spectrum(n_signals: int, repeats: int) -> dict[str, Any]:
     """CPU µs per sample: rFFT of the window's deviations against a sliding DFT update ``(X + new − old)·w``."""
     rng = np.random.default_rng(0)
@@ -304,9 +315,14 @@ def main(argv: list[str] | None = None) -> int:
             window = per_window(boreal, boreal_rec, args.windows)
             spot = fit(SPOT, 16.7, 28, args.train_windows, args.features, args.seed, head)
             stream = streaming(spot, spot_rec, args.sklearn_samples)
-            results[head] = {"per_window": window, "streaming": stream}
+            results[head] = {
+                "per_window": window,
+                "streaming": stream,
+                "models": {"boreal": size(boreal), "spot": size(spot)},
+            }
             ok &= window["agreement"] == 1.0 and stream["agreement"] == 1.0
             w, s = window["ours"], stream["ours"]
+            console.print(f"{head}: BorealTC-shaped {size(boreal)}, Spot-shaped {size(spot)}", highlight=False)
             best = f"cpu_best_of_{PASSES}"
             console.print(
                 f"{head} per window (10 signals, N 170, {window['features_selected']} of {window['features_full']} "
