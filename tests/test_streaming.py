@@ -425,6 +425,20 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     assert {"p50_us", "p99_us", "max_us"} <= set(result["streaming"])
 
 
+def test_rich_benchmark_smoke(tmp_path: Path) -> None:
+    """bench_rich.py runs end to end: the LightGBM head against the same trees through scikit-learn's API."""
+    out = tmp_path / "rich.json"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "bench_rich.py"), "--heads", "gbt", "--train-windows", "150"]
+    cmd += ["--windows", "5", "--samples", "40", "--sklearn-samples", "5", "--features", "20", "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    gbt = result["gbt"]
+    assert gbt["per_window"]["agreement"] == 1.0 and gbt["streaming"]["agreement"] == 1.0
+    assert gbt["streaming"]["ours"]["cpu_best_of_3"]["n"] == 40 - 27  # every classified sample of the stream
+    assert set(result["spectrum_per_sample_40_signals"]) == {"9", "17", "28", "50"}
+
+
 @pytest.mark.parametrize(
     ("families", "classifier"),
     [("rich", "knn"), ("rich", "svm"), ("rich", "gbt"), ("paper", "svm"), ("paper", "gbt"), ("energy,skew", "knn")],
