@@ -262,12 +262,12 @@ class FeaturePlan:
 
     A fitted model knows its selected columns. The plan computes only their kinds, each kind on only the group
     of signals that need it or a sibling kind, and shares what kinds of the same signal have in common: one
-    two-pass mean and energy (the operations of :func:`energy_and_mean`, so the paper's kinds come out bit for
-    bit), one minimum and maximum (which also give max |x| for the constant-window test), one set of
-    deviation powers for skew, kurtosis and mcr, one rFFT for the spectral kinds. Input windows hold the plan's
-    :attr:`signals` in that order. :func:`window_features`, :meth:`TerrainModel.windows` and the streaming
-    classifier all compute through a plan; its values equal the full computation of every kind on every signal
-    (the module docstring's definitions) to rounding.
+    two-pass mean and energy (the very operations the paper's energy and mean were always computed with, so
+    they come out bit for bit), one minimum and maximum (which also give max |x| for the constant-window
+    test), one set of deviation powers for skew, kurtosis and mcr, one rFFT for the spectral kinds. Input
+    windows hold the plan's :attr:`signals` in that order. :func:`window_features`,
+    :meth:`TerrainModel.windows` and the streaming classifier all compute through a plan; its values equal the
+    full computation of every kind on every signal (the module docstring's definitions) to rounding.
     """
 
     def __init__(self, names: Sequence[str]) -> None:
