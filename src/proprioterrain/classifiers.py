@@ -17,6 +17,8 @@ documented text format (HGB has none but pickle/skops).
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -71,17 +73,31 @@ def _pairs(n_classes: int) -> NDArray[np.intp]:
     return np.array([(i, j) for i in range(n_classes) for j in range(i + 1, n_classes)], dtype=np.intp).reshape(-1, 2)
 
 
-def ovr_scores(ovo: NDArray[np.float64], n_classes: int) -> NDArray[np.float64]:
-    """scikit-learn's one-vs-rest transform of one-vs-one decisions: votes plus a squashed confidence sum."""
+@functools.lru_cache(maxsize=16)
+def _pair_matrices(n_classes: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pairs × classes indicators of each pair's first class and of its second class."""
     pairs = _pairs(n_classes)
+    first = np.zeros((pairs.shape[0], n_classes))
+    second = np.zeros((pairs.shape[0], n_classes))
+    rows = np.arange(pairs.shape[0])
+    first[rows, pairs[:, 0]] = 1.0
+    second[rows, pairs[:, 1]] = 1.0
+    first.setflags(write=False)
+    second.setflags(write=False)
+    return first, second
+
+
+def ovr_scores(ovo: NDArray[np.float64], n_classes: int) -> NDArray[np.float64]:
+    """scikit-learn's one-vs-rest transform of one-vs-one decisions: votes plus a squashed confidence sum.
+
+    Pair (i, j) gives its vote to i when positive, else to j; its decision adds to i's confidence and is taken
+    from j's. As matrix products with the pairs' class indicators (this runs on every streamed sample).
+    """
+    first, second = _pair_matrices(n_classes)
     d = np.atleast_2d(ovo)
     win_i = (d > 0).astype(np.float64)
-    votes = np.zeros((d.shape[0], n_classes))
-    conf = np.zeros((d.shape[0], n_classes))
-    np.add.at(votes.T, pairs[:, 0], win_i.T)
-    np.add.at(votes.T, pairs[:, 1], (1.0 - win_i).T)
-    np.add.at(conf.T, pairs[:, 0], d.T)
-    np.add.at(conf.T, pairs[:, 1], -d.T)
+    votes = win_i @ first + (1.0 - win_i) @ second
+    conf = d @ first - d @ second
     return np.asarray(votes + conf / (3.0 * (np.abs(conf) + 1.0)))
 
 
@@ -154,6 +170,8 @@ def fit_svm(Z: NDArray[np.float64], y_idx: NDArray[np.intp], *, C: float, gamma:
     return SVMHead(np.ascontiguousarray(svc.support_vectors_, dtype=np.float64), dual, icpt, n_support, float(gamma))
 
 
+_C_FLOAT64, _C_RAW_SCORE = 1, 1  # LightGBM's C API codes (C_API_DTYPE_FLOAT64, C_API_PREDICT_RAW_SCORE)
+_PREDICT_PARAMETERS = ctypes.c_char_p(b"num_threads=1")
 _HEADER = re.compile(r"^(num_class|num_tree_per_iteration|max_feature_idx)=(-?\d+)$", re.MULTILINE)
 
 
@@ -182,8 +200,42 @@ class GBTHead:
         object.__setattr__(self, "_booster", booster)
 
     def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
-        raw = self._booster.predict(np.atleast_2d(Z), raw_score=True, num_threads=1)
+        Z = np.atleast_2d(Z)
+        if Z.shape[0] == 1:
+            return self._one_row(Z[0])[None, :]
+        raw = self._booster.predict(Z, raw_score=True, num_threads=1)
         return np.asarray(raw, dtype=np.float64).reshape(-1, self.n_classes)
+
+    def _one_row(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Raw scores of one row straight through LightGBM's C predictor (``LGBM_BoosterPredictForMat``, what
+        ``Booster.predict`` calls): the Python wrapper's per-call checks and copies cost more than 600 rounds of
+        trees on one row, and the streaming classifier calls this on every sample."""
+        from lightgbm.basic import _LIB, _safe_call
+
+        row = np.ascontiguousarray(z, dtype=np.float64)
+        if row.shape != (self.n_features,):
+            raise ModelError(f"LightGBM: a row of {row.size} features, the model has {self.n_features}")
+        out = np.empty(self.n_classes)
+        written = ctypes.c_int64(0)
+        _safe_call(
+            _LIB.LGBM_BoosterPredictForMat(
+                self._booster._handle,
+                row.ctypes.data_as(ctypes.c_void_p),
+                ctypes.c_int(_C_FLOAT64),
+                ctypes.c_int32(1),
+                ctypes.c_int32(row.size),
+                ctypes.c_int(1),  # row-major
+                ctypes.c_int(_C_RAW_SCORE),
+                ctypes.c_int(0),  # from the first iteration
+                ctypes.c_int(-1),  # to the last
+                _PREDICT_PARAMETERS,
+                ctypes.byref(written),
+                out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            )
+        )
+        if written.value != self.n_classes:
+            raise ModelError(f"LightGBM returned {written.value} scores for {self.n_classes} classes")
+        return out
 
     def arrays(self) -> dict[str, NDArray[Any]]:
         return {"lightgbm_text": np.frombuffer(self.text.encode(), dtype=np.uint8)}

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.errors import InputError
-from proprioterrain.features import PAPER_KINDS, FeatureSpec, Windows, _label_runs, _rich_block
+from proprioterrain.features import FeaturePlan, FeatureSpec, Windows, _label_runs
 from proprioterrain.schema import CONTACT_MADE, LEGS
 from proprioterrain.signals import UNLABELLED, Recording
 
@@ -112,14 +112,15 @@ class GaitFeaturizer:
         self.contact_index = pos[windowing.contact]
         self._velocity = [pos[s] for s in VELOCITY] if windowing.energy_per == "metre" else []
         pairs = spec.pairs
-        self._rich_kinds = [k for k in dict.fromkeys(k for k, _ in pairs) if k not in (*PAPER_KINDS, "cadence")]
         self._energy = np.asarray([pos[s] for k, s in pairs if k == "energy"], dtype=np.intp)
         self._mean = np.asarray([pos[s] for k, s in pairs if k == "mean"], dtype=np.intp)
-        self._rich_signals = list(dict.fromkeys(s for k, s in pairs if k in self._rich_kinds))
-        self._rich_idx = np.asarray([pos[s] for s in self._rich_signals], dtype=np.intp)
-        rpos = {s: i for i, s in enumerate(self._rich_signals)}
-        # column order of the row as built: energies, means, then each (kind, signal) of spec.other
-        self._other = [(k, rpos.get(s, -1)) for k, s in spec.other]
+        # column order of the row as built: energies, means, then each (kind, signal) of spec.other: the cadence,
+        # or the j-th column of a plan of the other kinds
+        planned = [f"{k}:{s}" for k, s in spec.other if k != "cadence"]
+        self._plan = FeaturePlan.of(tuple(planned)) if planned else None
+        self._plan_idx = np.asarray([pos[s] for s in (self._plan.signals if self._plan else ())], dtype=np.intp)
+        column = {name: j for j, name in enumerate(planned)}
+        self._other = [(k, column.get(f"{k}:{s}", -1)) for k, s in spec.other]
         self._divide = np.asarray([k in ENERGY_LIKE for k, _ in pairs], dtype=bool)  # which columns energy_per divides
 
     def row(self, rows: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -129,9 +130,9 @@ class GaitFeaturizer:
         dev = e - e.mean(axis=0)
         parts = [np.einsum("ks,ks->s", dev, dev), rows[:, self._mean].mean(axis=0)]
         if self._other:
-            rich = _rich_block(rows[:, self._rich_idx].T[None, :, :], self._rich_kinds) if self._rich_kinds else {}
+            rich = self._plan.window(rows[:, self._plan_idx]) if self._plan is not None else np.empty(0)
             cadence = self.windowing.cycles / n
-            parts.append(np.array([cadence if k == "cadence" else rich[k][0, j] for k, j in self._other]))
+            parts.append(np.array([cadence if k == "cadence" else rich[j] for k, j in self._other]))
         out = np.concatenate(parts)
         out[self._divide] /= self._size(rows)
         return out
