@@ -472,7 +472,9 @@ def test_a_node_map_with_no_odometry_maps_nothing_and_a_reset_forgets_the_window
         status = ""
 
         def update(self, t: float, sample: Mapping[str, float]) -> Any:
-            return SimpleNamespace(label="a", reason="", probabilities={"a": 1.0, "b": 0.0}, cost=0.3, time=t)
+            return SimpleNamespace(
+                label="a", reason="", probabilities={"a": 1.0, "b": 0.0}, cost=0.3, time=t, sample="taken"
+            )
 
         def require(self, available: Any, *, source: str = "") -> None:
             pass

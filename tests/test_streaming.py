@@ -104,7 +104,8 @@ def test_matches_offline_pipeline_on_every_window(model: TerrainModel, mixed: Re
         elif p is not None:
             resets.append((i, p))
     assert [i for i, _ in resets] == mixed.gaps().tolist() == [1700, 3300]
-    assert all("gap" in p.reason and p.label == UNKNOWN for _, p in resets)
+    assert all("gap" in p.reason and p.label == UNKNOWN and p.sample == "reset" for _, p in resets)
+    assert {p.sample for p in preds} == {"taken"}
 
     assert len(preds) == len(win) > 4900
     np.testing.assert_array_equal([p.time for p in preds], win.time)
@@ -278,6 +279,7 @@ def test_bad_samples_are_skipped_and_never_raise(model: TerrainModel) -> None:
             for stamp, sample, words in _bad_samples(clf, t + period / 2, good):
                 p = clf.update(stamp, sample)  # type: ignore[arg-type]
                 assert p is not None and p.label == UNKNOWN and words in p.reason and "skipped" in p.reason
+                assert p.sample == "skipped"  # said by a field, not only by the text
                 assert p.probabilities == dict.fromkeys(model.classes, 0.0) and p.cost == DEFAULT_COSTS[UNKNOWN]
             # the same through the array path
             x = rec.values[i, rec.index_of(clf.signals)]
@@ -289,7 +291,7 @@ def test_bad_samples_are_skipped_and_never_raise(model: TerrainModel) -> None:
                 (t - period, x, "out-of-order stamp"),
             ]:
                 p = clf.update_array(stamp, values)
-                assert p is not None and p.label == UNKNOWN and words in p.reason
+                assert p is not None and p.label == UNKNOWN and words in p.reason and p.sample == "skipped"
     assert seen == clean
 
 
@@ -299,7 +301,7 @@ def test_values_too_large_to_classify_never_raise(model: TerrainModel) -> None:
     x = np.full(len(clf.signals), 1e160)  # finite, but the distance to any training window overflows
     out = [clf.update_array(i * 0.06, x) for i in range(model.window)]
     assert out[-1] is not None and out[-1].label == UNKNOWN and "out of range" in out[-1].reason
-    assert out[-1].novelty == math.inf
+    assert out[-1].novelty == math.inf and out[-1].sample == "taken"  # buffered, only not classifiable
     nxt = clf.update_array(model.window * 0.06, x / 1e156)  # the stream goes on
     assert nxt is not None and "out of range" in nxt.reason
 

@@ -28,7 +28,7 @@ import os
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -40,16 +40,27 @@ from proprioterrain.mobility import UNKNOWN, default_profiles
 from proprioterrain.model import TerrainModel, log_mask
 
 __all__ = [
+    "RESET",
+    "SKIPPED",
+    "TAKEN",
     "UNKNOWN",
     "EnergyMean",
     "ExponentialSmoothing",
     "MajoritySmoothing",
     "Prediction",
     "Rolling",
+    "SampleFate",
     "Smoothing",
     "StreamingClassifier",
     "parse_smoothing",
 ]
+
+SampleFate = Literal["taken", "skipped", "reset"]
+"""What became of the sample a :class:`Prediction` answers: taken into the window, skipped (bad value or stamp,
+not buffered), or taken after a gap reset the window."""
+TAKEN: SampleFate = "taken"
+SKIPPED: SampleFate = "skipped"
+RESET: SampleFate = "reset"
 
 
 # ---------------------------------------------------------------------------------------------------- window
@@ -248,6 +259,8 @@ class Prediction:
     is the mean neighbour distance over its training-set 99th percentile (> 1 = unusual, NaN when nothing was
     classified); ``cost`` the traversability cost of ``label``.
     ``knn_label`` is the classifier's label before the unknown rule ("" when nothing was classified).
+    ``sample`` says what became of the sample (:data:`SampleFate`): a consumer that follows the window (the
+    terrain map) reads it there, not from the ``reason`` text.
     """
 
     time: float
@@ -258,6 +271,7 @@ class Prediction:
     cost: float
     reason: str = ""
     knn_label: str = ""
+    sample: SampleFate = TAKEN
 
     @property
     def ok(self) -> bool:
@@ -274,13 +288,11 @@ class Prediction:
             "cost": self.cost,
             "reason": self.reason,
             "knn_label": self.knn_label,
+            "sample": self.sample,
         }
 
 
 # ---------------------------------------------------------------------------------------------------- classifier
-_ACCEPTED, _SKIPPED, _RESET = 0, 1, 2
-
-
 class StreamingClassifier:
     """Classify a stream of samples with a trained :class:`TerrainModel`, one window per new sample.
 
@@ -435,24 +447,24 @@ class StreamingClassifier:
         return np.asarray(np.concatenate([base, *(rich[k][0] for k in self._rich_kinds)])[self._take])
 
     # ------------------------------------------------------------------ input
-    def _push(self, t: float, x: NDArray[np.float64]) -> int:
+    def _push(self, t: float, x: NDArray[np.float64]) -> SampleFate:
         """Validate and take one sample; sets ``_reason`` for a skipped sample or a reset."""
         last = self._last_t
         if not math.isfinite(t):
             self._reason = f"time stamp {t} is not finite: sample skipped"
-            return _SKIPPED
+            return SKIPPED
         if last is not None and t <= last:
             kind = "duplicate" if t == last else "out-of-order"
             self._reason = f"{kind} stamp {t:.6f} s (last {last:.6f} s): sample skipped"
-            return _SKIPPED
+            return SKIPPED
         if x.shape != (len(self.signals),):
             self._reason = f"sample has {x.size} values, the model reads {len(self.signals)}: sample skipped"
-            return _SKIPPED
+            return SKIPPED
         if np.count_nonzero(np.isfinite(x)) != x.size:
             i = int(np.flatnonzero(~np.isfinite(x))[0])
             self._reason = f"signal {self.signals[i]} is {x[i]} (nan/inf; None counts as nan): sample skipped"
-            return _SKIPPED
-        code = _ACCEPTED
+            return SKIPPED
+        fate = TAKEN
         self._reason = ""
         if last is not None and t - last > self.max_gap:
             self._rolling.reset()
@@ -461,10 +473,10 @@ class StreamingClassifier:
             self._reason = (
                 f"gap of {t - last:.3f} s (> {self.max_gap_periods:g} periods = {self.max_gap:.3f} s): buffer reset"
             )
-            code = _RESET
+            fate = RESET
         self._rolling.update(x)
         self._last_t = t
-        return code
+        return fate
 
     def _from_mapping(self, sample: Mapping[str, float]) -> NDArray[np.float64] | str:
         try:
@@ -514,7 +526,7 @@ class StreamingClassifier:
         stamp = self._stamp(t)
         if isinstance(x, str):
             self._reason = x
-            return self._problem(stamp)
+            return self._problem(stamp, SKIPPED)
         return self._after_push(stamp, self._push(stamp, x))
 
     def update_array(self, t: float, values: ArrayLike) -> Prediction | None:
@@ -527,19 +539,18 @@ class StreamingClassifier:
             x = np.array(values, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
             self._reason = "sample values are not numbers: sample skipped"
-            return self._problem(stamp)
-        if self._push(stamp, x) != _ACCEPTED:
-            return self._problem(stamp)
-        return self._classify(stamp) if self._rolling.full else None
+            return self._problem(stamp, SKIPPED)
+        return self._after_push(stamp, self._push(stamp, x))
 
-    def _after_push(self, t: float, code: int) -> Prediction | None:
-        if code != _ACCEPTED:
-            return self._problem(t)
+    def _after_push(self, t: float, fate: SampleFate) -> Prediction | None:
+        if fate != TAKEN:
+            return self._problem(t, fate)
         return self._classify(t) if self._rolling.full else None
 
     # ------------------------------------------------------------------ output
-    def _problem(self, t: float, novelty: float = math.nan) -> Prediction:
-        return Prediction(t, UNKNOWN, self._zeros.copy(), self._zeros.copy(), novelty, self._unknown_cost, self._reason)
+    def _problem(self, t: float, fate: SampleFate, novelty: float = math.nan) -> Prediction:
+        zeros = self._zeros
+        return Prediction(t, UNKNOWN, zeros.copy(), zeros.copy(), novelty, self._unknown_cost, self._reason, "", fate)
 
     def _classify(self, t: float) -> Prediction:
         if self._head:
@@ -605,4 +616,4 @@ class StreamingClassifier:
 
     def _out_of_range(self, t: float) -> Prediction:
         self._reason = "window features out of range (distance to the training set overflows): not classified"
-        return self._problem(t, math.inf)
+        return self._problem(t, TAKEN, math.inf)
