@@ -24,9 +24,11 @@ from websockets.typing import Subprotocol
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError
 from proprioterrain.io import save_model, write_recording
+from proprioterrain.mobility import HintDecider, model_profiles
 from proprioterrain.model import train
-from proprioterrain.replay import Timeline, read_source, replay
-from proprioterrain.schema import DRIVER_JOINTS
+from proprioterrain.replay import Timeline, decisions, read_source, replay
+from proprioterrain.schema import DRIVER_JOINTS, LEGS
+from proprioterrain.signals import Recording
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.spot.channels import Channel, MessageStream
 from proprioterrain.spot.live import SUBPROTOCOLS, paced, serve
@@ -45,10 +47,32 @@ OUTPUTS = {
     "/spot/terrain/cost": "std_msgs/msg/Float32",
     "/spot/terrain/reason": "std_msgs/msg/String",
     "/spot/terrain/novelty": "std_msgs/msg/Float32",
+    "/spot/terrain/mobility_hint": "std_msgs/msg/String",
+    "/speed_limit": "nav2_msgs/msg/SpeedLimit",
+    "/spot/terrain/map/cost": "nav_msgs/msg/OccupancyGrid",
+    "/spot/terrain/map/class": "nav_msgs/msg/OccupancyGrid",
 }
 MAP_TOPICS = {"/spot/terrain/map/cost", "/spot/terrain/map/class"}
-"""Named by the layout's 3D panel for the terrain map (issue 13 item 4), not written by this branch yet."""
 T0 = 1.7e9  # bag time of the ROS 2 bag source
+SPEED = 0.8  # m/s along x: the mixed recording's walk, so the map has cells
+
+
+def walking(rec: Recording) -> Recording:
+    """``rec`` with an odometry pose walking along x at :data:`SPEED` from the origin, four feet always in stance
+    at (±0.3, ±0.15) m of the body: the map's cells are the two rows either side of the path."""
+    n = len(rec)
+    pose = {
+        "body.odom.position.x": SPEED * (rec.time - rec.time[0]),
+        "body.odom.position.y": np.zeros(n),
+        "body.odom.position.z": np.full(n, 0.5),
+        **{f"body.odom.orientation.{a}": np.zeros(n) for a in "xyz"},
+        "body.odom.orientation.w": np.ones(n),
+    }
+    for leg, (x, y) in zip(LEGS, [(0.3, 0.15), (0.3, -0.15), (-0.3, 0.15), (-0.3, -0.15)], strict=True):
+        pose |= {f"foot.{leg}.position_rt_body.x": np.full(n, x), f"foot.{leg}.position_rt_body.y": np.full(n, y)}
+        pose |= {f"foot.{leg}.position_rt_body.z": np.full(n, -0.5), f"foot.{leg}.contact": np.ones(n)}
+    signals = {name: rec.values[:, i] for i, name in enumerate(rec.names)} | pose
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +82,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     model = save_model(train(recs, window=9, n_features=4, variance=0.9), root / "model.npz")
     joints = [r.select(SIGNALS[:2]) for r in recs]  # a ROS 2 driver bag has no terrain block
     ros2_model = save_model(train(joints, window=9, n_features=3, variance=0.9), root / "ros2-model.npz")
-    mixed = synthetic_recording(["rocks", "grass"], seconds_each=4.0, seed=41)
+    mixed = walking(synthetic_recording(["rocks", "grass"], seconds_each=4.0, seed=41))
     return {
         "model": model,
         "ros2_model": ros2_model,
@@ -97,6 +121,58 @@ def check_outputs(tl: Timeline, got: dict[str, list[tuple[int, Any]]]) -> None:
     for topic, values in (("/spot/terrain/cost", tl.cost), ("/spot/terrain/novelty", tl.novelty)):
         assert [t for t, _ in got[topic]] == stamps[pred].tolist()
         np.testing.assert_array_equal([m.data for _, m in got[topic]], values[pred].astype(np.float32))
+    check_mobility(tl, got)
+    check_map(tl, got)
+
+
+def check_mobility(tl: Timeline, got: dict[str, list[tuple[int, Any]]]) -> None:
+    """One hint and one speed limit per decision the nodes' decider takes on the same predictions (shipped
+    profiles, default hysteresis), stamped with the deciding sample's time: the ROS 2 node's messages."""
+    taken = decisions(tl, HintDecider(model_profiles(tl.classes)))
+    assert taken  # rocks then grass: at least one decision to check
+    at = [int(np.rint((d.time) * 1e9)) + 4000 for d in taken]
+    hints = got["/spot/terrain/mobility_hint"]
+    assert [t for t, _ in hints] == at
+    for (_, m), d in zip(hints, taken, strict=True):
+        p = d.profile
+        assert json.loads(m.data) == {
+            "time": d.time, "terrain": d.terrain, "cost": p.cost, "ground_mu_hint": p.ground_mu_hint,
+            "grated_surfaces_mode": p.grated_surfaces_mode, "speed_limit": p.speed_limit,
+            "grated_surfaces_code": {"off": 1, "on": 2, "auto": 3}[p.grated_surfaces_mode],
+            "terrain_params_service": None,
+        }  # fmt: skip
+    limits = got["/speed_limit"]
+    assert [t for t, _ in limits] == at
+    assert [(m.percentage, m.speed_limit) for _, m in limits] == [(False, d.profile.speed_limit) for d in taken]
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in limits] == [t - 4000 for t in at]
+
+
+def check_map(tl: Timeline, got: dict[str, list[tuple[int, Any]]]) -> None:
+    """The cost and class grids once per second of recording (the default map rate) from the first second on, on
+    one grid (0.5 m cells, 60 m), growing along the walk (:func:`walking`): visited cells never become unknown
+    again, the cost grid is unknown exactly where the class grid is, and classes index the model's."""
+    cost, klass = got["/spot/terrain/map/cost"], got["/spot/terrain/map/class"]
+    ticks = tl.time[0] + np.arange(1, int(tl.time[-1] - tl.time[0]) + 1)
+    first = np.searchsorted(tl.time, ticks)
+    assert (
+        [t for t, _ in cost]
+        == [t for t, _ in klass]
+        == (np.rint(tl.time[first] * 1e9).astype(np.int64) + 4000).tolist()
+    )
+    before = np.zeros(120 * 120, dtype=bool)
+    for (t, c), (_, k) in zip(cost, klass, strict=True):
+        for m in (c, k):
+            assert (m.info.width, m.info.height, m.info.resolution) == (120, 120, 0.5)
+            assert m.header.frame_id == "odom" and m.header.stamp.sec * 10**9 + m.header.stamp.nanosec <= t
+        seen = k.data >= 0
+        np.testing.assert_array_equal(c.data >= 0, seen)
+        assert set(c.data[seen].tolist()) <= set(range(101)) and set(k.data[seen].tolist()) <= set(
+            range(len(tl.classes))
+        )
+        assert np.all(seen[before])
+        before = seen
+    walked = SPEED * (tl.time[first[-1]] - tl.time[0])
+    assert 2 * walked / 0.5 - 4 <= before.sum() <= 2 * (walked + 0.6) / 0.5 + 4  # two rows along the walk so far
 
 
 def test_mcap_opens_with_mcap_and_rosbags_and_holds_every_channel(files: dict[str, Path], tmp_path: Path) -> None:
@@ -109,7 +185,11 @@ def test_mcap_opens_with_mcap_and_rosbags_and_holds_every_channel(files: dict[st
     n, npred = len(rec), int(tl.predicted.sum())
     expected = {**dict.fromkeys(DRIVER, n), "/spot/terrain/label": n, "/spot/terrain/reason": n}
     expected |= dict.fromkeys(["/spot/terrain/probabilities", "/spot/terrain/cost", "/spot/terrain/novelty"], npred)
-    assert json.loads(js.read_text())["mcap"]["messages"] == expected
+    report = json.loads(js.read_text())
+    expected |= dict.fromkeys(["/spot/terrain/mobility_hint", "/speed_limit"], len(report["decisions"]))
+    expected |= dict.fromkeys(MAP_TOPICS, int(rec.time[-1] - rec.time[0]))  # one grid per recorded second
+    assert report["mcap"]["messages"] == expected
+    assert all(expected.values())  # every channel carries messages
 
     with out.open("rb") as fh:
         reader = make_reader(fh)
@@ -215,7 +295,7 @@ def test_layout_parses_and_names_only_topics_of_the_mcap(files: dict[str, Path],
     in_mcap = {c.topic for c in summary.channels.values()}
     named = layout_topics(layout)
     assert set(OUTPUTS) | {"/spot/joint_states"} <= named
-    assert named - in_mcap == MAP_TOPICS
+    assert named <= in_mcap
 
 
 def _sdk(cls: Any, config: dict[str, Any], **nested: Any) -> Any:
@@ -334,6 +414,7 @@ def test_live_view_sends_every_channel_to_a_websocket_client(files: dict[str, Pa
     }
     recorded = rosbags_messages(mcap)  # the same run's MCAP: the live view sends what it records
     assert {t: len(v) for t, v in live.items()} == {t: len(v) for t, v in recorded.items()}
+    assert all(live.values())  # every channel, the mobility outputs and map grids included, was received
     for topic in DRIVER:
         assert [t for t, _ in live[topic]] == [t for t, _, _ in recorded[topic]]
     check_outputs(timeline_of(files, "parquet"), {t: live[t] for t in OUTPUTS})

@@ -797,11 +797,13 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_run_replay)
 
 
-def _replay_views(args: argparse.Namespace, rec: Any, timeline: Any, result: dict[str, Any]) -> None:
+def _replay_views(
+    args: argparse.Namespace, rec: Any, timeline: Any, result: dict[str, Any], decisions: Any, grids: Any
+) -> None:
     """``--mcap`` and ``--live``: the replay's channels (see proprioterrain.spot.channels) to a file or the app."""
     from proprioterrain.spot.channels import ReplayOutputs, message_stream, write_mcap
 
-    stream = message_stream(ReplayOutputs(rec, timeline), source=args.source)
+    stream = message_stream(ReplayOutputs(rec, timeline, decisions, grids), source=args.source)
     if args.mcap:
         result["mcap"] = {"path": str(write_mcap(stream, args.mcap)), "messages": stream.counts()}
         out.print(
@@ -821,6 +823,7 @@ def _replay_views(args: argparse.Namespace, rec: Any, timeline: Any, result: dic
 
 def _map_options(p: argparse.ArgumentParser) -> None:
     """The terrain map's outputs and grid (see proprioterrain.terrain_map)."""
+    from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE
     from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
 
     g = p.add_argument_group("terrain map")
@@ -833,6 +836,9 @@ def _map_options(p: argparse.ArgumentParser) -> None:
         "--map-extent", type=float, default=DEFAULT_EXTENT, help=f"side of the square map in m ({DEFAULT_EXTENT:g})"
     )
     g.add_argument("--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)")
+    g.add_argument(
+        "--map-rate", type=float, default=DEFAULT_MAP_RATE, help=f"grids per s in --mcap/--live ({DEFAULT_MAP_RATE:g})"
+    )
 
 
 def _mobility_options(p: argparse.ArgumentParser) -> None:
@@ -869,7 +875,7 @@ def _mobility_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[dict[str, Any]]:
+def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[Any]:
     """The mobility decisions over the replayed predictions, as the nodes would take them."""
     from proprioterrain.mobility import HintDecider, model_profiles
     from proprioterrain.replay import decisions
@@ -880,7 +886,7 @@ def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) ->
         min_duration=args.min_duration,
         min_interval=args.min_interval,
     )
-    return [d.as_dict() for d in decisions(timeline, decider)]
+    return decisions(timeline, decider)
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -900,7 +906,8 @@ def _run_replay(args: argparse.Namespace) -> int:
     rec = read_source(args.source, labels=args.labels)
     timeline = replay(clf, rec, realtime=args.realtime, progress=True)
     summary = summarize(timeline)
-    summary["decisions"] = _replay_decisions(args, timeline, profiles)
+    taken = _replay_decisions(args, timeline, profiles)
+    summary["decisions"] = [d.as_dict() for d in taken]
     threshold = args.unknown_threshold if math.isfinite(args.unknown_threshold) else None
     result = {
         "source": str(args.source),
@@ -936,32 +943,42 @@ def _run_replay(args: argparse.Namespace) -> int:
     if args.out:
         result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
         out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
-    result.update(_replay_map(args, clf, rec, timeline))
-    if args.mcap or args.live:
-        _replay_views(args, rec, timeline, result)
+    views = bool(args.mcap or args.live)
+    map_result, grids = _replay_map(args, clf, rec, timeline, views)
+    result.update(map_result)
+    if views:
+        _replay_views(args, rec, timeline, result, taken, grids)
     if args.json:
         write_json(result, args.json)
     return 0
 
 
-def _replay_map(args: argparse.Namespace, clf: Any, rec: Any, timeline: Any) -> dict[str, Any]:
-    """Build the terrain map when asked for (--map, --map-out) or when the recording is labelled (for
-    map_cell_accuracy); write and report it."""
+def _replay_map(
+    args: argparse.Namespace, clf: Any, rec: Any, timeline: Any, views: bool
+) -> tuple[dict[str, Any], list[Any]]:
+    """Build the terrain map when asked for (--map, --map-out), when the recording is labelled (for
+    map_cell_accuracy) or for the grids of --mcap/--live (``views``: taken at --map-rate); write and report it.
+    Returns the result's entries and the grids (sample index, cost grid, class grid)."""
     from proprioterrain.errors import InputError
-    from proprioterrain.replay import map_accuracy, map_timeline, write_map_npz, write_map_png
+    from proprioterrain.replay import MapSnapshots, map_accuracy, map_timeline, write_map_npz, write_map_png
+    from proprioterrain.spot.ros.common import map_grids
 
     wanted = args.map is not None or args.map_out is not None
-    if not (wanted or rec.is_labelled):
-        return {}
+    if not (wanted or rec.is_labelled or views):
+        return {}, []
     needed = [f"body.{args.map_frame}.position.{a}" for a in "xy"]
     if any(name not in rec.names for name in needed):
         if wanted:
             raise InputError(f"{args.source}: the terrain map needs the body position ({', '.join(needed)})")
-        return {"map_cell_accuracy": None}
+        return ({"map_cell_accuracy": None} if rec.is_labelled else {}), []
+    snapshots = MapSnapshots(timeline.time, args.map_rate) if views else None
     tmap, feet = map_timeline(
         timeline, rec, clf, resolution=args.map_resolution, width=args.map_extent, height=args.map_extent,
-        frame=args.map_frame,
+        frame=args.map_frame, snapshots=snapshots,
     )  # fmt: skip
+    grids = [] if snapshots is None else [(i, *map_grids(lay, t)) for i, lay, t in snapshots.taken]
+    if not (wanted or rec.is_labelled):
+        return {}, grids
     layers = tmap.layers()
     acc = map_accuracy(layers, feet, timeline)
     result: dict[str, Any] = {"map_cell_accuracy": acc, "map_cells_visited": int(layers.visited.sum())}
@@ -973,7 +990,7 @@ def _replay_map(args: argparse.Namespace, clf: Any, rec: Any, timeline: Any) -> 
     if args.map_out is not None:
         write_map_npz(layers, args.map_out)
         result["map_npz"] = str(args.map_out)
-    return result
+    return result, grids
 
 
 def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:

@@ -23,13 +23,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain.errors import InputError
 from proprioterrain.evaluation import classification_metrics, mean_lag, transition_lags
 from proprioterrain.io import RECORDING_SUFFIXES, atomic_path, read_recording
 from proprioterrain.mobility import Decision, HintDecider, decide
 from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
-from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.streaming import RESET, SKIPPED, TAKEN, UNKNOWN, StreamingClassifier
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_FLOOR,
@@ -43,6 +44,7 @@ from proprioterrain.terrain_map import (
 )
 
 __all__ = [
+    "MapSnapshots",
     "Timeline",
     "decisions",
     "map_accuracy",
@@ -64,7 +66,8 @@ _PROGRESS_STEP = 1000
 @dataclass(frozen=True)
 class Timeline:
     """One row per replayed sample. ``label`` is ``""`` where the classifier gave no prediction (buffer
-    filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled."""
+    filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled;
+    ``sample`` what became of the sample (``Prediction.sample``: taken, skipped, reset)."""
 
     time: NDArray[np.float64]
     truth: NDArray[np.str_]
@@ -77,6 +80,7 @@ class Timeline:
     weighted_probabilities: NDArray[np.float64]
     classes: tuple[str, ...]
     elapsed_s: float
+    sample: NDArray[np.str_]
 
     def __len__(self) -> int:
         return int(self.time.size)
@@ -130,6 +134,7 @@ def replay(
     label = np.full(n, NO_PREDICTION, dtype=object)
     knn = np.full(n, NO_PREDICTION, dtype=object)
     reason = np.full(n, "", dtype=object)
+    fate = np.full(n, TAKEN, dtype=object)
     novelty = np.full(n, math.nan)
     cost = np.full(n, math.nan)
     proba = np.zeros((n, c))
@@ -146,7 +151,7 @@ def replay(
             if pred is None:
                 reason[i] = clf.status
             else:
-                label[i], knn[i], reason[i] = pred.label, pred.knn_label, pred.reason
+                label[i], knn[i], reason[i], fate[i] = pred.label, pred.knn_label, pred.reason, pred.sample
                 novelty[i], cost[i] = pred.novelty, pred.cost
                 proba[i] = [pred.probabilities[k] for k in clf.classes]
                 weighted[i] = [pred.weighted_probabilities[k] for k in clf.classes]
@@ -156,7 +161,7 @@ def replay(
     truth = rec.labels if rec.labels is not None else np.full(n, UNLABELLED)
     return Timeline(
         rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
-        reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
+        reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed, fate.astype(np.str_),
     )  # fmt: skip
 
 
@@ -245,18 +250,50 @@ def map_timeline(
     origin: tuple[float, float] | None = None,
     frame: str = "odom",
     floor: float = DEFAULT_FLOOR,
+    snapshots: MapSnapshots | None = None,
 ) -> tuple[TerrainMap, Footprints]:
     """The terrain map of a replay: each window ``clf`` classified (not "unknown", no problem) fused into the
     cells under its stance feet (:mod:`proprioterrain.terrain_map`), with ``clf``'s cost map. Also returns the
-    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path."""
+    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path. ``snapshots``
+    collects the map at its rate while it is built."""
     feet = footprints(rec.names, rec.values, frame=frame)
     tmap = TerrainMap(
         clf.classes, clf.costs, window=clf.window, resolution=resolution, width=width, height=height,
         origin=origin, floor=floor, frame=frame,
     )  # fmt: skip
     use = tl.predicted & (tl.reason == "") & (tl.label != UNKNOWN)
-    resets = np.char.find(tl.reason.astype(np.str_), "buffer reset") >= 0
-    return fuse_series(tmap, feet, tl.probabilities, use, resets=resets), feet
+    fused = fuse_series(
+        tmap, feet, tl.probabilities, use, resets=tl.sample == RESET, skipped=tl.sample == SKIPPED, after=snapshots
+    )
+    return fused, feet
+
+
+class MapSnapshots:
+    """The map as a node's map timer sees it: a snapshot every ``1/rate`` s of recording time (at the first
+    sample at or after each tick) once something is mapped, with the time of the last window fused (NaN: none).
+
+    Pass it to :func:`map_timeline`; ``taken`` holds (sample index, layers, last fused time)."""
+
+    def __init__(self, times: NDArray[np.float64], rate: float) -> None:
+        if not (math.isfinite(rate) and rate > 0):
+            raise InputError(f"map rate must be a positive number of Hz, got {rate}")
+        self.times = times
+        self.period = 1.0 / rate
+        self.taken: list[tuple[int, MapLayers, float]] = []
+        self._next = float(times[0]) + self.period if len(times) else math.inf
+        self._fused = 0
+        self._last_fused = math.nan
+
+    def __call__(self, i: int, tmap: TerrainMap) -> None:
+        t = float(self.times[i])
+        if tmap.n_fused != self._fused:
+            self._fused, self._last_fused = tmap.n_fused, t
+        if t < self._next:
+            return
+        while self._next <= t:
+            self._next += self.period
+        if tmap.origin is not None:
+            self.taken.append((i, tmap.layers(), self._last_fused))
 
 
 def map_accuracy(layers: MapLayers, feet: Footprints, tl: Timeline) -> float | None:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -261,13 +261,14 @@ class TerrainMap:
         inside = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
         return row, col, inside
 
-    def fuse(self, probabilities: ArrayLike) -> bool:
-        """Fuse one window's class probabilities into the cells under the last ``window`` samples' stance feet.
+    def fuse(self, probabilities: ArrayLike, weight: float = 1.0) -> bool:
+        """Fuse one window's class probabilities into the cells under the last ``window`` samples' stance feet,
+        its evidence scaled by ``weight`` (0–1: how much the window is trusted).
 
         Returns False (nothing fused) when those samples have no stance point on the map.
         """
         p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
-        if p.size != len(self.classes) or not np.all(np.isfinite(p)) or p.sum() <= 0:
+        if p.size != len(self.classes) or not np.all(np.isfinite(p)) or p.sum() <= 0 or not weight > 0:
             return False
         pts = np.concatenate(list(self._recent)) if self._recent else np.empty((0, 2))
         row, col, inside = self.cells(pts)
@@ -276,7 +277,7 @@ class TerrainMap:
             return False
         q = (1.0 - self.floor) * (p / p.sum()) + self.floor / len(self.classes)
         flat = np.bincount(row[inside] * self.cols + col[inside], minlength=self.rows * self.cols)
-        share = flat.reshape(self.rows, self.cols) / (pts.shape[0] * self.window)
+        share = flat.reshape(self.rows, self.cols) * (min(float(weight), 1.0) / (pts.shape[0] * self.window))
         hit = share > 0
         self.log_belief[hit] += share[hit][:, None] * np.log(q)[None, :]
         self.weight += share
@@ -306,19 +307,33 @@ class TerrainMap:
 
 
 def fuse_series(
-    tmap: TerrainMap, feet: Footprints, probabilities: ArrayLike, use: ArrayLike, *, resets: ArrayLike | None = None
+    tmap: TerrainMap,
+    feet: Footprints,
+    probabilities: ArrayLike,
+    use: ArrayLike,
+    *,
+    resets: ArrayLike | None = None,
+    skipped: ArrayLike | None = None,
+    after: Callable[[int, TerrainMap], object] | None = None,
 ) -> TerrainMap:
     """Feed every sample's stance points to ``tmap`` and fuse ``probabilities[i]`` where ``use[i]`` (the windows
-    ending at sample ``i`` that were classified); ``resets[i]`` forgets the recent samples before sample ``i``."""
+    ending at sample ``i`` that were classified); ``resets[i]`` forgets the recent samples before sample ``i``;
+    ``skipped[i]`` samples the classifier did not take are not pushed (they are in no window). ``after(i, tmap)``
+    is called once sample ``i`` is done (e.g. to take snapshots at a rate)."""
     proba = np.asarray(probabilities, dtype=np.float64)
     mask = np.asarray(use, dtype=np.bool_)
-    reset = np.zeros(len(feet), dtype=np.bool_) if resets is None else np.asarray(resets, dtype=np.bool_)
+    none = np.zeros(len(feet), dtype=np.bool_)
+    reset = none if resets is None else np.asarray(resets, dtype=np.bool_)
+    skip = none if skipped is None else np.asarray(skipped, dtype=np.bool_)
     for i in range(len(feet)):
-        if reset[i]:
-            tmap.reset_window()
-        tmap.push(feet.at(i))
-        if mask[i]:
-            tmap.fuse(proba[i])
+        if not skip[i]:
+            if reset[i]:
+                tmap.reset_window()
+            tmap.push(feet.at(i))
+            if mask[i]:
+                tmap.fuse(proba[i])
+        if after is not None:
+            after(i, tmap)
     return tmap
 
 

@@ -12,8 +12,10 @@ them.
 
 Terrain outputs are the registry :data:`TERRAIN_CHANNELS`: a topic under the namespace, a ROS 2 message type and a
 function from the replay's per-sample outputs to ``(sample index, message)`` pairs; each message is stamped with
-its sample's recorded time (4 µs after that sample's driver messages). A new output (a mobility hint, a speed
-limit, a map grid) is one more :class:`OutputChannel` in that tuple.
+its sample's recorded time (4 µs after that sample's driver messages). Topics and messages are the nodes': the
+same topic names (:mod:`proprioterrain.spot.ros.common`), the mobility decisions of the same
+:class:`~proprioterrain.mobility.HintDecider` (hint JSON and ``nav2_msgs/SpeedLimit`` on each), and the map grids
+(``nav_msgs/OccupancyGrid``, at the map rate) built by the nodes' own builders.
 """
 
 from __future__ import annotations
@@ -37,11 +39,22 @@ from rosbags.typesys.store import Typestore
 
 from proprioterrain.errors import InputError, first_line
 from proprioterrain.io import atomic_path
+from proprioterrain.mobility import Decision
 from proprioterrain.replay import Timeline
 from proprioterrain.signals import Recording
 from proprioterrain.spot.bags import driver_messages
-from proprioterrain.spot.msgs import typestore_for
-from proprioterrain.spot.ros.common import OUTPUT_TOPICS, probability_layout
+from proprioterrain.spot.msgs import blank_message, typestore_for
+from proprioterrain.spot.ros.common import (
+    DEFAULT_SPEED_LIMIT_TOPIC,
+    MAP_TOPICS,
+    MOBILITY_TOPICS,
+    OUTPUT_TOPICS,
+    Grid,
+    grid_message,
+    mobility_hint_json,
+    probability_layout,
+    speed_limit_message,
+)
 from proprioterrain.streaming import UNKNOWN
 
 __all__ = [
@@ -68,10 +81,14 @@ Message = tuple[int, int, bytes]
 
 @dataclass(frozen=True)
 class ReplayOutputs:
-    """What a channel producer may use: the replayed recording and what the classifier said per sample."""
+    """What a channel producer may use: the replayed recording, what the classifier said per sample, the
+    mobility decisions taken on it, and the map's grids as published at the map rate (sample index, cost grid,
+    class grid)."""
 
     recording: Recording
     timeline: Timeline
+    decisions: Sequence[Decision] = ()
+    grids: Sequence[tuple[int, Grid, Grid]] = ()
 
 
 Producer = Callable[[ReplayOutputs, Typestore], Iterable[tuple[int, Any]]]
@@ -146,21 +163,57 @@ def _scalar(field: str) -> Producer:
     return produce
 
 
+def _decision_samples(out: ReplayOutputs) -> list[int]:
+    """The sample each decision was taken on (its time is that sample's)."""
+    times = out.timeline.time
+    return np.searchsorted(times, [d.time for d in out.decisions]).tolist()
+
+
+def _mobility_hint(out: ReplayOutputs, store: Typestore) -> Iterator[tuple[int, Any]]:
+    String = store.types["std_msgs/msg/String"]
+    for i, d in zip(_decision_samples(out), out.decisions, strict=True):
+        yield i, String(data=mobility_hint_json(d))  # as the ROS 2 node: no service is called offline
+
+
+def _speed_limit(out: ReplayOutputs, store: Typestore) -> Iterator[tuple[int, Any]]:
+    for i, d in zip(_decision_samples(out), out.decisions, strict=True):
+        yield i, speed_limit_message(blank_message(store, SPEED_LIMIT), d)
+
+
+def _grid(layer: int) -> Producer:
+    def produce(out: ReplayOutputs, store: Typestore) -> Iterator[tuple[int, Any]]:
+        times = out.timeline.time
+        for i, *grids in out.grids:
+            yield i, grid_message(blank_message(store, OCCUPANCY_GRID), grids[layer], float(times[i]))
+
+    return produce
+
+
+SPEED_LIMIT = "nav2_msgs/msg/SpeedLimit"
+OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
+
 TERRAIN_CHANNELS: tuple[OutputChannel, ...] = (
     OutputChannel(OUTPUT_TOPICS["label"], "std_msgs/msg/String", _label),
     OutputChannel(OUTPUT_TOPICS["probabilities"], "std_msgs/msg/Float32MultiArray", _probabilities),
     OutputChannel(OUTPUT_TOPICS["cost"], "std_msgs/msg/Float32", _scalar("cost")),
     OutputChannel(OUTPUT_TOPICS["reason"], "std_msgs/msg/String", _reason),
     OutputChannel("terrain/novelty", "std_msgs/msg/Float32", _scalar("novelty")),
+    OutputChannel(MOBILITY_TOPICS["mobility_hint"], "std_msgs/msg/String", _mobility_hint),
+    OutputChannel(DEFAULT_SPEED_LIMIT_TOPIC, SPEED_LIMIT, _speed_limit),
+    OutputChannel(MAP_TOPICS["cost"], OCCUPANCY_GRID, _grid(0)),
+    OutputChannel(MAP_TOPICS["class"], OCCUPANCY_GRID, _grid(1)),
 )
 """The terrain outputs written to an MCAP and served live: label (``unknown`` while the buffer fills) and reason
-for every sample; probabilities (class order in the dimension's label), cost and novelty for every prediction."""
+for every sample; probabilities (class order in the dimension's label), cost and novelty for every prediction;
+the mobility hint (JSON) and speed limit on each decision; the cost and class grids of the map at the map rate.
+A topic starting with ``/`` is absolute (``/speed_limit``, where Nav2 listens), the others are under the
+namespace."""
 
 
 def terrain_topics(channels: Sequence[OutputChannel] = TERRAIN_CHANNELS, namespace: str = NAMESPACE) -> list[str]:
-    """The absolute topics of ``channels`` under ``namespace``."""
+    """The absolute topics of ``channels`` under ``namespace`` (absolute ones as they are)."""
     ns = namespace.strip("/")
-    return [f"/{ns}/{c.topic}" if ns else f"/{c.topic}" for c in channels]
+    return [c.topic if c.topic.startswith("/") else f"/{ns}/{c.topic}" if ns else f"/{c.topic}" for c in channels]
 
 
 def _channel(store: Typestore, topic: str, msgtype: str) -> Channel:

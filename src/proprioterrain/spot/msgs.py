@@ -18,8 +18,10 @@ driver's ``spot_msgs/TerrainParams`` and the request and response of its ``spot_
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
+import numpy as np
+from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -34,6 +36,7 @@ __all__ = [
     "TERRAIN_PARAMS",
     "TERRAIN_STATE",
     "FootStateLayout",
+    "blank_message",
     "definitions",
     "mobility_typestore",
     "register_spot_msgs",
@@ -145,13 +148,48 @@ def register_spot_msgs(typestore: Typestore, layout: FootStateLayout = "terrain"
 
 
 def typestore_for(layout: FootStateLayout) -> Typestore:
-    """A fresh typestore with the standard messages of the driver's ROS and the ``spot_msgs`` of ``layout``.
+    """A fresh typestore with the standard messages of the driver's ROS, the ``spot_msgs`` of ``layout`` and
+    Nav2's ``SpeedLimit`` (:data:`NAV2_DEFINITIONS`, a terrain output).
 
     ROS 1 layouts (``terrain``, ``legacy``) use the Noetic store, ``ros2`` the Humble store (spot_ros2's
     documented distro).
     """
-    store = get_typestore(Stores.ROS2_HUMBLE if layout == "ros2" else Stores.ROS1_NOETIC)
-    return register_spot_msgs(store, layout)
+    store = register_spot_msgs(get_typestore(Stores.ROS2_HUMBLE if layout == "ros2" else Stores.ROS1_NOETIC), layout)
+    types = {}
+    for name, text in NAV2_DEFINITIONS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+_NUMPY_TYPES = {
+    "bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
+    "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32, "int64": np.int64,
+    "uint64": np.uint64, "float32": np.float32, "float64": np.float64,
+}  # fmt: skip
+
+
+def _blank_field(store: Typestore, node: tuple[Any, Any]) -> Any:
+    kind, detail = node
+    if kind == Nodetype.BASE:
+        name = detail[0]
+        if name == "string":
+            return ""
+        return False if name == "bool" else 0.0 if name.startswith("float") else 0
+    if kind == Nodetype.NAME:
+        return blank_message(store, detail)
+    sub, length = detail
+    count = length if kind == Nodetype.ARRAY else 0
+    if sub[0] == Nodetype.BASE and sub[1][0] in _NUMPY_TYPES:
+        return np.zeros(count, dtype=_NUMPY_TYPES[sub[1][0]])
+    return [_blank_field(store, sub) for _ in range(count)]
+
+
+def blank_message(store: Typestore, msgtype: str) -> Any:
+    """A ``msgtype`` message of ``store`` with every field zero, empty or blank, to fill attribute by attribute as
+    a rospy or rclpy message is (one builder for the nodes' messages and the recorded ones)."""
+    _, fields = store.fielddefs[msgtype]
+    return store.types[msgtype](**{name: _blank_field(store, node) for name, node in fields})
 
 
 def mobility_typestore() -> Typestore:

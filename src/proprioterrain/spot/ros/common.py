@@ -34,11 +34,14 @@ import json
 import math
 import os
 import threading
+from array import array as int_array
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal, Protocol
+
+import numpy as np
 
 from proprioterrain.errors import InputError, first_line
 from proprioterrain.mobility import (
@@ -62,7 +65,7 @@ from proprioterrain.schema import (
     TERRAIN_VECTORS,
     group_signals,
 )
-from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.streaming import RESET, SKIPPED, UNKNOWN, StreamingClassifier
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_RESOLUTION,
@@ -79,7 +82,9 @@ __all__ = [
     "DEFAULT_MAP_RATE",
     "DEFAULT_NAMESPACE",
     "DEFAULT_SILENCE",
+    "DEFAULT_SPEED_LIMIT_TOPIC",
     "MAP_TOPICS",
+    "MOBILITY_TOPICS",
     "MODEL_CHECK_PERIOD",
     "OUTPUT_TOPICS",
     "UNKNOWN",
@@ -98,11 +103,14 @@ __all__ = [
     "available_signals",
     "check_model",
     "foot_signals",
+    "grid_message",
     "joint_signals",
     "load_classifier",
     "make_decider",
+    "map_grids",
     "mobility_hint_json",
     "probability_layout",
+    "speed_limit_message",
     "stamp_seconds",
     "twist_signals",
     "with_overrides",
@@ -164,6 +172,8 @@ class PredictionLike(Protocol):
     def reason(self) -> str: ...
     @property
     def time(self) -> float: ...
+    @property
+    def sample(self) -> str: ...
 
 
 class ClassifierLike(Protocol):
@@ -873,6 +883,61 @@ class Grid:
     data: list[int]
 
 
+def map_grids(layers: MapLayers, stamp: float) -> tuple[Grid, Grid]:
+    """The (traversability cost, class) grids of ``layers`` stamped ``stamp`` (s, the last window fused): what the
+    nodes publish and ``replay --mcap`` records. The class grid's cells hold the index of the terrain in the
+    model's classes (−1 unvisited)."""
+    rows, cols = layers.shape
+
+    def grid(data: Any) -> Grid:
+        return Grid(layers.frame, stamp, layers.resolution, cols, rows, layers.origin, data.reshape(-1).tolist())
+
+    return grid(layers.cost_layer), grid(layers.class_layer)
+
+
+def _set_stamp(stamp: Any, t: float) -> None:
+    """Set a ROS time object to ``t`` s: ``secs``/``nsecs`` (ROS 1 genpy) or ``sec``/``nanosec`` (ROS 2)."""
+    ns = round(t * 1e9)
+    sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+    if hasattr(stamp, "nanosec"):
+        stamp.sec, stamp.nanosec = sec, nsec
+    else:
+        stamp.secs, stamp.nsecs = sec, nsec
+
+
+def _int8_like(blank: Any, values: Sequence[int]) -> Any:
+    """``values`` in the container type a default message has for an ``int8[]`` (rclpy: ``array('b')``; rosbags:
+    a numpy array; genpy: a list)."""
+    if isinstance(blank, int_array):
+        return int_array("b", values)
+    if isinstance(blank, np.ndarray):
+        return np.asarray(values, dtype=np.int8)
+    return list(values)
+
+
+def grid_message(msg: Any, grid: Grid, now: float) -> Any:
+    """Fill ``msg``, a default-constructed ``nav_msgs/OccupancyGrid`` (rospy, rclpy or rosbags), with ``grid``;
+    stamped with the grid's time, or ``now`` when nothing was fused yet. Returns ``msg``."""
+    _set_stamp(msg.header.stamp, grid.stamp if math.isfinite(grid.stamp) else now)
+    msg.header.frame_id = grid.frame
+    _set_stamp(msg.info.map_load_time, grid.stamp if math.isfinite(grid.stamp) else now)
+    msg.info.resolution = float(grid.resolution)
+    msg.info.width, msg.info.height = grid.width, grid.height
+    msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
+    msg.info.origin.orientation.w = 1.0
+    msg.data = _int8_like(msg.data, grid.data)
+    return msg
+
+
+def speed_limit_message(msg: Any, decision: Decision) -> Any:
+    """Fill ``msg``, a default-constructed ``nav2_msgs/SpeedLimit`` (rospy, rclpy or rosbags), with the speed
+    limit of ``decision`` in m/s, stamped with the decision's time. Returns ``msg``."""
+    _set_stamp(msg.header.stamp, decision.time)
+    msg.percentage = False
+    msg.speed_limit = float(decision.profile.speed_limit)
+    return msg
+
+
 _POSE_NAMES = tuple(footprint_signals("odom")[:7])
 
 
@@ -881,8 +946,8 @@ class NodeMap:
     classified window fused; the grids on request (:meth:`grids`). Thread-safe.
 
     :meth:`wrap` puts it between :class:`NodeCore` and the classifier, so the node's logic stays as it is: every
-    sample and its prediction pass through. A sample the classifier skipped (its reason says so) is not pushed;
-    a buffer reset also resets the map's window. Samples before the first odometry message are not mapped.
+    sample and its prediction pass through. A sample the classifier skipped (``Prediction.sample``) is not
+    pushed; a buffer reset also resets the map's window. Samples before the first odometry message are not mapped.
     """
 
     def __init__(self, config: MapConfig, warn: Callable[[str], object] | None = None) -> None:
@@ -929,15 +994,15 @@ class NodeMap:
             tmap, pose = self._map, self._pose
             if tmap is None or pose is None:
                 return
-            reason = "" if prediction is None else str(prediction.reason)
-            if "buffer reset" in reason:
-                tmap.reset_window()
-            elif reason.endswith("skipped"):
+            fate = None if prediction is None else prediction.sample
+            if fate == SKIPPED:
                 return
+            if fate == RESET:
+                tmap.reset_window()
             names = [*_POSE_NAMES, *sample]
             feet = footprints(names, [[*pose, *(float(v) for v in sample.values())]])
             tmap.push(feet.at(0))
-            if prediction is not None and not reason and prediction.label != UNKNOWN:
+            if prediction is not None and not prediction.reason and prediction.label != UNKNOWN:
                 probabilities = prediction.probabilities
                 if tmap.fuse([float(probabilities.get(c, 0.0)) for c in tmap.classes]):
                     self._stamp = t
@@ -961,19 +1026,10 @@ class NodeMap:
             return replace(self._map.layers(), frame=self.config.frame or self._odom_frame)
 
     def grids(self) -> tuple[Grid, Grid] | None:
-        """(traversability cost, class) grids of the current map, None while nothing was mapped. The class grid's
-        cells hold the index of the terrain in the model's classes (−1 unvisited)."""
+        """(traversability cost, class) grids of the current map (:func:`map_grids`), None while nothing was
+        mapped."""
         layers = self.layers()
-        if layers is None:
-            return None
-        rows, cols = layers.shape
-
-        def grid(data: Any) -> Grid:
-            return Grid(
-                layers.frame, self._stamp, layers.resolution, cols, rows, layers.origin, data.reshape(-1).tolist()
-            )
-
-        return grid(layers.cost_layer), grid(layers.class_layer)
+        return None if layers is None else map_grids(layers, self._stamp)
 
 
 class _MappingClassifier:

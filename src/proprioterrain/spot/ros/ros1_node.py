@@ -46,17 +46,18 @@ from proprioterrain.io import load_profiles
 from proprioterrain.mobility import Decision
 from proprioterrain.spot.ros.common import (
     BadMessageError,
-    Grid,
     MapConfig,
     NodeConfig,
     NodeCore,
     NodeMap,
     Output,
     Problem,
+    grid_message,
     load_classifier,
     make_decider,
     mobility_hint_json,
     probability_layout,
+    speed_limit_message,
 )
 from proprioterrain.spot.ros.interfaces import ros1_definition, ros1_mobility_definition, ros1_service_md5
 
@@ -268,27 +269,14 @@ class _Node:
             f"publishing {cost}, {klass} at {map_config.rate:g} Hz"
         )
 
-    def _grid_message(self, grid: Grid) -> Any:
-        rospy = self._rospy
-        msg = self._grid_type()
-        stamp = grid.stamp if grid.stamp == grid.stamp else time.time()
-        msg.header.stamp = rospy.Time.from_sec(stamp)
-        msg.header.frame_id = grid.frame
-        msg.info.map_load_time = msg.header.stamp
-        msg.info.resolution = float(grid.resolution)
-        msg.info.width, msg.info.height = grid.width, grid.height
-        msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
-        msg.info.origin.orientation.w = 1.0
-        msg.data = grid.data
-        return msg
-
     def _publish_map(self) -> None:
         assert self.map is not None
         grids = self.map.grids()
         if grids is None:
             return
-        self._map_cost.publish(self._grid_message(grids[0]))
-        self._map_class.publish(self._grid_message(grids[1]))
+        now = time.time()
+        self._map_cost.publish(grid_message(self._grid_type(), grids[0], now))
+        self._map_class.publish(grid_message(self._grid_type(), grids[1], now))
 
     # ------------------------------------------------------------------ mobility
     def _mobility(self, t: Any) -> None:
@@ -310,11 +298,7 @@ class _Node:
     def _publish_decision(self, decision: Decision) -> None:
         from std_msgs.msg import String
 
-        limit = self._speed_limit_type()
-        limit.header.stamp = self._rospy.Time.from_sec(decision.time)
-        limit.percentage = False
-        limit.speed_limit = float(decision.profile.speed_limit)
-        self._speed_limit.publish(limit)
+        self._speed_limit.publish(speed_limit_message(self._speed_limit_type(), decision))
         self._hint.publish(String(data=mobility_hint_json(decision, self._service_name)))
         if self._service_name is not None:
             self._calls.put(decision)

@@ -35,7 +35,6 @@ from __future__ import annotations
 import signal
 import sys
 import time
-from array import array
 from collections.abc import Sequence
 from dataclasses import fields
 from typing import Any
@@ -44,17 +43,18 @@ from proprioterrain.errors import InputError
 from proprioterrain.io import load_profiles
 from proprioterrain.mobility import Decision
 from proprioterrain.spot.ros.common import (
-    Grid,
     MapConfig,
     NodeConfig,
     NodeCore,
     NodeMap,
     Output,
     Problem,
+    grid_message,
     load_classifier,
     make_decider,
     mobility_hint_json,
     probability_layout,
+    speed_limit_message,
     with_overrides,
 )
 
@@ -158,12 +158,7 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self.get_logger().info(f"mobility: publishing {t.mobility_hint}, {t.speed_limit}")
 
         def _publish_decision(self, decision: Decision) -> None:
-            limit = self._speed_limit_type()
-            ns = round(decision.time * 1e9)
-            limit.header.stamp.sec, limit.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-            limit.percentage = False
-            limit.speed_limit = float(decision.profile.speed_limit)
-            self._speed_limit.publish(limit)
+            self._speed_limit.publish(speed_limit_message(self._speed_limit_type(), decision))
             self._hint.publish(String(data=mobility_hint_json(decision)))
 
         def _matched(self, topic: str, peer: str, count: Any = None) -> Any:
@@ -210,27 +205,14 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
                 f"publishing {cost}, {klass} at {map_config.rate:g} Hz"
             )
 
-        def _grid_message(self, grid: Grid) -> Any:
-            msg = self._grid_type()
-            stamp = grid.stamp if grid.stamp == grid.stamp else time.time()
-            sec = int(stamp // 1)
-            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, min(round((stamp - sec) * 1e9), 999_999_999)
-            msg.header.frame_id = grid.frame
-            msg.info.map_load_time = msg.header.stamp
-            msg.info.resolution = float(grid.resolution)
-            msg.info.width, msg.info.height = grid.width, grid.height
-            msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
-            msg.info.origin.orientation.w = 1.0
-            msg.data = array("b", grid.data)
-            return msg
-
         def _publish_map(self) -> None:
             assert self.map is not None
             grids = self.map.grids()
             if grids is None:
                 return
-            self._map_cost.publish(self._grid_message(grids[0]))
-            self._map_class.publish(self._grid_message(grids[1]))
+            now = time.time()
+            self._map_cost.publish(grid_message(self._grid_type(), grids[0], now))
+            self._map_class.publish(grid_message(self._grid_type(), grids[1], now))
 
         def _on_reload(self, _request: Any, response: Any) -> Any:
             response.success, response.message = self.core.reload("on request")
