@@ -11,11 +11,12 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 from typing import Any
 
 import rospy
 from std_msgs.msg import Float32, Float32MultiArray, String
+
+from ros_testing import wait_for
 
 
 def main() -> int:
@@ -38,11 +39,13 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/cost", Float32, lambda m: record("cost", m.data), queue_size=500),
         rospy.Subscriber(f"{ns}/terrain/probabilities", Float32MultiArray, proba, queue_size=500),
     ]
-    deadline = time.monotonic() + 30
-    while not all(s.get_num_connections() > 0 for s in subs):
-        if time.monotonic() > deadline or rospy.is_shutdown():
-            return 3
-        time.sleep(0.02)
+    failed = wait_for(
+        lambda: all(s.get_num_connections() > 0 for s in subs),
+        30,
+        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
+    )
+    if failed is not None:
+        return 3
     print("READY", flush=True)
     rospy.spin()
     return 0

@@ -11,11 +11,12 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 from typing import Any
 
 import rospy
 from nav_msgs.msg import OccupancyGrid
+
+from ros_testing import wait_for
 
 
 def main() -> int:
@@ -46,11 +47,13 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/map/{layer}", OccupancyGrid, record(layer), queue_size=50)
         for layer in ("cost", "class")
     ]
-    deadline = time.monotonic() + 120  # a loaded machine: the node starts slowly
-    while not all(s.get_num_connections() > 0 for s in subs):
-        if time.monotonic() > deadline or rospy.is_shutdown():
-            return 3
-        time.sleep(0.02)
+    failed = wait_for(
+        lambda: all(s.get_num_connections() > 0 for s in subs),
+        120,  # a loaded machine: the node starts slowly
+        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
+    )
+    if failed is not None:
+        return 3
     print("READY", flush=True)
     rospy.spin()
     return 0

@@ -21,6 +21,7 @@ import rospy
 from std_msgs.msg import String
 
 from proprioterrain.spot.ros.ros1_node import speed_limit_class, terrain_params_service
+from ros_testing import wait_for
 
 
 def main() -> int:
@@ -50,11 +51,13 @@ def main() -> int:
         rospy.Subscriber("/spot/terrain/mobility_hint", String, lambda m: record("hint", json.loads(m.data))),
         rospy.Subscriber("/speed_limit", speed_limit_class(), limit),
     ]
-    deadline = time.monotonic() + 180  # the node may take long to start on a loaded machine
-    while not all(s.get_num_connections() > 0 for s in subs):
-        if time.monotonic() > deadline or rospy.is_shutdown():
-            return 3
-        time.sleep(0.02)
+    failed = wait_for(
+        lambda: all(s.get_num_connections() > 0 for s in subs),
+        180,  # the node may take long to start on a loaded machine
+        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
+    )
+    if failed is not None:
+        return 3
     print("CONNECTED", flush=True)
     rospy.spin()
     return 0

@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 import signal
 import subprocess
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -265,6 +266,63 @@ LOGGED_ONCE = (
     "no odometry twist with the joint_states",
     "joint_states has 13 names but 12 velocity values",
 )
+
+
+def wait_for(
+    done: Callable[[], bool],
+    timeout: float,
+    *,
+    step: Callable[[], object] = lambda: time.sleep(0.02),
+    broken: Callable[[], str | None] = lambda: None,
+) -> str | None:
+    """Run ``step`` until ``done()``: None when it is, else why it stopped waiting (``timeout`` s passed, or what
+    ``broken()`` said first: the node exited, ROS shut down). The one wait loop of the ROS tests and their ROS 1
+    helper scripts (a listener spinning an executor, a script waiting for its subscriptions to connect)."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        why = broken()
+        if why is not None:
+            return why
+        if time.monotonic() > deadline:
+            return f"timed out after {timeout:g} s"
+        step()
+    return None
+
+
+class Ros2Listener:
+    """A ROS 2 node of its own context in the test process, spun by :meth:`spin_until`; subclasses subscribe."""
+
+    def __init__(self, name: str) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, done: Any, timeout: float, what: str, node: subprocess.Popen[bytes] | None = None) -> None:
+        """Spin until ``done()``; fail the test when ``node`` (the node under test) exits first or on timeout."""
+
+        def exited() -> str | None:
+            if node is None or node.poll() is None:
+                return None
+            return f"the node exited (status {node.returncode})"
+
+        why = wait_for(done, timeout, step=lambda: self.executor.spin_once(timeout_sec=0.02), broken=exited)
+        if why is not None:
+            import pytest
+
+            pytest.fail(f"{why} while waiting for {what}")
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:

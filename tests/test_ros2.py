@@ -23,6 +23,7 @@ import pytest
 from proprioterrain.signals import Recording
 from ros_testing import (
     LOGGED_ONCE,
+    Ros2Listener,
     defective_bag,
     expected_outputs,
     replay_recording,
@@ -67,21 +68,14 @@ def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return {**os.environ, **values}
 
 
-class Listener:
+class Listener(Ros2Listener):
     """Subscribes (reliably) to the node's four output topics in this process."""
 
     def __init__(self, namespace: str) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from std_msgs.msg import Float32, Float32MultiArray, String
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("test_listener", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("test_listener")
         self.labels: list[str] = []
         self.reasons: list[str] = []
         self.probabilities: list[Any] = []
@@ -96,22 +90,6 @@ class Listener:
             ),
             self.node.create_subscription(Float32, f"{ns}/terrain/cost", lambda m: self.costs.append(m.data), qos),
         ]
-
-    def spin_until(self, done: Any, timeout: float, what: str, node: subprocess.Popen[bytes] | None = None) -> None:
-        deadline = time.monotonic() + timeout
-        while not done():
-            if node is not None and node.poll() is not None:
-                pytest.fail(f"the node exited (status {node.returncode}) while waiting for {what}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 @pytest.fixture

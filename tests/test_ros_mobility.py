@@ -32,7 +32,7 @@ from proprioterrain.model import train
 from proprioterrain.signals import Recording
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.streaming import StreamingClassifier
-from ros_testing import _stamp, stop_process
+from ros_testing import Ros2Listener, _stamp, stop_process
 
 pytestmark = [
     pytest.mark.sim,
@@ -217,22 +217,15 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
 
 
 # ---------------------------------------------------------------------------------------------------- ROS 2
-class MobilityListener:
+class MobilityListener(Ros2Listener):
     """Subscribes to the ROS 2 node's mobility hint and Nav2 speed limit (reliable, transient-local)."""
 
     def __init__(self) -> None:
-        import rclpy
         from nav2_msgs.msg import SpeedLimit
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("test_mobility_listener", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("test_mobility_listener")
         self.hints: list[dict[str, Any]] = []
         self.limits: list[Any] = []
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -242,22 +235,6 @@ class MobilityListener:
             ),
             self.node.create_subscription(SpeedLimit, "/speed_limit", self.limits.append, qos),
         ]
-
-    def spin_until(self, done: Any, timeout: float, what: str, node: subprocess.Popen[bytes]) -> None:
-        deadline = time.monotonic() + timeout
-        while not done():
-            if node.poll() is not None:
-                pytest.fail(f"the node exited (status {node.returncode}) while waiting for {what}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 @pytest.fixture
