@@ -406,6 +406,12 @@ def test_cli_writes_recordings_and_bags_for_several_seeds(tmp_path: Path, capsys
     assert (tmp_path / "m.bag").stat().st_size > 0
     assert main(["simulate", "--seeds", "0-1", "--duration", "1", "--out", str(tmp_path / "x.parquet")]) == 2
     assert "{seed}" in capsys.readouterr().err
+    pinned = tmp_path / "pinned.parquet"
+    assert main(["simulate", "--course", "operator", "--terrain", "grass", "--family", "0", "--duration", "1",
+                 "--out", str(pinned)]) == 0  # fmt: skip
+    assert read_recording(pinned).meta.extra["terrain_families"]["family_position"]["grass"] == 0.0
+    assert main(["simulate", "--family", "1.5", "--duration", "1", "--out", str(tmp_path / "f.parquet")]) == 2
+    assert "--family must be in [0, 1]" in capsys.readouterr().err and not (tmp_path / "f.parquet").exists()
 
 
 def test_demo_seed_draws_every_run_from_it(tmp_path: Path) -> None:

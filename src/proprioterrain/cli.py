@@ -74,6 +74,9 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="probability of a dropped sample (default 0)")
     p.add_argument("--json", type=Path, help="write a JSON summary of the runs (speed, falls, rock contact)")
     p.add_argument("--variety", choices=("wide", "narrow"), default="wide", help="narrow: the first sim's terrains")
+    p.add_argument(
+        "--family", type=float, metavar="F", help="wide: pin every terrain's family position (0 mild … 1 hard)"
+    )
     p.set_defaults(run=_run_simulate)
 
 
@@ -114,7 +117,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
         what, terrain = "mixed", None
     else:
         what, terrain = "operator", args.terrain
-    opt = SimOptions(noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain, variety=args.variety)
+    if args.family is not None and not 0.0 <= args.family <= 1.0:
+        raise InputError(
+            f"--family must be in [0, 1] (0 the mild end of each terrain family, 1 the hard), got {args.family}"
+        )
+    opt = SimOptions(
+        noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain, variety=args.variety,
+        family=args.family,
+    )  # fmt: skip
     jobs = [SimJob(what, args.speed, args.duration, s, opt) for s in seeds]
     recs = simulate_many(jobs, workers=args.workers, progress=True, description=f"simulating {what}")
 
