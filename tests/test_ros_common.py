@@ -508,7 +508,9 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
     from proprioterrain.errors import InputError
     from proprioterrain.spot.ros.common import MapConfig
 
-    config = MapConfig(resolution=0.25, extent=30.0, frame="map", origin=(-1.5, 2.0), rate=2.0, cost_topic="/c")
+    config = MapConfig(
+        resolution=0.25, extent=30.0, frame="map", origin=(-1.5, 2.0), rate=2.0, min_confidence=0.7, cost_topic="/c"
+    )
     base = NodeConfig(Path("m.npz")).to_argv()
     assert _ros_map_config(build_parser().parse_args([command, *base, *config.to_argv()])) == config
     assert _ros_map_config(build_parser().parse_args([command, *base])) == MapConfig()
@@ -519,6 +521,11 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
         "/r1/terrain/map/cost",
         "/r1/terrain/map/class",
     )
-    for bad, needle in (({"rate": 0.0}, "rate"), ({"resolution": -1.0}, "resolution"), ({"extent": 0.1}, "extent")):
+    for bad, needle in (
+        ({"rate": 0.0}, "rate"),
+        ({"resolution": -1.0}, "resolution"),
+        ({"extent": 0.1}, "extent"),
+        ({"min_confidence": 1.5}, "min confidence"),
+    ):
         with pytest.raises(InputError, match=needle):
             MapConfig(**bad)  # type: ignore[arg-type]

@@ -46,6 +46,18 @@ def test_contrary_windows_cancel_and_agreeing_ones_multiply() -> None:
     assert m.layers().probabilities[2, 2, 0] == pytest.approx(361 / 362)
 
 
+def test_a_doubtful_window_is_not_fused_below_the_minimum_confidence() -> None:
+    m = TerrainMap(("a", "b"), COSTS, window=1, resolution=1.0, width=4.0, height=4.0, origin=(0.0, 0.0),
+                   min_confidence=0.8)  # fmt: skip
+    m.push([[0.5, 0.5]])
+    assert not m.fuse([0.6, 0.4])  # top probability 0.6 < 0.8: left out, counted
+    assert m.n_doubtful == 1 and m.n_fused == 0 and not m.visited.any()
+    assert m.fuse([0.2, 0.8])  # 0.8 is enough
+    assert m.layers().class_layer[2, 2] == 1 and m.n_fused == 1
+    with pytest.raises(InputError, match="min_confidence"):
+        TerrainMap(("a", "b"), COSTS, window=1, min_confidence=1.2)
+
+
 def test_a_window_is_shared_between_its_cells_and_divided_by_its_length() -> None:
     m = small_map(window=2)
     m.push([[0.5, 0.5]])

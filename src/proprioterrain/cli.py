@@ -834,7 +834,7 @@ def _replay_views(
 def _map_options(p: argparse.ArgumentParser) -> None:
     """The terrain map's outputs and grid (see proprioterrain.terrain_map)."""
     from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE
-    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
+    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_MIN_CONFIDENCE, DEFAULT_RESOLUTION
 
     g = p.add_argument_group("terrain map")
     g.add_argument("--map", type=Path, metavar="PNG", help="write the terrain map (class layer and path) as a PNG")
@@ -848,6 +848,13 @@ def _map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)")
     g.add_argument(
         "--map-rate", type=float, default=DEFAULT_MAP_RATE, help=f"grids per s in --mcap/--live ({DEFAULT_MAP_RATE:g})"
+    )
+    g.add_argument(
+        "--map-min-confidence",
+        type=float,
+        default=DEFAULT_MIN_CONFIDENCE,
+        metavar="P",
+        help=f"windows whose top probability is below P are not fused ({DEFAULT_MIN_CONFIDENCE:g})",
     )
 
 
@@ -984,7 +991,7 @@ def _replay_map(
     snapshots = MapSnapshots(timeline.time, args.map_rate) if views else None
     tmap, feet = map_timeline(
         timeline, rec, clf, resolution=args.map_resolution, width=args.map_extent, height=args.map_extent,
-        frame=args.map_frame, snapshots=snapshots,
+        frame=args.map_frame, min_confidence=args.map_min_confidence, snapshots=snapshots,
     )  # fmt: skip
     grids = [] if snapshots is None else [(i, *map_grids(lay, t)) for i, lay, t in snapshots.taken]
     if not (wanted or rec.is_labelled):
@@ -1064,6 +1071,9 @@ def _ros_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--map-frame", help="frame_id of the grids (default: the odometry's frame)")
     g.add_argument("--map-origin", type=_xy, metavar="X,Y", help="map centre in the frame (default: the start)")
     g.add_argument("--map-rate", type=float, help="grids published per second (1)")
+    g.add_argument(
+        "--map-min-confidence", type=float, metavar="P", help="windows whose top probability is below P are not fused"
+    )
     g.add_argument("--odometry-topic", metavar="TOPIC", help="default <namespace>/odometry")
     g.add_argument("--map-cost-topic", metavar="TOPIC", help="default <namespace>/terrain/map/cost")
     g.add_argument("--map-class-topic", metavar="TOPIC", help="default <namespace>/terrain/map/class")
@@ -1086,6 +1096,7 @@ def _ros_map_config(args: argparse.Namespace) -> Any:
         "frame": args.map_frame,
         "origin": args.map_origin,
         "rate": args.map_rate,
+        "min_confidence": args.map_min_confidence,
         "odometry_topic": args.odometry_topic,
         "cost_topic": args.map_cost_topic,
         "class_topic": args.map_class_topic,

@@ -34,6 +34,7 @@ from proprioterrain.streaming import RESET, SKIPPED, TAKEN, UNKNOWN, StreamingCl
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_FLOOR,
+    DEFAULT_MIN_CONFIDENCE,
     DEFAULT_RESOLUTION,
     Footprints,
     MapLayers,
@@ -250,6 +251,7 @@ def map_timeline(
     origin: tuple[float, float] | None = None,
     frame: str = "odom",
     floor: float = DEFAULT_FLOOR,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
     snapshots: MapSnapshots | None = None,
 ) -> tuple[TerrainMap, Footprints]:
     """The terrain map of a replay: each window ``clf`` classified (not "unknown", no problem) fused into the
@@ -259,7 +261,7 @@ def map_timeline(
     feet = footprints(rec.names, rec.values, frame=frame)
     tmap = TerrainMap(
         clf.classes, clf.costs, window=clf.window, resolution=resolution, width=width, height=height,
-        origin=origin, floor=floor, frame=frame,
+        origin=origin, floor=floor, frame=frame, min_confidence=min_confidence,
     )  # fmt: skip
     use = tl.predicted & (tl.reason == "") & (tl.label != UNKNOWN)
     fused = fuse_series(

@@ -39,6 +39,7 @@ from proprioterrain.signals import UNLABELLED
 __all__ = [
     "DEFAULT_EXTENT",
     "DEFAULT_FLOOR",
+    "DEFAULT_MIN_CONFIDENCE",
     "DEFAULT_RESOLUTION",
     "UNVISITED",
     "Footprints",
@@ -56,6 +57,8 @@ DEFAULT_EXTENT = 60.0
 """Side of the square map in metres."""
 DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
+DEFAULT_MIN_CONFIDENCE = 0.0
+"""Top class probability below which a window is not fused (0: every classified window is)."""
 UNVISITED = -1
 CONTACT_MADE = 1.0
 
@@ -193,6 +196,9 @@ class TerrainMap:
         In [0, 1): the share of a uniform distribution mixed into each window's probabilities.
     frame : str
         Name of the frame the positions are in (carried into the layers' metadata).
+    min_confidence : float
+        Windows whose top class probability is below it are not fused (counted in ``n_doubtful``): a doubtful
+        window is more often wrong, and a wrong window's evidence stays in its cells.
     """
 
     def __init__(
@@ -207,6 +213,7 @@ class TerrainMap:
         origin: tuple[float, float] | None = None,
         floor: float = DEFAULT_FLOOR,
         frame: str = "odom",
+        min_confidence: float = DEFAULT_MIN_CONFIDENCE,
     ) -> None:
         if not classes:
             raise InputError("the map needs at least one class")
@@ -218,6 +225,8 @@ class TerrainMap:
             raise InputError(f"map probability floor must be in [0, 1), got {floor}")
         if window < 1:
             raise InputError(f"map window must be at least one sample, got {window}")
+        if not 0.0 <= min_confidence <= 1.0:
+            raise InputError(f"map min_confidence must be in [0, 1], got {min_confidence}")
         self.classes = tuple(classes)
         unknown = float(costs.get("unknown", 1.0))
         self.class_costs = np.array([float(costs.get(c, unknown)) for c in self.classes])
@@ -226,6 +235,7 @@ class TerrainMap:
         self.cols = round(width / resolution)
         self.rows = round(height / resolution)
         self.floor = float(floor)
+        self.min_confidence = float(min_confidence)
         self.frame = frame
         self.origin: tuple[float, float] | None = None if origin is None else self._corner(origin)
         self.log_belief = np.zeros((self.rows, self.cols, len(self.classes)))
@@ -233,6 +243,7 @@ class TerrainMap:
         self._recent: deque[NDArray[np.float64]] = deque(maxlen=self.window)
         self.n_fused = 0
         self.n_outside = 0
+        self.n_doubtful = 0
 
     def _corner(self, centre: tuple[float, float]) -> tuple[float, float]:
         return (centre[0] - self.cols * self.resolution / 2, centre[1] - self.rows * self.resolution / 2)
@@ -261,14 +272,17 @@ class TerrainMap:
         inside = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
         return row, col, inside
 
-    def fuse(self, probabilities: ArrayLike, weight: float = 1.0) -> bool:
-        """Fuse one window's class probabilities into the cells under the last ``window`` samples' stance feet,
-        its evidence scaled by ``weight`` (0–1: how much the window is trusted).
+    def fuse(self, probabilities: ArrayLike) -> bool:
+        """Fuse one window's class probabilities into the cells under the last ``window`` samples' stance feet.
 
-        Returns False (nothing fused) when those samples have no stance point on the map.
+        Returns False (nothing fused) when those samples have no stance point on the map, or when the window's
+        top probability is below ``min_confidence``.
         """
         p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
-        if p.size != len(self.classes) or not np.all(np.isfinite(p)) or p.sum() <= 0 or not weight > 0:
+        if p.size != len(self.classes) or not np.all(np.isfinite(p)) or p.sum() <= 0:
+            return False
+        if p.max() / p.sum() < self.min_confidence:
+            self.n_doubtful += 1
             return False
         pts = np.concatenate(list(self._recent)) if self._recent else np.empty((0, 2))
         row, col, inside = self.cells(pts)
@@ -277,7 +291,7 @@ class TerrainMap:
             return False
         q = (1.0 - self.floor) * (p / p.sum()) + self.floor / len(self.classes)
         flat = np.bincount(row[inside] * self.cols + col[inside], minlength=self.rows * self.cols)
-        share = flat.reshape(self.rows, self.cols) * (min(float(weight), 1.0) / (pts.shape[0] * self.window))
+        share = flat.reshape(self.rows, self.cols) / (pts.shape[0] * self.window)
         hit = share > 0
         self.log_belief[hit] += share[hit][:, None] * np.log(q)[None, :]
         self.weight += share

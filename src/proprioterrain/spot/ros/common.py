@@ -68,6 +68,7 @@ from proprioterrain.schema import (
 from proprioterrain.streaming import RESET, SKIPPED, UNKNOWN, StreamingClassifier
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
+    DEFAULT_MIN_CONFIDENCE,
     DEFAULT_RESOLUTION,
     MapLayers,
     TerrainMap,
@@ -831,6 +832,7 @@ class MapConfig:
     frame: str | None = None
     origin: tuple[float, float] | None = None
     rate: float = DEFAULT_MAP_RATE
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
     odometry_topic: str | None = None
     cost_topic: str | None = None
     class_topic: str | None = None
@@ -842,6 +844,8 @@ class MapConfig:
             raise InputError(f"map resolution must be a positive number of metres, got {self.resolution}")
         if not (math.isfinite(self.extent) and self.extent >= self.resolution):
             raise InputError(f"map extent must be at least one cell ({self.resolution} m), got {self.extent}")
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise InputError(f"map min confidence must be in [0, 1], got {self.min_confidence}")
 
     def topics(self, driver: Driver, namespace: str | None) -> tuple[str, str, str]:
         """(odometry in, cost grid out, class grid out), resolved under ``namespace`` (None: the driver's)."""
@@ -857,7 +861,7 @@ class MapConfig:
         if not self.enabled:
             return ["--no-map"]
         argv = ["--map-resolution", repr(self.resolution), "--map-extent", repr(self.extent)]
-        argv += ["--map-rate", repr(self.rate)]
+        argv += ["--map-rate", repr(self.rate), "--map-min-confidence", repr(self.min_confidence)]
         if self.frame:
             argv += ["--map-frame", self.frame]
         if self.origin is not None:
@@ -986,7 +990,7 @@ class NodeMap:
             c = self.config
             self._map = TerrainMap(
                 classes, costs, window=window, resolution=c.resolution, width=c.extent, height=c.extent,
-                origin=c.origin, frame=c.frame or self._odom_frame,
+                origin=c.origin, frame=c.frame or self._odom_frame, min_confidence=c.min_confidence,
             )  # fmt: skip
 
     def _observe(self, t: float, sample: Mapping[str, float], prediction: PredictionLike | None) -> None:
