@@ -14,8 +14,8 @@ the test courses below (mixed course seed 201, operator run seed 301, 60 s each,
 
 Measured (0.5 m cells): mixed course 0.974 of 235 cells against 0.987 per sample; operator run 0.706 of 228
 cells against 0.708 per sample (the demo's 1 m/s straight-line model: 0.932 / 0.897 and 0.622 / 0.616). On the
-operator run the classifier's errors are systematic (mild grass at speed taken for rocks, along whole patches),
-which fusion cannot undo, so the map follows the classifier there.
+operator run (a 5 m patchwork: half its samples are within 1 s of a terrain change) the classifier's errors agree
+with each other along stretches, which fusion cannot undo, so the map follows the classifier there.
 """
 
 from __future__ import annotations
