@@ -16,7 +16,7 @@ from typing import Any
 import rospy
 from std_msgs.msg import Float32, Float32MultiArray, String
 
-from ros_testing import wait_for
+from ros_testing import ros1_listen
 
 
 def main() -> int:
@@ -39,16 +39,7 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/cost", Float32, lambda m: record("cost", m.data), queue_size=500),
         rospy.Subscriber(f"{ns}/terrain/probabilities", Float32MultiArray, proba, queue_size=500),
     ]
-    failed = wait_for(
-        lambda: all(s.get_num_connections() > 0 for s in subs),
-        30,
-        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
-    )
-    if failed is not None:
-        return 3
-    print("READY", flush=True)
-    rospy.spin()
-    return 0
+    return ros1_listen(rospy, subs, 30)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from typing import Any
 import rospy
 from nav_msgs.msg import OccupancyGrid
 
-from ros_testing import wait_for
+from ros_testing import ros1_listen
 
 
 def main() -> int:
@@ -47,16 +47,7 @@ def main() -> int:
         rospy.Subscriber(f"{ns}/terrain/map/{layer}", OccupancyGrid, record(layer), queue_size=50)
         for layer in ("cost", "class")
     ]
-    failed = wait_for(
-        lambda: all(s.get_num_connections() > 0 for s in subs),
-        120,  # a loaded machine: the node starts slowly
-        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
-    )
-    if failed is not None:
-        return 3
-    print("READY", flush=True)
-    rospy.spin()
-    return 0
+    return ros1_listen(rospy, subs, 120)  # a loaded machine: the node starts slowly
 
 
 if __name__ == "__main__":

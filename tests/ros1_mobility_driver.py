@@ -21,7 +21,7 @@ import rospy
 from std_msgs.msg import String
 
 from proprioterrain.spot.ros.ros1_node import speed_limit_class, terrain_params_service
-from ros_testing import wait_for
+from ros_testing import ros1_listen
 
 
 def main() -> int:
@@ -51,16 +51,7 @@ def main() -> int:
         rospy.Subscriber("/spot/terrain/mobility_hint", String, lambda m: record("hint", json.loads(m.data))),
         rospy.Subscriber("/speed_limit", speed_limit_class(), limit),
     ]
-    failed = wait_for(
-        lambda: all(s.get_num_connections() > 0 for s in subs),
-        180,  # the node may take long to start on a loaded machine
-        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
-    )
-    if failed is not None:
-        return 3
-    print("CONNECTED", flush=True)
-    rospy.spin()
-    return 0
+    return ros1_listen(rospy, subs, 180, say="CONNECTED")  # the node may take long to start on a loaded machine
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import math
 import signal
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -287,6 +287,21 @@ def wait_for(
             return f"timed out after {timeout:g} s"
         step()
     return None
+
+
+def ros1_listen(rospy: Any, subs: Sequence[Any], timeout: float, *, say: str = "READY") -> int:
+    """The end of a ROS 1 helper script: wait (``timeout`` s) for every subscription in ``subs`` to connect, say
+    ``say`` on stdout, spin until shut down; the script's exit status (3: never connected)."""
+    failed = wait_for(
+        lambda: all(s.get_num_connections() > 0 for s in subs),
+        timeout,
+        broken=lambda: "ROS shut down" if rospy.is_shutdown() else None,
+    )
+    if failed is not None:
+        return 3
+    print(say, flush=True)
+    rospy.spin()
+    return 0
 
 
 class Ros2Listener:
