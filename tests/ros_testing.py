@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -287,6 +288,20 @@ def wait_for(
             return f"timed out after {timeout:g} s"
         step()
     return None
+
+
+def start_ros2_player(bag: Path, env: dict[str, str], *args: str) -> subprocess.Popen[bytes]:
+    """``tests/ros2_player.py BAG ARGS`` started and READY (its publishers made; it plays on "go" on stdin)."""
+    player = subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve().parent / "ros2_player.py"), str(bag), *args],
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    assert player.stdin is not None and player.stdout is not None
+    assert player.stdout.readline().strip() == b"READY", player.communicate()[0].decode()
+    return player
 
 
 def ros1_listen(rospy: Any, subs: Sequence[Any], timeout: float, *, say: str = "READY") -> int:

@@ -27,6 +27,7 @@ from ros_testing import (
     defective_bag,
     expected_outputs,
     replay_recording,
+    start_ros2_player,
     stop_process,
     terrain_recording,
     trained_model,
@@ -40,7 +41,6 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
 ]
 
-HERE = Path(__file__).resolve().parent
 PROPRIOTERRAIN = Path(sys.executable).with_name("proprioterrain")
 
 
@@ -127,15 +127,8 @@ def test_node_publishes_the_streaming_classifiers_labels(
             "the node and the listener to match",
             node,
         )
-        player = subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag)],
-            env=ros_env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        assert player.stdin is not None and player.stdout is not None
-        assert player.stdout.readline().strip() == b"READY", player.communicate()[0].decode()
+        player = start_ros2_player(bag, ros_env)
+        assert player.stdin is not None
         inputs = [f"/spot/{t}: 1 publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
         listener.spin_until(lambda: _logged(log, inputs), 30, "the node to match the player", node)
         player.stdin.write(b"go\n")
@@ -218,20 +211,9 @@ def _play(
     player and the node have matched each other."""
     inputs = [f"/spot/{t}: {players} publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
     before = [log.read_text().count(n) for n in inputs]
-    procs = [
-        subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag), *args],
-            env=env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        for _ in range(players)
-    ]
+    procs: list[subprocess.Popen[bytes]] = []
     try:
-        for proc in procs:
-            assert proc.stdin is not None and proc.stdout is not None
-            assert proc.stdout.readline().strip() == b"READY", proc.communicate()[0].decode()
+        procs += [start_ros2_player(bag, env, *args) for _ in range(players)]
 
         def matched() -> bool:
             text = log.read_text()

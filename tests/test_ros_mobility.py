@@ -32,7 +32,7 @@ from proprioterrain.model import train
 from proprioterrain.signals import Recording
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.streaming import StreamingClassifier
-from ros_testing import Ros2Listener, _stamp, stop_process
+from ros_testing import Ros2Listener, _stamp, start_ros2_player, stop_process
 
 pytestmark = [
     pytest.mark.sim,
@@ -265,15 +265,8 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
         lis.spin_until(
             lambda: all(s.get_publisher_count() > 0 for s in lis.subs), 180, "the node's mobility publishers", node
         )
-        player = subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag), "--wait", "120", "--rate", str(RATE)],
-            env=ros_env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        assert player.stdin is not None and player.stdout is not None
-        assert player.stdout.readline().strip() == b"READY", player.communicate()[0].decode()
+        player = start_ros2_player(bag, ros_env, "--wait", "120", "--rate", str(RATE))
+        assert player.stdin is not None
         inputs = [f"/spot/{t}: 1 publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
         lis.spin_until(lambda: all(x in log.read_text() for x in inputs), 90, "the node to match the player", node)
         player.stdin.write(b"go\n")
