@@ -13,11 +13,12 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 from typing import Any
 
 import rospy
 from std_msgs.msg import Float32, Float32MultiArray, String
+
+from ros_testing import ros1_listen
 
 
 def main() -> int:
@@ -52,14 +53,7 @@ def main() -> int:
                 queue_size=500,
             ),
         ]
-    deadline = time.monotonic() + 30
-    while not all(s.get_num_connections() > 0 for s in subs):
-        if time.monotonic() > deadline or rospy.is_shutdown():
-            return 3
-        time.sleep(0.02)
-    print("READY", flush=True)
-    rospy.spin()
-    return 0
+    return ros1_listen(rospy, subs, 30)
 
 
 if __name__ == "__main__":

@@ -23,10 +23,12 @@ import pytest
 from proprioterrain.signals import Recording
 from ros_testing import (
     LOGGED_ONCE,
+    Ros2Listener,
     defective_bag,
     expected_outputs,
     expected_samples,
     replay_recording,
+    start_ros2_player,
     steady_speed,
     stop_process,
     terrain_recording,
@@ -41,7 +43,6 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning"),
 ]
 
-HERE = Path(__file__).resolve().parent
 PROPRIOTERRAIN = Path(sys.executable).with_name("proprioterrain")
 
 
@@ -69,21 +70,14 @@ def ros_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
     return {**os.environ, **values}
 
 
-class Listener:
+class Listener(Ros2Listener):
     """Subscribes (reliably) to the node's four output topics in this process."""
 
     def __init__(self, namespace: str, *, filtered: bool = False) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from std_msgs.msg import Float32, Float32MultiArray, String
 
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("test_listener", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("test_listener")
         self.labels: list[str] = []
         self.reasons: list[str] = []
         self.probabilities: list[Any] = []
@@ -109,22 +103,6 @@ class Listener:
                     Float32MultiArray, f"{ns}/terrain/filtered/probabilities", self.filtered_probabilities.append, qos
                 ),
             ]
-
-    def spin_until(self, done: Any, timeout: float, what: str, node: subprocess.Popen[bytes] | None = None) -> None:
-        deadline = time.monotonic() + timeout
-        while not done():
-            if node is not None and node.poll() is not None:
-                pytest.fail(f"the node exited (status {node.returncode}) while waiting for {what}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 @pytest.fixture
@@ -162,15 +140,8 @@ def test_node_publishes_the_streaming_classifiers_labels(
             "the node and the listener to match",
             node,
         )
-        player = subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag)],
-            env=ros_env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        assert player.stdin is not None and player.stdout is not None
-        assert player.stdout.readline().strip() == b"READY", player.communicate()[0].decode()
+        player = start_ros2_player(bag, ros_env)
+        assert player.stdin is not None
         inputs = [f"/spot/{t}: 1 publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
         listener.spin_until(lambda: _logged(log, inputs), 30, "the node to match the player", node)
         player.stdin.write(b"go\n")
@@ -257,20 +228,9 @@ def _play(
     player and the node have matched each other."""
     inputs = [f"/spot/{t}: {players} publisher(s) matched" for t in ("joint_states", "status/feet", "odometry/twist")]
     before = [log.read_text().count(n) for n in inputs]
-    procs = [
-        subprocess.Popen(
-            [sys.executable, str(HERE / "ros2_player.py"), str(bag), *args],
-            env=env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
-        for _ in range(players)
-    ]
+    procs: list[subprocess.Popen[bytes]] = []
     try:
-        for proc in procs:
-            assert proc.stdin is not None and proc.stdout is not None
-            assert proc.stdout.readline().strip() == b"READY", proc.communicate()[0].decode()
+        procs += [start_ros2_player(bag, env, *args) for _ in range(players)]
 
         def matched() -> bool:
             text = log.read_text()

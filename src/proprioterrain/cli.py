@@ -74,6 +74,9 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drop", type=float, default=0.0, help="probability of a dropped sample (default 0)")
     p.add_argument("--json", type=Path, help="write a JSON summary of the runs (speed, falls, rock contact)")
     p.add_argument("--variety", choices=("wide", "narrow"), default="wide", help="narrow: the first sim's terrains")
+    p.add_argument(
+        "--family", type=float, metavar="F", help="wide: pin every terrain's family position (0 mild … 1 hard)"
+    )
     p.set_defaults(run=_run_simulate)
 
 
@@ -114,7 +117,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
         what, terrain = "mixed", None
     else:
         what, terrain = "operator", args.terrain
-    opt = SimOptions(noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain, variety=args.variety)
+    if args.family is not None and not 0.0 <= args.family <= 1.0:
+        raise InputError(
+            f"--family must be in [0, 1] (0 the mild end of each terrain family, 1 the hard), got {args.family}"
+        )
+    opt = SimOptions(
+        noise=not args.no_noise, jitter=args.jitter, drop=args.drop, terrain=terrain, variety=args.variety,
+        family=args.family,
+    )  # fmt: skip
     jobs = [SimJob(what, args.speed, args.duration, s, opt) for s in seeds]
     recs = simulate_many(jobs, workers=args.workers, progress=True, description=f"simulating {what}")
 
@@ -967,11 +977,13 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_run_replay)
 
 
-def _replay_views(args: argparse.Namespace, rec: Any, timeline: Any, result: dict[str, Any]) -> None:
+def _replay_views(
+    args: argparse.Namespace, rec: Any, timeline: Any, result: dict[str, Any], decisions: Any, grids: Any
+) -> None:
     """``--mcap`` and ``--live``: the replay's channels (see proprioterrain.spot.channels) to a file or the app."""
     from proprioterrain.spot.channels import ReplayOutputs, message_stream, write_mcap
 
-    stream = message_stream(ReplayOutputs(rec, timeline), source=args.source)
+    stream = message_stream(ReplayOutputs(rec, timeline, decisions, grids), source=args.source)
     if args.mcap:
         result["mcap"] = {"path": str(write_mcap(stream, args.mcap)), "messages": stream.counts()}
         out.print(
@@ -991,7 +1003,8 @@ def _replay_views(args: argparse.Namespace, rec: Any, timeline: Any, result: dic
 
 def _map_options(p: argparse.ArgumentParser) -> None:
     """The terrain map's outputs and grid (see proprioterrain.terrain_map)."""
-    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_RESOLUTION
+    from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE
+    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_MIN_CONFIDENCE, DEFAULT_RESOLUTION
 
     g = p.add_argument_group("terrain map")
     g.add_argument("--map", type=Path, metavar="PNG", help="write the terrain map (class layer and path) as a PNG")
@@ -1003,6 +1016,16 @@ def _map_options(p: argparse.ArgumentParser) -> None:
         "--map-extent", type=float, default=DEFAULT_EXTENT, help=f"side of the square map in m ({DEFAULT_EXTENT:g})"
     )
     g.add_argument("--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)")
+    g.add_argument(
+        "--map-rate", type=float, default=DEFAULT_MAP_RATE, help=f"grids per s in --mcap/--live ({DEFAULT_MAP_RATE:g})"
+    )
+    g.add_argument(
+        "--map-min-confidence",
+        type=float,
+        default=DEFAULT_MIN_CONFIDENCE,
+        metavar="P",
+        help=f"windows whose top probability is below P are not fused ({DEFAULT_MIN_CONFIDENCE:g})",
+    )
 
 
 def _mobility_options(p: argparse.ArgumentParser) -> None:
@@ -1039,7 +1062,7 @@ def _mobility_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[dict[str, Any]]:
+def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) -> list[Any]:
     """The mobility decisions over the replayed predictions, as the nodes would take them."""
     from proprioterrain.mobility import HintDecider, model_profiles
     from proprioterrain.replay import decisions
@@ -1050,7 +1073,7 @@ def _replay_decisions(args: argparse.Namespace, timeline: Any, profiles: Any) ->
         min_duration=args.min_duration,
         min_interval=args.min_interval,
     )
-    return [d.as_dict() for d in decisions(timeline, decider)]
+    return decisions(timeline, decider)
 
 
 def _fmt(value: float | None, spec: str) -> str:
@@ -1087,7 +1110,8 @@ def _run_replay(args: argparse.Namespace) -> int:
     rec = read_source(args.source, labels=args.labels)
     timeline = replay(clf, rec, realtime=args.realtime, progress=True)
     summary = summarize(timeline)
-    summary["decisions"] = _replay_decisions(args, timeline, profiles)
+    taken = _replay_decisions(args, timeline, profiles)
+    summary["decisions"] = [d.as_dict() for d in taken]
     threshold = args.unknown_threshold if math.isfinite(args.unknown_threshold) else None
     result = {
         "source": str(args.source),
@@ -1131,32 +1155,42 @@ def _run_replay(args: argparse.Namespace) -> int:
     if args.out:
         result["outputs"] = write_outputs(timeline, args.out, title=Path(args.source).name)
         out.print(f"timeline written to {args.out} (timeline.csv, timeline.png)", highlight=False)
-    result.update(_replay_map(args, clf, rec, timeline))
-    if args.mcap or args.live:
-        _replay_views(args, rec, timeline, result)
+    views = bool(args.mcap or args.live)
+    map_result, grids = _replay_map(args, clf, rec, timeline, views)
+    result.update(map_result)
+    if views:
+        _replay_views(args, rec, timeline, result, taken, grids)
     if args.json:
         write_json(result, args.json)
     return 0
 
 
-def _replay_map(args: argparse.Namespace, clf: Any, rec: Any, timeline: Any) -> dict[str, Any]:
-    """Build the terrain map when asked for (--map, --map-out) or when the recording is labelled (for
-    map_cell_accuracy); write and report it."""
+def _replay_map(
+    args: argparse.Namespace, clf: Any, rec: Any, timeline: Any, views: bool
+) -> tuple[dict[str, Any], list[Any]]:
+    """Build the terrain map when asked for (--map, --map-out), when the recording is labelled (for
+    map_cell_accuracy) or for the grids of --mcap/--live (``views``: taken at --map-rate); write and report it.
+    Returns the result's entries and the grids (sample index, cost grid, class grid)."""
     from proprioterrain.errors import InputError
-    from proprioterrain.replay import map_accuracy, map_timeline, write_map_npz, write_map_png
+    from proprioterrain.replay import MapSnapshots, map_accuracy, map_timeline, write_map_npz, write_map_png
+    from proprioterrain.spot.ros.common import map_grids
 
     wanted = args.map is not None or args.map_out is not None
-    if not (wanted or rec.is_labelled):
-        return {}
+    if not (wanted or rec.is_labelled or views):
+        return {}, []
     needed = [f"body.{args.map_frame}.position.{a}" for a in "xy"]
     if any(name not in rec.names for name in needed):
         if wanted:
             raise InputError(f"{args.source}: the terrain map needs the body position ({', '.join(needed)})")
-        return {"map_cell_accuracy": None}
+        return ({"map_cell_accuracy": None} if rec.is_labelled else {}), []
+    snapshots = MapSnapshots(timeline.time, args.map_rate) if views else None
     tmap, feet = map_timeline(
         timeline, rec, clf, resolution=args.map_resolution, width=args.map_extent, height=args.map_extent,
-        frame=args.map_frame,
+        frame=args.map_frame, min_confidence=args.map_min_confidence, snapshots=snapshots,
     )  # fmt: skip
+    grids = [] if snapshots is None else [(i, *map_grids(lay, t)) for i, lay, t in snapshots.taken]
+    if not (wanted or rec.is_labelled):
+        return {}, grids
     layers = tmap.layers()
     acc = map_accuracy(layers, feet, timeline)
     result: dict[str, Any] = {"map_cell_accuracy": acc, "map_cells_visited": int(layers.visited.sum())}
@@ -1168,7 +1202,7 @@ def _replay_map(args: argparse.Namespace, clf: Any, rec: Any, timeline: Any) -> 
     if args.map_out is not None:
         write_map_npz(layers, args.map_out)
         result["map_npz"] = str(args.map_out)
-    return result
+    return result, grids
 
 
 def _ros_node_options(p: argparse.ArgumentParser, default_ns: str) -> None:
@@ -1240,6 +1274,9 @@ def _ros_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--map-frame", help="frame_id of the grids (default: the odometry's frame)")
     g.add_argument("--map-origin", type=_xy, metavar="X,Y", help="map centre in the frame (default: the start)")
     g.add_argument("--map-rate", type=float, help="grids published per second (1)")
+    g.add_argument(
+        "--map-min-confidence", type=float, metavar="P", help="windows whose top probability is below P are not fused"
+    )
     g.add_argument("--odometry-topic", metavar="TOPIC", help="default <namespace>/odometry")
     g.add_argument("--map-cost-topic", metavar="TOPIC", help="default <namespace>/terrain/map/cost")
     g.add_argument("--map-class-topic", metavar="TOPIC", help="default <namespace>/terrain/map/class")
@@ -1262,6 +1299,7 @@ def _ros_map_config(args: argparse.Namespace) -> Any:
         "frame": args.map_frame,
         "origin": args.map_origin,
         "rate": args.map_rate,
+        "min_confidence": args.map_min_confidence,
         "odometry_topic": args.odometry_topic,
         "cost_topic": args.map_cost_topic,
         "class_topic": args.map_class_topic,

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain.errors import InputError
 from proprioterrain.evaluation import (
     classification_metrics,
     flips_per_minute,
@@ -37,10 +38,11 @@ from proprioterrain.mobility import Decision, HintDecider, decide
 from proprioterrain.plots import plot_timeline
 from proprioterrain.progress import progress_bar
 from proprioterrain.signals import UNLABELLED, Recording
-from proprioterrain.streaming import UNKNOWN, StreamingClassifier
+from proprioterrain.streaming import RESET, SKIPPED, TAKEN, UNKNOWN, StreamingClassifier
 from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_FLOOR,
+    DEFAULT_MIN_CONFIDENCE,
     DEFAULT_RESOLUTION,
     Footprints,
     MapLayers,
@@ -51,6 +53,7 @@ from proprioterrain.terrain_map import (
 )
 
 __all__ = [
+    "MapSnapshots",
     "Timeline",
     "decisions",
     "map_accuracy",
@@ -73,7 +76,8 @@ _PROGRESS_STEP = 1000
 class Timeline:
     """One row per replayed sample. ``label`` is ``""`` where the classifier gave no prediction (buffer
     filling); ``reason`` says why a sample could not be classified; ``truth`` is ``""`` where unlabelled.
-    ``raw_label`` is the unsmoothed label (None when smoothing was off: then it is ``label``)."""
+    ``raw_label`` is the unsmoothed label (None when smoothing was off: then it is ``label``); ``sample`` what
+    became of the sample (``Prediction.sample``: taken, skipped, reset)."""
 
     time: NDArray[np.float64]
     truth: NDArray[np.str_]
@@ -86,6 +90,7 @@ class Timeline:
     weighted_probabilities: NDArray[np.float64]
     classes: tuple[str, ...]
     elapsed_s: float
+    sample: NDArray[np.str_]
     raw_label: NDArray[np.str_] | None = None
 
     def __len__(self) -> int:
@@ -141,6 +146,7 @@ def replay(
     raw_label = np.full(n, NO_PREDICTION, dtype=object)
     knn = np.full(n, NO_PREDICTION, dtype=object)
     reason = np.full(n, "", dtype=object)
+    fate = np.full(n, TAKEN, dtype=object)
     novelty = np.full(n, math.nan)
     cost = np.full(n, math.nan)
     proba = np.zeros((n, c))
@@ -157,7 +163,7 @@ def replay(
             if pred is None:
                 reason[i] = clf.status
             else:
-                label[i], knn[i], reason[i] = pred.label, pred.knn_label, pred.reason
+                label[i], knn[i], reason[i], fate[i] = pred.label, pred.knn_label, pred.reason, pred.sample
                 raw_label[i] = pred.raw_label or pred.label
                 novelty[i], cost[i] = pred.novelty, pred.cost
                 proba[i] = [pred.probabilities[k] for k in clf.classes]
@@ -168,7 +174,7 @@ def replay(
     truth = rec.labels if rec.labels is not None else np.full(n, UNLABELLED)
     return Timeline(
         rec.time, np.asarray(truth, dtype=np.str_), label.astype(np.str_), knn.astype(np.str_),
-        reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed,
+        reason.astype(np.str_), novelty, cost, proba, weighted, clf.classes, elapsed, fate.astype(np.str_),
         None if clf.smoothing is None else raw_label.astype(np.str_),
     )  # fmt: skip
 
@@ -263,18 +269,51 @@ def map_timeline(
     origin: tuple[float, float] | None = None,
     frame: str = "odom",
     floor: float = DEFAULT_FLOOR,
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    snapshots: MapSnapshots | None = None,
 ) -> tuple[TerrainMap, Footprints]:
     """The terrain map of a replay: each window ``clf`` classified (not "unknown", no problem) fused into the
     cells under its stance feet (:mod:`proprioterrain.terrain_map`), with ``clf``'s cost map. Also returns the
-    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path."""
+    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path. ``snapshots``
+    collects the map at its rate while it is built."""
     feet = footprints(rec.names, rec.values, frame=frame)
     tmap = TerrainMap(
         clf.classes, clf.costs, window=clf.window, resolution=resolution, width=width, height=height,
-        origin=origin, floor=floor, frame=frame,
+        origin=origin, floor=floor, frame=frame, min_confidence=min_confidence,
     )  # fmt: skip
     use = tl.predicted & (tl.reason == "") & (tl.label != UNKNOWN)
-    resets = np.char.find(tl.reason.astype(np.str_), "buffer reset") >= 0
-    return fuse_series(tmap, feet, tl.probabilities, use, resets=resets), feet
+    fused = fuse_series(
+        tmap, feet, tl.probabilities, use, resets=tl.sample == RESET, skipped=tl.sample == SKIPPED, after=snapshots
+    )
+    return fused, feet
+
+
+class MapSnapshots:
+    """The map as a node's map timer sees it: a snapshot every ``1/rate`` s of recording time (at the first
+    sample at or after each tick) once something is mapped, with the time of the last window fused (NaN: none).
+
+    Pass it to :func:`map_timeline`; ``taken`` holds (sample index, layers, last fused time)."""
+
+    def __init__(self, times: NDArray[np.float64], rate: float) -> None:
+        if not (math.isfinite(rate) and rate > 0):
+            raise InputError(f"map rate must be a positive number of Hz, got {rate}")
+        self.times = times
+        self.period = 1.0 / rate
+        self.taken: list[tuple[int, MapLayers, float]] = []
+        self._next = float(times[0]) + self.period if len(times) else math.inf
+        self._fused = 0
+        self._last_fused = math.nan
+
+    def __call__(self, i: int, tmap: TerrainMap) -> None:
+        t = float(self.times[i])
+        if tmap.n_fused != self._fused:
+            self._fused, self._last_fused = tmap.n_fused, t
+        if t < self._next:
+            return
+        while self._next <= t:
+            self._next += self.period
+        if tmap.origin is not None:
+            self.taken.append((i, tmap.layers(), self._last_fused))
 
 
 def map_accuracy(layers: MapLayers, feet: Footprints, tl: Timeline) -> float | None:

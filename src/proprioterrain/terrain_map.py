@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +39,7 @@ from proprioterrain.signals import UNLABELLED
 __all__ = [
     "DEFAULT_EXTENT",
     "DEFAULT_FLOOR",
+    "DEFAULT_MIN_CONFIDENCE",
     "DEFAULT_RESOLUTION",
     "UNVISITED",
     "Footprints",
@@ -56,6 +57,8 @@ DEFAULT_EXTENT = 60.0
 """Side of the square map in metres."""
 DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
+DEFAULT_MIN_CONFIDENCE = 0.0
+"""Top class probability below which a window is not fused (0: every classified window is)."""
 UNVISITED = -1
 
 
@@ -192,6 +195,9 @@ class TerrainMap:
         In [0, 1): the share of a uniform distribution mixed into each window's probabilities.
     frame : str
         Name of the frame the positions are in (carried into the layers' metadata).
+    min_confidence : float
+        Windows whose top class probability is below it are not fused (counted in ``n_doubtful``): a doubtful
+        window is more often wrong, and a wrong window's evidence stays in its cells.
     """
 
     def __init__(
@@ -206,6 +212,7 @@ class TerrainMap:
         origin: tuple[float, float] | None = None,
         floor: float = DEFAULT_FLOOR,
         frame: str = "odom",
+        min_confidence: float = DEFAULT_MIN_CONFIDENCE,
     ) -> None:
         if not classes:
             raise InputError("the map needs at least one class")
@@ -217,6 +224,8 @@ class TerrainMap:
             raise InputError(f"map probability floor must be in [0, 1), got {floor}")
         if window < 1:
             raise InputError(f"map window must be at least one sample, got {window}")
+        if not 0.0 <= min_confidence <= 1.0:
+            raise InputError(f"map min_confidence must be in [0, 1], got {min_confidence}")
         self.classes = tuple(classes)
         unknown = float(costs.get("unknown", 1.0))
         self.class_costs = np.array([float(costs.get(c, unknown)) for c in self.classes])
@@ -225,6 +234,7 @@ class TerrainMap:
         self.cols = round(width / resolution)
         self.rows = round(height / resolution)
         self.floor = float(floor)
+        self.min_confidence = float(min_confidence)
         self.frame = frame
         self.origin: tuple[float, float] | None = None if origin is None else self._corner(origin)
         self.log_belief = np.zeros((self.rows, self.cols, len(self.classes)))
@@ -232,6 +242,7 @@ class TerrainMap:
         self._recent: deque[NDArray[np.float64]] = deque(maxlen=self.window)
         self.n_fused = 0
         self.n_outside = 0
+        self.n_doubtful = 0
 
     def _corner(self, centre: tuple[float, float]) -> tuple[float, float]:
         return (centre[0] - self.cols * self.resolution / 2, centre[1] - self.rows * self.resolution / 2)
@@ -263,10 +274,14 @@ class TerrainMap:
     def fuse(self, probabilities: ArrayLike) -> bool:
         """Fuse one window's class probabilities into the cells under the last ``window`` samples' stance feet.
 
-        Returns False (nothing fused) when those samples have no stance point on the map.
+        Returns False (nothing fused) when those samples have no stance point on the map, or when the window's
+        top probability is below ``min_confidence``.
         """
         p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
         if p.size != len(self.classes) or not np.all(np.isfinite(p)) or p.sum() <= 0:
+            return False
+        if p.max() / p.sum() < self.min_confidence:
+            self.n_doubtful += 1
             return False
         pts = np.concatenate(list(self._recent)) if self._recent else np.empty((0, 2))
         row, col, inside = self.cells(pts)
@@ -305,19 +320,33 @@ class TerrainMap:
 
 
 def fuse_series(
-    tmap: TerrainMap, feet: Footprints, probabilities: ArrayLike, use: ArrayLike, *, resets: ArrayLike | None = None
+    tmap: TerrainMap,
+    feet: Footprints,
+    probabilities: ArrayLike,
+    use: ArrayLike,
+    *,
+    resets: ArrayLike | None = None,
+    skipped: ArrayLike | None = None,
+    after: Callable[[int, TerrainMap], object] | None = None,
 ) -> TerrainMap:
     """Feed every sample's stance points to ``tmap`` and fuse ``probabilities[i]`` where ``use[i]`` (the windows
-    ending at sample ``i`` that were classified); ``resets[i]`` forgets the recent samples before sample ``i``."""
+    ending at sample ``i`` that were classified); ``resets[i]`` forgets the recent samples before sample ``i``;
+    ``skipped[i]`` samples the classifier did not take are not pushed (they are in no window). ``after(i, tmap)``
+    is called once sample ``i`` is done (e.g. to take snapshots at a rate)."""
     proba = np.asarray(probabilities, dtype=np.float64)
     mask = np.asarray(use, dtype=np.bool_)
-    reset = np.zeros(len(feet), dtype=np.bool_) if resets is None else np.asarray(resets, dtype=np.bool_)
+    none = np.zeros(len(feet), dtype=np.bool_)
+    reset = none if resets is None else np.asarray(resets, dtype=np.bool_)
+    skip = none if skipped is None else np.asarray(skipped, dtype=np.bool_)
     for i in range(len(feet)):
-        if reset[i]:
-            tmap.reset_window()
-        tmap.push(feet.at(i))
-        if mask[i]:
-            tmap.fuse(proba[i])
+        if not skip[i]:
+            if reset[i]:
+                tmap.reset_window()
+            tmap.push(feet.at(i))
+            if mask[i]:
+                tmap.fuse(proba[i])
+        if after is not None:
+            after(i, tmap)
     return tmap
 
 
