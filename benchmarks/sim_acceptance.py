@@ -10,6 +10,7 @@ fraction of stance contacts touching a rock.
 
     .venv/bin/python benchmarks/sim_acceptance.py                       # 10 seeds × 60 s, 2 processes
     .venv/bin/python benchmarks/sim_acceptance.py --seeds 2 --duration 10 --json /tmp/acc.json   # smoke
+    .venv/bin/python benchmarks/sim_acceptance.py --only grass --json benchmarks/results/sim_acceptance_grass.json
 
 Writes ``--json`` (default benchmarks/results/sim_acceptance.json) and the markdown table beside it (``.md``).
 Exit status 0 when every required condition passes, 1 otherwise.
@@ -102,10 +103,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--required-only", action="store_true", help="skip the informational conditions")
     parser.add_argument("--no-extremes", action="store_true", help="skip the pinned family extremes")
+    parser.add_argument("--only", nargs="+", metavar="TERRAIN", help="only these terrains or courses (a re-check)")
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)
     conditions = [(w, v, f, True) for w, v, f in REQUIRED + ([] if args.no_extremes else EXTREMES)]
     conditions += [] if args.required_only else [(w, v, f, False) for w, v, f in EXTRA]
+    if args.only:
+        conditions = [c for c in conditions if c[0] in args.only]
+        if not conditions:
+            parser.error(f"--only {' '.join(args.only)}: no condition left")
     jobs = [
         SimJob(w, v, args.duration, s, SimOptions(family=f)) for w, v, f, _ in conditions for s in range(args.seeds)
     ]
@@ -123,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "sim_acceptance",
         "duration_s": args.duration,
         "seeds": args.seeds,
+        "only": args.only,
         "workers": args.workers,
         "wall_s": round(wall, 1),
         "simulated_s": args.duration * len(jobs),
