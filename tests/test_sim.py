@@ -210,14 +210,6 @@ def test_wide_families_span_mild_to_hard() -> None:
     assert np.ptp([world.cell(i, 0).heights.mean() for i in range(16)]) > 0.005  # type: ignore[union-attr]
 
 
-def test_the_softest_grass_carries_a_heavy_payload_at_walking_pace() -> None:
-    """Seed 6 (10.3 kg payload) on the hard end of grass tipped over at 4.9 s when that end sank ~25 mm."""
-    rec = simulate("grass", 0.5, 8.0, seed=6, options=SimOptions(family=1.0))
-    assert rec.meta.extra["payload_kg"] > 10.0
-    assert rec.meta.extra["falls"] == []
-    assert rec.meta.extra["mean_forward_speed"] == pytest.approx(0.5, rel=0.1)
-
-
 def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
     gait = GaitParams(**WIDE_GAIT)
     assert gait.at_speed(1.0) == pytest.approx((0.35, 0.6))

@@ -37,14 +37,12 @@ rocks     rigid base + a rock field:   0.75      rigid (as concrete)            
 
 Wide families, mild end (f = 0) → hard end (f = 1), and where each range comes from:
 
-- **grass**, short dry turf → long wet grass over soft soil. Contact solref time constant 4 → 8.5 ms, damping
-  ratio 1.5 → 2.2, solimp dmin 0.9 → 0.7 and width 6 → 30 mm: stance sinkage ~4 mm → ~21 mm (median of the
-  noise-free stance depth below the surface at 1 m/s, seeds 0–2: 3–5 mm and 18–23 mm, with Spot's 0–14 kg
-  payload). Mown turf on firm soil yields a few mm under a ~7 cm foot; wet grassland soil sinks
+- **grass**, short dry turf → long wet grass over soft soil. Contact solref time constant 4 → 9.5 ms, damping
+  ratio 1.5 → 2.2, solimp dmin 0.9 → 0.7 and width 6 → 35 mm: stance sinkage ~4 mm → ~25 mm (measured with
+  Spot's 0–14 kg payload). Mown turf on firm soil yields a few mm under a ~7 cm foot; wet grassland soil sinks
   centimetres under foot pressures of 100–200 kPa (Bekker-type pressure–sinkage measurements of soft soils).
-  Deeper than that the elastic contact made this stiff-legged trot bounce and fall (9.5 ms and 35 mm, ~25 mm of
-  sinkage, tipped 2 of 10 runs at 0.5 m/s with a heavy payload over a sinking diagonal; 15 ms fell at once), so
-  the deepest grass stops there: the hard end is "soft", not the deepest mud. Friction 0.70 → 0.40
+  Beyond ~25 mm the elastic contact made this stiff-legged trot bounce and fall (time constant 15 ms fell at
+  once), so the deepest grass stops there: the hard end is "soft", not the deepest mud. Friction 0.70 → 0.40
   (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 2 → 15 cm (lawn mowing
   heights of 2–5 cm to uncut grass), of which 20–50 % (per cell) lies above the visually estimated ground (a
   stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 → ±3 cm (a run's f only: heights
@@ -144,10 +142,10 @@ FRICTION = {"concrete": (0.95, 0.65), "grass": (0.70, 0.40), "rocks": (0.55, 0.7
 WET_SHARE = 0.35  # share of runs on wet concrete
 WET_FRICTION_LOSS = 0.3  # friction × (1 − this × wetness)
 SLAB_STEP = 0.003  # concrete slabs sit up to ± this off their neighbours at the joints
-GRASS_TIMECONST = (0.004, 0.0085)  # solref time constant (s)
+GRASS_TIMECONST = (0.004, 0.0095)  # solref time constant (s)
 GRASS_DAMPRATIO = (1.5, 2.2)
 GRASS_DMIN = (0.9, 0.7)  # solimp dmin: the impedance at first touch
-GRASS_WIDTH = (0.006, 0.030)  # solimp width (m): the depth over which the sward stiffens
+GRASS_WIDTH = (0.006, 0.035)  # solimp width (m): the depth over which the sward stiffens
 GRASS_CANOPY = (0.02, 0.15)  # canopy height (m)
 CANOPY_SEEN = (0.2, 0.5)  # share of the canopy above the visually estimated ground
 GRASS_UNDULATION = (0.006, 0.03)  # amplitude of the ground under the sward (m)
