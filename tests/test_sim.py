@@ -452,3 +452,24 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
     # speed is the benchmark's verdict, not the test's (a loaded machine is slower): the exit status must agree
     # with the speed it measured and wrote
     assert code == (0 if result["slowest_realtime_factor_cpu"] >= result["goal_realtime_factor"] else 1)
+
+
+def test_acceptance_sweep_can_recheck_one_terrain(tmp_path: Path) -> None:
+    path = Path(__file__).parents[1] / "benchmarks" / "sim_acceptance.py"
+    spec = importlib.util.spec_from_file_location("sim_acceptance", path)
+    assert spec is not None and spec.loader is not None
+    acc: Any = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(acc)
+    out = tmp_path / "acc.json"
+    args = ["--seeds", "1", "--duration", "2", "--required-only", "--no-extremes", "--only", "concrete"]
+    code = acc.main([*args, "--workers", "1", "--json", str(out)])
+    result = json.loads(out.read_text())
+    assert [(c["what"], c["speed"]) for c in result["conditions"]] == [
+        ("concrete", 0.5),
+        ("concrete", 1.0),
+        ("concrete", 1.5),
+    ]
+    assert result["only"] == ["concrete"] and code == (0 if result["passed"] else 1)
+    assert (tmp_path / "acc.md").read_text().count("| concrete |") == 3
+    with pytest.raises(SystemExit):
+        acc.main(["--only", "sand", "--json", str(out)])
