@@ -7,9 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proprioterrain.borealtc import _outer_folds, load_borealtc, run_benchmark
+from proprioterrain.borealtc import (
+    Partition,
+    _group_split,
+    _outer_folds,
+    _take,
+    _validation_groups,
+    load_borealtc,
+    run_benchmark,
+)
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError
+from proprioterrain.features import Windows
 
 from conftest import shared_data
 
@@ -82,6 +91,32 @@ def test_runs_protocol_never_puts_one_run_on_both_sides() -> None:
     assert any(set(run[tr]) & set(run[te]) for tr, te in _outer_folds(terrain, run, "published", 5, 21))
 
 
+def _toy_partitions(n_runs: int = 15, per_run: int = 4) -> list[Partition]:
+    """``n_runs`` runs of ``per_run`` partitions of 3 windows, terrains A, B, C in turn."""
+    parts = []
+    for r in range(n_runs):
+        t = "ABC"[r % 3]
+        win = Windows(np.zeros((3, 1)), ("energy:x",), np.arange(3.0), np.full(3, t), np.ones(3, bool),
+                      np.zeros(3, np.intp), np.arange(3))  # fmt: skip
+        parts += [Partition(t, r, win)] * per_run
+    return parts
+
+
+def test_inner_validation_holds_out_whole_runs_under_the_runs_protocol() -> None:
+    parts = _toy_partitions()
+    for protocol in ("runs", "published"):
+        grouped = _validation_groups(parts, protocol)
+        train = _take(grouped, np.arange(len(grouped)), dict.fromkeys("ABC", 1))
+        run = np.repeat([p.run for p in grouped], 3)
+        fit = _group_split(train, 21)
+        assert set(train.labels[fit]) == set(train.labels[~fit]) == {"A", "B", "C"}
+        shared = set(run[fit]) & set(run[~fit])
+        if protocol == "runs":
+            assert not shared  # a validation run is never seen in fitting, as a test run is not
+        else:
+            assert shared  # whole partitions only: neighbouring partitions of a run on both sides
+
+
 def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:
     for c, level in (("A", 0.1), ("B", 1.0), ("C", 3.0)):
         for r in range(3):
@@ -99,8 +134,10 @@ def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:
         assert p["macro_f1"] == pytest.approx(np.mean([f["macro_f1"] for f in p["folds"]]))
     rich = next(p for p in result["pipelines"] if p["name"] == "rich-knn")
     assert all(f["features"] in (10, 20, 30, 45, 60, 90, 125, 175, 250) for f in rich["folds"])
-    heads = result["pipelines"][-1]
-    assert all(f["classifier"] in ("svm", "gbt") and f["n_features"] in (30, 60) for f in heads["folds"])
+    searched = result["pipelines"][-1]
+    for f in searched["folds"]:
+        assert f["preset"] in ("paper", "rich") and f["classifier"] in ("knn", "svm", "gbt", "ens")
+        assert f["configurations"] > 10  # presets × classifiers, not one head's grid
     for p in result["pipelines"]:
         assert 0.0 <= p["ece"] <= 1.0 and p["us_per_window"] > 0
     best = max(result["pipelines"], key=lambda p: p["accuracy"])

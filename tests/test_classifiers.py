@@ -10,7 +10,16 @@ import numpy as np
 import pytest
 from sklearn.svm import SVC
 
-from proprioterrain.classifiers import GBTHead, fit_gbt, fit_svm, fit_temperature, ovr_scores, softmax
+from proprioterrain.classifiers import (
+    EnsembleHead,
+    GBTHead,
+    fit_gbt,
+    fit_svm,
+    fit_temperature,
+    head_from_arrays,
+    ovr_scores,
+    softmax,
+)
 from proprioterrain.errors import ModelError
 from proprioterrain.evaluation import calibration_curve, expected_calibration_error
 from proprioterrain.io import load_model, save_model
@@ -93,7 +102,7 @@ def recordings() -> list:
     ]
 
 
-@pytest.fixture(scope="module", params=["svm", "gbt"])
+@pytest.fixture(scope="module", params=["svm", "gbt", "ens"])
 def head_model(request: pytest.FixtureRequest, recordings: list) -> TerrainModel:
     return train(
         recordings,
@@ -165,7 +174,7 @@ def test_tampered_truncated_and_pickled_files_are_refused(head_model: TerrainMod
 
 def test_estimator_heads_fit_on_a_matrix() -> None:
     X, y = blobs(3, n=150, d=8)
-    for classifier in ("svm", "gbt"):
+    for classifier in ("svm", "gbt", "ens"):
         est = TerrainClassifier(n_features=6, variance=0.9, classifier=classifier, n_rounds=30).fit(X, y)
         assert est.model_.classifier == classifier and len(est.model_.features) == 6
         assert np.mean(est.predict(X) == y) > 0.7
@@ -201,3 +210,31 @@ def test_inner_split_keeps_groups_whole_or_falls_back_to_rows() -> None:
     rows = inner_split(y, one_each)
     assert rows is not None and set(y[~rows].tolist()) == {0, 1, 2}
     assert inner_split(np.array([0, 0, 1, 1])) is None  # too small to hold anything out
+
+
+def test_ensemble_averages_its_heads_calibrated_probabilities() -> None:
+    X, y = blobs(3, n=150, d=8, seed=3)
+    est = TerrainClassifier(n_features=6, variance=0.9, classifier="ens", n_rounds=30).fit(X, y)
+    head = est.model_.head
+    assert isinstance(head, EnsembleHead)
+    Z = est.model_.standardise(X[:, est.selected_])
+    # each head at its own temperature, averaged, then the ensemble's own temperature on the log of that
+    average = 0.5 * (
+        softmax(head.svm.scores(Z), head.svm_temperature) + softmax(head.gbt.scores(Z), head.gbt_temperature)
+    )
+    expected = average ** (1 / est.model_.temperature)
+    expected /= expected.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(est.predict_proba(X), expected, rtol=0, atol=1e-12)
+    assert head.svm_temperature != 1.0 and head.gbt_temperature != 1.0  # both calibrated on the inner split
+    assert est.model_.params["C"] == 10.0 and est.model_.params["rounds_used"] >= 1
+
+
+def test_ensemble_file_without_its_temperatures_is_refused(tmp_path: Path) -> None:
+    X, y = blobs(3, n=120, d=6)
+    est = TerrainClassifier(n_features=5, variance=0.9, classifier="ens", n_rounds=20).fit(X, y)
+    arrays = est.model_.head.arrays()
+    assert {"svm.support_vectors", "gbt.lightgbm_text", "temperatures"} <= set(arrays)
+    with pytest.raises(ModelError, match="temperatures"):
+        head_from_arrays("ens", {k: v for k, v in arrays.items() if k != "temperatures"}, 3, 5)
+    with pytest.raises(ModelError, match="temperatures"):
+        head_from_arrays("ens", {**arrays, "temperatures": np.array([1.0, -1.0])}, 3, 5)

@@ -427,7 +427,15 @@ def test_benchmark_smoke(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("families", "classifier"),
-    [("rich", "knn"), ("rich", "svm"), ("rich", "gbt"), ("paper", "svm"), ("paper", "gbt"), ("energy,skew", "knn")],
+    [
+        ("rich", "knn"),
+        ("rich", "svm"),
+        ("rich", "gbt"),
+        ("rich", "ens"),
+        ("paper", "svm"),
+        ("paper", "gbt"),
+        ("energy,skew", "knn"),
+    ],
 )
 def test_every_family_and_classifier_matches_offline(families: str, classifier: str) -> None:
     """Every rich kind (and the paper's) under every head: labels identical, probabilities within 1e-9."""
@@ -435,7 +443,7 @@ def test_every_family_and_classifier_matches_offline(families: str, classifier: 
     recs += [with_odometry(synthetic_recording([t], seed=10 + s), seed=10 + s) for s, t in enumerate(TERRAIN_STYLE)]
     fitted = train(
         recs, window=9, n_features=40, variance=0.9, families=families, classifier=classifier,
-        classifier_params={"n_rounds": 40} if classifier == "gbt" else None,
+        classifier_params={"n_rounds": 40} if classifier in ("gbt", "ens") else None,
     )  # fmt: skip
     kinds = {n.partition(":")[0] for n in fitted.features}
     if families == "rich":

@@ -283,3 +283,30 @@ def test_cli_tune_searches_svm_and_gbt_heads(tmp_path: Path) -> None:
     assert loaded.classifier == best["classifier"] and loaded.window == best["window"]
     assert len(loaded.features) == best["n_features"]
     assert {n.partition(":")[0] for n in loaded.features} - {"energy", "mean"}  # rich candidates by default
+
+
+def test_cli_tune_searches_presets_and_classifiers_together(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    for i, rec in enumerate(_recordings()):
+        write_recording(rec, data / f"rec{i}.parquet")
+    model, js = tmp_path / "best.npz", tmp_path / "tune.json"
+    argv = ["tune", str(data), "--model", str(model), "--json", str(js), "--windows", "8"]
+    assert main([*argv, "--classifier", "knn,svm,ens", "--presets", "paper,rich"]) == 0
+    result = json.loads(js.read_text())
+    rows = result["configurations"]
+    # one KNN row (its best K, variance, k) per preset; SVMs and their ensembles with the trees
+    assert sorted((r["preset"], r["classifier"]) for r in rows if r["classifier"] == "knn") == [
+        ("paper", "knn"),
+        ("rich", "knn"),
+    ]
+    assert {r["preset"] for r in rows if r["classifier"] == "ens"} == {"paper", "rich"}
+    assert not any(r["classifier"] == "gbt" for r in rows)  # the trees serve the ensemble, not asked for alone
+    best = result["best"]
+    assert best["validation_accuracy"] == max(r["validation_accuracy"] for r in rows)
+    loaded = load_model(model)
+    assert loaded.classifier == best["classifier"] and len(loaded.features) == best["n_features"]
+    kinds = {n.partition(":")[0] for n in loaded.features}
+    assert kinds <= {"energy", "mean"} if best["preset"] == "paper" else bool(kinds - {"energy", "mean"})
+    # a KNN winner keeps the search's variance and k (its model is the paper's kind)
+    paper_knn = next(r for r in rows if r["classifier"] == "knn" and r["preset"] == "paper")
+    assert 0.5 <= paper_knn["variance"] <= 0.99 and paper_knn["neighbors"] % 2 == 1

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, StratifiedShuffleSplit
 
 from proprioterrain._parallel import available_cpus
+from proprioterrain.classifiers import CLASSIFIERS
 from proprioterrain.errors import InputError, first_line
 from proprioterrain.evaluation import classification_metrics, expected_calibration_error
 from proprioterrain.features import FeatureSpec, Windows, families_spec, window_features
@@ -41,10 +42,10 @@ from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.tuning import (
     DEFAULT_NEIGHBORS,
     DEFAULT_VARIANCES,
-    HYPER_KEYS,
+    estimator,
     parse_knob,
     score_grid,
-    search_heads,
+    search_recipes,
 )
 
 __all__ = [
@@ -203,22 +204,33 @@ def _fixed(n_features: int, variance: float, k: int, scale: bool) -> Callable[..
     return run
 
 
-def _partition_split(train: Windows, seed: int) -> NDArray[np.bool_]:
-    """Training-side mask of a validation split of the training fold by whole partitions (stratified, 20 %)."""
+def _validation_groups(parts: Sequence[Partition], protocol: str) -> list[Partition]:
+    """Number the windows' groups so the inner validation splits mirror the outer one: whole partitions
+    (published), whole runs (``runs``: a validation run is never seen in fitting, as a test run is not)."""
+    return [
+        Partition(p.terrain, p.run, _regroup(p.windows, p.run if protocol == "runs" else i))
+        for i, p in enumerate(parts)
+    ]
+
+
+def _group_split(train: Windows, seed: int) -> NDArray[np.bool_]:
+    """Training-side mask of a validation split of the training fold by whole groups (stratified, 20 %)."""
     groups = np.unique(train.groups)
     labels = np.array([train.labels[train.groups == g][0] for g in groups])
-    split = StratifiedShuffleSplit(n_splits=1, test_size=0.2, random_state=seed)
+    # 20 % (as sklearn rounds it), but at least one group of each terrain: few runs per terrain under "runs"
+    n_val = max(int(np.ceil(0.2 * groups.size)), np.unique(labels).size)
+    split = StratifiedShuffleSplit(n_splits=1, test_size=n_val, random_state=seed)
     fit_g, _ = next(split.split(groups, labels))
     return np.isin(train.groups, groups[fit_g])
 
 
 def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
-    """K (among ``features``), variance and k chosen on a validation split by whole partitions of the training
-    fold only, then refitted on the whole training fold; the test fold is never seen. The window is fixed by the
-    protocol."""
+    """K (among ``features``), variance and k chosen on a validation split by whole groups (partitions, or runs
+    under ``protocol="runs"``) of the training fold only, then refitted on the whole training fold; the test fold
+    is never seen. The window is fixed by the protocol."""
 
     def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        fit_m = _partition_split(train, seed)
+        fit_m = _group_split(train, seed)
         grid = score_grid(
             train.X[fit_m],
             train.labels[fit_m],
@@ -244,41 +256,52 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
     return run
 
 
-def _searched_heads(classifiers: Sequence[str], seed: int) -> Callable[..., Any]:
-    """K, head (SVM / LightGBM) and its hyperparameters chosen on the same validation split by whole partitions
-    of the training fold, then refitted on the whole training fold (its temperature and rounds from an inner
-    split of that fold, by partitions); the test fold is never seen."""
+def _searched_recipes(presets: dict[str, Sequence[str]], classifiers: Sequence[str], seed: int) -> Callable[..., Any]:
+    """Preset (its columns of the candidates), classifier and its hyperparameters (:func:`search_recipes`: KNN's
+    K, variance and k; the heads' K, C, γ, learning rate, leaves, rounds; their ensemble) chosen on the same
+    validation split by whole groups of the training fold, then refitted on the whole training fold (a head's
+    temperature and rounds from an inner split of that fold, by the same groups); the test fold is never seen."""
 
     def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        fit_m = _partition_split(train, seed)
-        search = search_heads(
+        fit_m = _group_split(train, seed)
+        search = search_recipes(
             train.X[fit_m],
             train.labels[fit_m],
             train.X[~fit_m],
             train.labels[~fit_m],
             names=train.names,
+            presets=presets,
             classifiers=classifiers,
+            workers=available_cpus(),
         )
         best = search.best()
-        hyper = {k: v for k, v in best.items() if k in HYPER_KEYS}
-        est = TerrainClassifier(n_features=best["n_features"], variance=0.99, classifier=best["classifier"], **hyper)
-        est.fit(train.X, train.labels, groups=train.groups, feature_names=train.names)
-        return est.predict(test.X), {
+        names = list(presets[best["preset"]])
+        fit, held = _columns(train, names), _columns(test, names)
+        est = estimator(best)
+        if best["classifier"] == "knn":
+            est.fit(fit.X, fit.labels)
+        else:
+            est.fit(fit.X, fit.labels, groups=fit.groups, feature_names=fit.names)
+        return est.predict(held.X), {
             **best,
             "temperature": est.model_.temperature,
             "configurations": len(search.rows),
             ESTIMATOR: est,
+            COLUMNS: names,
         }
 
     return run
 
 
 def default_methods(
-    n_candidates: int, seed: int = 21, n_rich: int | None = None, classifiers: Sequence[str] = ("svm", "gbt")
+    n_candidates: int,
+    seed: int = 21,
+    n_rich: int | None = None,
+    classifiers: Sequence[str] = CLASSIFIERS,
+    presets: dict[str, Sequence[str]] | None = None,
 ) -> list[Method]:
-    """The paper's methods on ``n_candidates`` energy + mean features; given ``n_rich``, ``rich-knn`` and (for
-    ``classifiers`` beyond KNN) ``rich``: the nested search of the SVM / LightGBM heads over the rich families."""
-    heads = [c for c in classifiers if c != "knn"]
+    """The paper's methods on ``n_candidates`` energy + mean features; given ``n_rich``, ``rich-knn`` and, given
+    the ``presets``' columns of the rich candidates, ``rich``: the nested search of preset × ``classifiers``."""
     K = min(int(PAPER["n_features"]), n_candidates)
     rich = [] if n_rich is None else [n for n in RICH_FEATURES if n < n_rich] + [n_rich]
     return [
@@ -290,7 +313,12 @@ def default_methods(
         Method("tuned", _searched(range(1, n_candidates + 1), seed)),
         # the same nested search of K, variance and k over the rich families
         *([Method("rich-knn", _searched(rich, seed), "rich")] if rich else []),
-        *([Method("rich", _searched_heads(heads, seed), "rich")] if rich and heads else []),
+        # preset, classifier and its hyperparameters searched together
+        *(
+            [Method("rich", _searched_recipes(presets, classifiers, seed), "rich")]
+            if rich and presets and classifiers
+            else []
+        ),
     ]
 
 
@@ -305,7 +333,7 @@ def run_benchmark(
     stride_s: float = 0.1,
     progress: Callable[[str], None] | None = None,
     protocol: str = "published",
-    classifiers: Sequence[str] = ("svm", "gbt"),
+    classifiers: Sequence[str] = CLASSIFIERS,
     pipelines: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1, F1, ECE
@@ -319,7 +347,13 @@ def run_benchmark(
     chosen = (
         list(methods)
         if methods is not None
-        else default_methods(len(specs["paper"].names), seed, len(specs["rich"].names), classifiers)
+        else default_methods(
+            len(specs["paper"].names),
+            seed,
+            len(specs["rich"].names),
+            classifiers,
+            {name: spec.names for name, spec in specs.items()},
+        )
     )
     if pipelines is not None:
         names = [m.name for m in chosen]
@@ -332,9 +366,7 @@ def run_benchmark(
         raise InputError(f"unknown method families {unknown[0]!r} (use paper or rich)")
     # the rich candidates hold the paper's energy + mean columns, computed the same way
     spec = specs["rich"] if any(p.families == "rich" for p in chosen) else specs["paper"]
-    parts = _partitions(data, spec, partition_s, window)
-    # number the partitions so grouped validation splits never cut one
-    parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
+    parts = _validation_groups(_partitions(data, spec, partition_s, window), protocol)
     terrain = np.array([p.terrain for p in parts])
     results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in chosen}
     for f, (tr, te) in enumerate(_outer_folds(terrain, np.array([p.run for p in parts]), protocol, folds, seed)):
@@ -347,9 +379,10 @@ def run_benchmark(
             pred, extra = method.fit_predict(train, test)
             scores = _scores(test.labels, pred, data.terrains)
             est = extra.pop(ESTIMATOR, None)
+            fitted = extra.pop(COLUMNS, names)  # the columns the estimator was fitted on
             if isinstance(est, TerrainClassifier):
-                scores["ece"] = _ece(est, test)
-                scores["us_per_window"] = _us_per_window(est, train.names, data.runs[0].recording, window)
+                scores["ece"] = _ece(est, _columns(test, fitted))
+                scores["us_per_window"] = _us_per_window(est, fitted, data.runs[0].recording, window)
             results[method.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
             if progress:
                 progress(f"fold {f + 1}/{folds} {method.name}: {scores['accuracy']:.4f}")
@@ -415,6 +448,7 @@ def _scores(truth: NDArray[np.str_], pred: NDArray[np.str_], terrains: Sequence[
 
 
 ESTIMATOR = "_estimator"  # key of the fitted estimator a method hands back (for ECE and timing; not reported)
+COLUMNS = "_columns"  # key of the candidate columns it was fitted on, when a subset of the method's (not reported)
 TIMING_REPEATS = 200
 
 

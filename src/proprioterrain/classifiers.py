@@ -10,9 +10,11 @@ LightGBM's own text model. Prediction never goes back to the training library's 
   the text's header agrees with the model (a tampered LightGBM text can corrupt the process's memory).
 
 Both give class scores; :func:`softmax` of scores / T, with the temperature T fitted on held-out windows
-(:func:`fit_temperature`), are the calibrated probabilities. LightGBM was chosen over scikit-learn's
-``HistGradientBoostingClassifier``: as accurate, faster to fit, ~100× faster on one row and it has a stable,
-documented text format (HGB has none but pickle/skops).
+(:func:`fit_temperature`), are the calibrated probabilities. :class:`EnsembleHead` (``ens``) averages the two
+heads' calibrated probabilities on the same features; its scores are the log of that average.
+
+LightGBM was chosen over scikit-learn's ``HistGradientBoostingClassifier``: as accurate, faster to fit, ~100×
+faster on one row and it has a stable, documented text format (HGB has none but pickle/skops).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from proprioterrain.errors import ModelError, first_line
 
 __all__ = [
     "CLASSIFIERS",
+    "EnsembleHead",
     "GBTHead",
     "SVMHead",
     "fit_gbt",
@@ -40,7 +43,7 @@ __all__ = [
     "softmax",
 ]
 
-CLASSIFIERS = ("knn", "svm", "gbt")
+CLASSIFIERS = ("knn", "svm", "gbt", "ens")
 SEED = 21
 
 
@@ -239,11 +242,48 @@ def fit_gbt(
     return GBTHead(text, n_classes, int(Z.shape[1])), rounds
 
 
-Head = SVMHead | GBTHead
+_TINY = 1e-300  # floor of an averaged probability before its log: an ensemble score is never -inf
+
+
+@dataclass(frozen=True, eq=False)
+class EnsembleHead:
+    """An SVM and trees on the same standardised features, each with its own calibration temperature; the scores
+    are the log of their averaged probabilities, so a softmax at temperature 1 gives that average back."""
+
+    svm: SVMHead
+    gbt: GBTHead
+    svm_temperature: float
+    gbt_temperature: float
+
+    @property
+    def n_classes(self) -> int:
+        return self.svm.n_classes
+
+    def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+        p = softmax(self.svm.scores(Z), self.svm_temperature) + softmax(self.gbt.scores(Z), self.gbt_temperature)
+        return np.asarray(np.log(np.maximum(0.5 * p, _TINY)))
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        return {
+            **{f"svm.{k}": v for k, v in self.svm.arrays().items()},
+            **{f"gbt.{k}": v for k, v in self.gbt.arrays().items()},
+            "temperatures": np.array([self.svm_temperature, self.gbt_temperature]),
+        }
+
+
+Head = SVMHead | GBTHead | EnsembleHead
 
 
 def head_from_arrays(classifier: str, arrays: Mapping[str, NDArray[Any]], n_classes: int, n_features: int) -> Head:
     """Rebuild a head from the arrays a model file holds (its checksum already verified)."""
+    if classifier == "ens":
+        parts = {p: {k[len(p) + 1 :]: v for k, v in arrays.items() if k.startswith(p + ".")} for p in ("svm", "gbt")}
+        svm, gbt = (head_from_arrays(p, parts[p], n_classes, n_features) for p in ("svm", "gbt"))
+        temps = np.asarray(arrays.get("temperatures", ()), dtype=np.float64)
+        if temps.shape != (2,) or not np.all(np.isfinite(temps) & (temps > 0)):
+            raise ModelError("ensemble temperatures are missing or invalid")
+        assert isinstance(svm, SVMHead) and isinstance(gbt, GBTHead)
+        return EnsembleHead(svm, gbt, float(temps[0]), float(temps[1]))
     if classifier == "svm":
         head = SVMHead(
             np.asarray(arrays["support_vectors"], dtype=np.float64),

@@ -246,9 +246,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _add_classifier_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--classifier",
-        choices=["knn", "svm", "gbt"],
+        choices=["knn", "svm", "gbt", "ens"],
         default="knn",
-        help="the head after FCQ → standardise: the paper's KNN, an RBF-SVM or LightGBM trees (knn)",
+        help="the head after FCQ → standardise: the paper's KNN, an RBF-SVM, LightGBM trees or ens, the average "
+        "of the SVM's and the trees' calibrated probabilities (knn)",
     )
     p.add_argument("--C", type=float, default=10.0, dest="svm_C", help="SVM regularisation C (10)")
     p.add_argument("--gamma", type=float, default=0.25, help="SVM RBF γ in units of 1/K (0.25)")
@@ -260,11 +261,12 @@ def _add_classifier_options(p: argparse.ArgumentParser) -> None:
 
 
 def _classifier_params(args: argparse.Namespace) -> dict[str, Any]:
-    if args.classifier == "svm":
-        return {"C": args.svm_C, "gamma": args.gamma}
-    if args.classifier == "gbt":
-        return {"learning_rate": args.learning_rate, "num_leaves": args.leaves, "n_rounds": args.rounds}
-    return {}
+    params: dict[str, Any] = {}
+    if args.classifier in ("svm", "ens"):
+        params.update(C=args.svm_C, gamma=args.gamma)
+    if args.classifier in ("gbt", "ens"):
+        params.update(learning_rate=args.learning_rate, num_leaves=args.leaves, n_rounds=args.rounds)
+    return params
 
 
 def _model_summary(model: object) -> dict[str, Any]:
@@ -506,23 +508,34 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--classifier",
         default="knn",
-        help="knn (the grid above, default) or the heads to search, comma-separated among svm,gbt: FCQ K 30/60, "
-        "SVM C 1/10 × γ 0.25/0.5 per K, LightGBM lr 0.1, 15 leaves, ≤ 600 rounds early-stopped, at each window",
+        help="knn (the grid above, default) or the classifiers to search, comma-separated among knn,svm,gbt,ens: "
+        "KNN's K, variance and k, FCQ K 30/60/90 with SVM C 1/10 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
+        "≤ 600 rounds early-stopped, and ens (the best SVM and trees averaged), at each window",
     )
     p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
+    p.add_argument(
+        "--presets",
+        help="search these presets or family sets too, comma-separated (e.g. paper,rich); with --classifier knn "
+        "alone too, the search above replaces the KNN grid",
+    )
     p.set_defaults(run=_run_tune)
 
 
-def _run_tune_heads(args: argparse.Namespace, classifiers: list[str]) -> int:
+def _run_tune_heads(args: argparse.Namespace, classifiers: list[str], presets: list[str]) -> int:
     from proprioterrain import tuning
     from proprioterrain.io import save_model, write_json
     from proprioterrain.model import candidate_spec, common_rate, train
 
     recs = _read_all(args.recordings)
-    spec = candidate_spec(recs, args.families or "rich")
+    specs = {p: candidate_spec(recs, p) for p in presets}
+    spec = candidate_spec(recs, presets)
     rate = common_rate(recs)
     windows = [int(w) for w in tuning.parse_knob(args.windows or "9", "windows", rate_hz=rate)]
-    out.print(f"searching {', '.join(classifiers)} at windows {windows} over {len(spec.names)} candidates")
+    out.print(
+        f"searching {', '.join(classifiers)} × presets {', '.join(presets)} at windows {windows} "
+        f"over {len(spec.names)} candidates",
+        highlight=False,
+    )
     found = tuning.tune_heads(
         recs,
         windows,
@@ -532,19 +545,16 @@ def _run_tune_heads(args: argparse.Namespace, classifiers: list[str]) -> int:
         block_seconds=args.block,
         validation=args.validation,
         seed=args.seed,
+        presets=specs,
     )
     best = found.best()
-    hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
     out.print(f"best on the {args.split} split: {best}", highlight=False, soft_wrap=True)
-    model = train(
-        recs,
-        window=best["window"],
-        n_features=best["n_features"],
-        variance=0.99,
-        spec=spec,
-        classifier=best["classifier"],
-        classifier_params=hyper,
-    )
+    if best["classifier"] == "knn":
+        chosen: dict[str, Any] = {"variance": best["variance"], "n_neighbors": best["neighbors"]}
+    else:
+        hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
+        chosen = {"variance": 0.99, "classifier": best["classifier"], "classifier_params": hyper}
+    model = train(recs, window=best["window"], n_features=best["n_features"], spec=specs[best["preset"]], **chosen)
     save_model(model, args.model)
     out.print(f"{model.classifier} model written to {args.model}", highlight=False)
     if args.json:
@@ -564,11 +574,15 @@ def _run_tune(args: argparse.Namespace) -> int:
     from proprioterrain.progress import progress_bar
 
     classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
-    if classifiers != ["knn"]:
-        bad = [c for c in classifiers if c not in ("svm", "gbt")]
-        if bad:
-            raise InputError(f"--classifier: {bad[0]!r} is not knn (alone), svm or gbt")
-        return _run_tune_heads(args, classifiers)
+    bad = [c for c in classifiers if c not in ("knn", "svm", "gbt", "ens")]
+    if bad or not classifiers:
+        raise InputError(f"--classifier: {bad[0] if bad else ''!r} is not knn, svm, gbt or ens")
+    if classifiers != ["knn"] or args.presets:
+        default = "paper" if classifiers == ["knn"] else "rich"
+        presets = [
+            p.strip() for p in (args.presets or args.families or default).split(";" if not args.presets else ",")
+        ]
+        return _run_tune_heads(args, classifiers, [p for p in presets if p])
     recs = _read_all(args.recordings)
     spec = candidate_spec(recs, args.families or "paper")
     rate = common_rate(recs)
@@ -688,8 +702,9 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--classifier",
-        default="svm,gbt",
-        help="heads the rich pipeline searches, comma-separated among svm,gbt (knn alone: no such pipeline)",
+        default="knn,svm,gbt,ens",
+        help="classifiers the rich pipeline searches (with the paper and rich presets), comma-separated among "
+        "knn,svm,gbt,ens (knn,svm,gbt,ens)",
     )
     p.add_argument(
         "--pipelines",
@@ -729,9 +744,9 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         from proprioterrain.errors import InputError
 
         classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
-        bad = [c for c in classifiers if c not in ("knn", "svm", "gbt")]
+        bad = [c for c in classifiers if c not in ("knn", "svm", "gbt", "ens")]
         if bad:
-            raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt)")
+            raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt, ens)")
         result = run_benchmark(
             data,
             folds=args.folds,

@@ -25,7 +25,15 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from proprioterrain import vote
-from proprioterrain.classifiers import CLASSIFIERS, GBTHead, SVMHead, fit_gbt, fit_svm, fit_temperature, softmax
+from proprioterrain.classifiers import (
+    CLASSIFIERS,
+    EnsembleHead,
+    Head,
+    fit_gbt,
+    fit_svm,
+    fit_temperature,
+    softmax,
+)
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.paper import PAPER
@@ -94,7 +102,7 @@ class TerrainModel:
     rate_hz: float = math.nan
     info: Mapping[str, Any] = field(default_factory=dict)
     classifier: str = "knn"
-    head: SVMHead | GBTHead | None = None
+    head: Head | None = None
     temperature: float = 1.0
 
     def __post_init__(self) -> None:
@@ -338,37 +346,56 @@ def fit_head(
     hyper: Mapping[str, Any],
     groups: ArrayLike | None = None,
 ) -> TerrainModel:
-    """Put an SVM or LightGBM head on a fitted front; its temperature (and the trees' rounds) come from an inner
-    split of the training rows (:func:`inner_split`), then the head is refitted on every row."""
+    """Put an SVM, LightGBM or ensemble head on a fitted front; its temperature (and the trees' rounds) come from
+    an inner split of the training rows (:func:`inner_split`), then the head is refitted on every row. The
+    ensemble calibrates each of its two heads there (and their average once more)."""
     Z = front.standardise(X_selected)
     k = len(front.classes)
     gamma = float(hyper.get("gamma", 0.25)) / Z.shape[1]
     C = float(hyper.get("C", 10.0))
     lr, leaves, rounds = float(hyper.get("learning_rate", 0.1)), int(hyper.get("num_leaves", 15)), 0
     max_rounds = int(hyper.get("n_rounds", 600))
+    calibrate = bool(hyper.get("calibrate", True))
+    if classifier not in ("svm", "gbt", "ens"):
+        raise InputError(f"unknown classifier {classifier!r} (use {', '.join(CLASSIFIERS)})")
     temperature = 1.0
     fit_m = inner_split(y_idx, groups)
-    if classifier == "svm":
-        if fit_m is not None and bool(hyper.get("calibrate", True)):
-            inner = fit_svm(Z[fit_m], y_idx[fit_m], C=C, gamma=gamma)
-            temperature = fit_temperature(inner.scores(Z[~fit_m]), y_idx[~fit_m])
-        head: SVMHead | GBTHead = fit_svm(Z, y_idx, C=C, gamma=gamma)
-    elif classifier == "gbt":
-        rounds = max_rounds
-        if fit_m is not None:
+    temps = {"svm": 1.0, "gbt": 1.0}
+    held: dict[str, NDArray[np.float64]] = {}  # each inner head's scores of the held-out rows
+    if fit_m is not None:
+        if classifier in ("svm", "ens") and calibrate:
+            held["svm"] = fit_svm(Z[fit_m], y_idx[fit_m], C=C, gamma=gamma).scores(Z[~fit_m])
+        if classifier in ("gbt", "ens"):
             inner_gbt, rounds = fit_gbt(
                 Z[fit_m], y_idx[fit_m], n_classes=k, learning_rate=lr, num_leaves=leaves, n_rounds=max_rounds,
                 validation=(Z[~fit_m], y_idx[~fit_m]),
             )  # fmt: skip
-            if bool(hyper.get("calibrate", True)):
-                temperature = fit_temperature(inner_gbt.scores(Z[~fit_m]), y_idx[~fit_m])
-        head, _ = fit_gbt(Z, y_idx, n_classes=k, learning_rate=lr, num_leaves=leaves, n_rounds=rounds)
+            held["gbt"] = inner_gbt.scores(Z[~fit_m])
+        if calibrate:
+            temps.update({name: fit_temperature(v, y_idx[~fit_m]) for name, v in held.items()})
     else:
-        raise InputError(f"unknown classifier {classifier!r} (use {', '.join(CLASSIFIERS)})")
+        rounds = max_rounds
+    svm = fit_svm(Z, y_idx, C=C, gamma=gamma) if classifier in ("svm", "ens") else None
+    gbt = (
+        fit_gbt(Z, y_idx, n_classes=k, learning_rate=lr, num_leaves=leaves, n_rounds=rounds)[0]
+        if classifier in ("gbt", "ens")
+        else None
+    )
+    head: Head
+    if classifier == "ens":
+        assert svm is not None and gbt is not None
+        head = EnsembleHead(svm, gbt, temps["svm"], temps["gbt"])
+        if fit_m is not None and calibrate and "svm" in held:
+            p = softmax(held["svm"], temps["svm"]) + softmax(held["gbt"], temps["gbt"])
+            temperature = fit_temperature(np.log(np.maximum(0.5 * p, 1e-300)), y_idx[~fit_m])
+    else:
+        chosen = svm if svm is not None else gbt
+        assert chosen is not None
+        head, temperature = chosen, temps[classifier]
     params: dict[str, Any] = {**front.params, "classifier": classifier}
-    if classifier == "svm":
+    if classifier in ("svm", "ens"):
         params.update(C=C, gamma=float(hyper.get("gamma", 0.25)))
-    else:
+    if classifier in ("gbt", "ens"):
         params.update(learning_rate=lr, num_leaves=leaves, n_rounds=max_rounds, rounds_used=rounds)
     return replace(front, classifier=classifier, head=head, temperature=temperature, params=params)
 
@@ -387,9 +414,10 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
     scale : bool
         Standardise the selected features before PCA. On by default: on real data PCA without it is dominated by
         the largest-unit signals (BorealTC: 0.87 with, 0.49–0.68 without).
-    classifier : {"knn", "svm", "gbt"}
-        The head after the front: the paper's KNN vote, an RBF-SVM or LightGBM trees (both read the standardised
-        selected features; the PCA and its neighbour index stay for the novelty / "unknown" rule).
+    classifier : {"knn", "svm", "gbt", "ens"}
+        The head after the front: the paper's KNN vote, an RBF-SVM, LightGBM trees or ``ens``, the average of the
+        SVM's and the trees' calibrated probabilities (all read the standardised selected features; the PCA and
+        its neighbour index stay for the novelty / "unknown" rule).
     log_energy : bool or None
         Scale energy-like columns as log10(x + 1e-12); None = on for svm/gbt, off for knn (the paper's).
     C, gamma : float

@@ -16,7 +16,16 @@ each recording into contiguous time blocks, puts whole blocks on one side (strat
 windows that straddle a fit/validation boundary; ``split="random"`` is the paper's.
 """
 
-from proprioterrain.tuning.heads import DEFAULT_HEAD_GRID, HYPER_KEYS, HeadSearch, search_heads, tune_heads
+from proprioterrain.tuning.heads import (
+    DEFAULT_HEAD_GRID,
+    DEFAULT_KNN_FEATURES,
+    HYPER_KEYS,
+    HeadSearch,
+    estimator,
+    search_heads,
+    search_recipes,
+    tune_heads,
+)
 from proprioterrain.tuning.neighbours import prefix_neighbours
 from proprioterrain.tuning.search import (
     DEFAULT_FEATURES,
@@ -45,6 +54,7 @@ from proprioterrain.tuning.splits import (
 __all__ = [
     "DEFAULT_FEATURES",
     "DEFAULT_HEAD_GRID",
+    "DEFAULT_KNN_FEATURES",
     "DEFAULT_NEIGHBORS",
     "DEFAULT_VARIANCES",
     "DEFAULT_WINDOWS",
@@ -58,11 +68,13 @@ __all__ = [
     "HeadSearch",
     "TimeBlocks",
     "TuneResult",
+    "estimator",
     "parse_knob",
     "prefix_neighbours",
     "random_sides",
     "score_grid",
     "search_heads",
+    "search_recipes",
     "split_accuracy",
     "split_windows",
     "time_blocks",

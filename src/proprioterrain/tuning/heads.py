@@ -1,37 +1,50 @@
-"""Choosing the SVM or LightGBM head and its main hyperparameters on a validation split.
+"""Choosing the preset, the classifier (KNN, SVM or LightGBM) and its main hyperparameters on a validation split.
 
 One FCQ ranking at the largest K serves every K (its prefixes, as in :func:`~proprioterrain.tuning.score_grid`);
 standardisation is fitted once per K; each configuration is one fit on the fit side and one prediction on the
 validation side (the trees stop early on it). The winner is the best validation accuracy, ties to the first in
-grid order (K ascending, SVM before trees). Refit the winner on the whole training set with
-:class:`~proprioterrain.model.TerrainClassifier`.
+grid order (K ascending, SVM before trees). :func:`search_recipes` adds the presets and KNN: each preset's
+columns of one candidate matrix, KNN scored by :func:`~proprioterrain.tuning.score_grid` (its K, variance and k
+all at once, so KNN keeps the tune command's speed). Refit the winner on the whole training set with
+:func:`estimator`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.classifiers import fit_gbt, fit_svm
+from proprioterrain.classifiers import fit_gbt, fit_svm, fit_temperature, softmax
 from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec
-from proprioterrain.model import common_rate, log_columns, log_mask
+from proprioterrain.model import TerrainClassifier, common_rate, log_columns, log_mask
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
+from proprioterrain.tuning.search import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid
 from proprioterrain.tuning.splits import FIT, VALIDATION, split_windows, time_blocks
 
-__all__ = ["DEFAULT_HEAD_GRID", "HYPER_KEYS", "HeadSearch", "search_heads", "tune_heads"]
+__all__ = [
+    "DEFAULT_HEAD_GRID",
+    "DEFAULT_KNN_FEATURES",
+    "HYPER_KEYS",
+    "HeadSearch",
+    "estimator",
+    "search_heads",
+    "search_recipes",
+    "tune_heads",
+]
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
-    "features": (30, 60),
+    "features": (30, 60, 90),
     "svm": {"C": (1.0, 10.0), "gamma": (0.25, 0.5)},
     "gbt": {"learning_rate": (0.1,), "num_leaves": (15,), "n_rounds": (600,)},
 }
-"""The grid the rich pipeline searches (an earlier nested study: C = 100, γ = 2/K, K = all never won)."""
+"""The grid the rich pipeline searches (an earlier nested study: C = 100, γ = 2/K, K = all never won; K = 90 helped
+a little)."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +69,8 @@ def search_heads(
     classifiers: Sequence[str] = ("svm", "gbt"),
     grid: dict[str, Any] | None = None,
 ) -> HeadSearch:
-    """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`)."""
+    """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`); ``ens`` is
+    the best SVM and the best trees of each K averaged (no further fit)."""
     grid = DEFAULT_HEAD_GRID if grid is None else grid
     classes, yf = np.unique(y_fit, return_inverse=True)
     yv = np.searchsorted(classes, y_val)
@@ -71,16 +85,19 @@ def search_heads(
         mu, sd = A.mean(axis=0), A.std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
         Zf, Zv = (A - mu) / sd, (B - mu) / sd
-        if "svm" in classifiers:
+        best: dict[str, tuple[float, dict[str, Any], NDArray[np.float64]]] = {}  # per head: (acc, row, scores)
+        found: list[dict[str, Any]] = []
+        if "svm" in classifiers or "ens" in classifiers:
             for C in grid["svm"]["C"]:
                 for gamma in grid["svm"]["gamma"]:
-                    head = fit_svm(Zf, yf, C=float(C), gamma=float(gamma) / K)
-                    acc = float(np.mean((head.scores(Zv).argmax(axis=1) == yv) & known))
-                    rows.append(
-                        {"n_features": K, "classifier": "svm", "C": float(C), "gamma": float(gamma),
-                         "validation_accuracy": acc}
-                    )  # fmt: skip
-        if "gbt" in classifiers:
+                    sv = fit_svm(Zf, yf, C=float(C), gamma=float(gamma) / K).scores(Zv)
+                    acc = float(np.mean((sv.argmax(axis=1) == yv) & known))
+                    row = {"n_features": K, "classifier": "svm", "C": float(C), "gamma": float(gamma),
+                           "validation_accuracy": acc}  # fmt: skip
+                    found.append(row)
+                    if acc > best.get("svm", (-1.0,))[0]:
+                        best["svm"] = (acc, row, sv)
+        if "gbt" in classifiers or "ens" in classifiers:
             g = grid["gbt"]
             for lr in g["learning_rate"]:
                 for leaves in g["num_leaves"]:
@@ -89,16 +106,78 @@ def search_heads(
                             Zf, yf, n_classes=classes.size, learning_rate=float(lr), num_leaves=int(leaves),
                             n_rounds=int(rounds), validation=(Zv[known], yv[known]),
                         )  # fmt: skip
-                        acc = float(np.mean((gbt.scores(Zv).argmax(axis=1) == yv) & known))
-                        rows.append(
-                            {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
-                             "num_leaves": int(leaves), "n_rounds": int(rounds), "rounds_used": used,
-                             "validation_accuracy": acc}
-                        )  # fmt: skip
+                        gv = gbt.scores(Zv)
+                        acc = float(np.mean((gv.argmax(axis=1) == yv) & known))
+                        row = {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
+                               "num_leaves": int(leaves), "n_rounds": int(rounds), "rounds_used": used,
+                               "validation_accuracy": acc}  # fmt: skip
+                        found.append(row)
+                        if acc > best.get("gbt", (-1.0,))[0]:
+                            best["gbt"] = (acc, row, gv)
+        rows += [r for r in found if r["classifier"] in classifiers]
+        if "ens" in classifiers and known.any():
+            # the best SVM's and the best trees' probabilities averaged, each at the temperature the validation
+            # side gives it (one number each: as the refit calibrates it on its inner split)
+            (_, srow, sv), (_, grow, gv) = best["svm"], best["gbt"]
+            p = sum(softmax(v[known], fit_temperature(v[known], yv[known])) for v in (sv, gv))
+            acc = float(np.sum(np.argmax(p, axis=1) == yv[known]) / yv.size)
+            rows.append({**grow, **srow, "classifier": "ens", "validation_accuracy": acc})
     return HeadSearch(rows)
 
 
 HYPER_KEYS = ("C", "gamma", "learning_rate", "num_leaves", "n_rounds")
+DEFAULT_KNN_FEATURES = (10, 20, 30, 45, 60, 90, 125, 175, 250)
+"""K tried by KNN in :func:`search_recipes` (capped at a preset's candidates, which are always tried)."""
+
+
+def search_recipes(
+    X_fit: NDArray[np.float64],
+    y_fit: NDArray[Any],
+    X_val: NDArray[np.float64],
+    y_val: NDArray[Any],
+    *,
+    names: Sequence[str],
+    presets: Mapping[str, Sequence[str]],
+    classifiers: Sequence[str] = ("knn", "svm", "gbt"),
+    grid: dict[str, Any] | None = None,
+    knn_features: Sequence[int] = DEFAULT_KNN_FEATURES,
+    workers: int = 1,
+) -> HeadSearch:
+    """Every preset × classifier on one validation split; ``presets`` maps a name to its columns of ``names``.
+
+    KNN contributes its best (K, variance, k) per preset (one :func:`score_grid`), the heads every configuration
+    of ``grid``; each row carries its ``preset``. :meth:`HeadSearch.best` is the winner (ties to the first:
+    presets in the given order, KNN first).
+    """
+    col = {n: i for i, n in enumerate(names)}
+    rows: list[dict[str, Any]] = []
+    heads = [c for c in classifiers if c != "knn"]
+    for preset, columns in presets.items():
+        idx = np.array([col[n] for n in columns], dtype=np.intp)
+        A, B = X_fit[:, idx], X_val[:, idx]
+        if "knn" in classifiers:
+            features = sorted({min(int(k), idx.size) for k in knn_features} | {idx.size})
+            knn = score_grid(
+                A, y_fit, B, y_val, features=features, variances=parse_knob(DEFAULT_VARIANCES, "variances"),
+                neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"), workers=workers,
+            )  # fmt: skip
+            K, variance, k, acc = knn.best()
+            rows.append(
+                {"preset": preset, "n_features": int(K), "classifier": "knn", "variance": float(variance),
+                 "neighbors": int(k), "validation_accuracy": acc}
+            )  # fmt: skip
+        if heads:
+            found = search_heads(A, y_fit, B, y_val, names=list(columns), classifiers=heads, grid=grid)
+            rows += [{"preset": preset, **r} for r in found.rows]
+    return HeadSearch(rows)
+
+
+def estimator(row: Mapping[str, Any]) -> TerrainClassifier:
+    """The unfitted classifier of a search row (KNN with its variance and k; a head with its hyperparameters)."""
+    if row["classifier"] == "knn":
+        return TerrainClassifier(n_features=row["n_features"], variance=row["variance"], n_neighbors=row["neighbors"])
+    hyper = {k: v for k, v in row.items() if k in HYPER_KEYS}
+    return TerrainClassifier(n_features=row["n_features"], variance=0.99, classifier=row["classifier"], **hyper)
 
 
 def tune_heads(
@@ -112,8 +191,10 @@ def tune_heads(
     validation: float = 0.2,
     seed: int = 0,
     grid: dict[str, Any] | None = None,
+    presets: Mapping[str, FeatureSpec] | None = None,
 ) -> HeadSearch:
-    """:func:`search_heads` at every window N, on the tune command's validation split of the recordings.
+    """:func:`search_heads` (or, given ``presets``, :func:`search_recipes` over them, ``spec`` holding every
+    preset's columns) at every window N, on the tune command's validation split of the recordings.
 
     Each row also carries its ``window``; :meth:`HeadSearch.best` is the configuration to train.
     """
@@ -127,9 +208,15 @@ def tune_heads(
     for N in windows:
         win, sides = split_windows(recordings, spec, N, split=split, blocks=blocks, validation=validation, seed=seed)
         fit, val = sides == FIT, sides == VALIDATION
-        found = search_heads(
-            win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names, classifiers=classifiers,
-            grid=grid,
-        )  # fmt: skip
+        if presets is None:
+            found = search_heads(
+                win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names, classifiers=classifiers,
+                grid=grid,
+            )  # fmt: skip
+        else:
+            found = search_recipes(
+                win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names,
+                presets={p: s.names for p, s in presets.items()}, classifiers=classifiers, grid=grid,
+            )  # fmt: skip
         rows += [{"window": int(N), **row} for row in found.rows]
     return HeadSearch(rows)
