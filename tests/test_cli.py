@@ -60,7 +60,7 @@ def test_train_evaluate_predict(data_dir: Path, capsys: pytest.CaptureFixture[st
     assert sum(float(v) for v in first[2:]) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("classifier", ["svm", "gbt"])
+@pytest.mark.parametrize("classifier", ["svm", "gbt", "ens"])
 def test_train_head_and_evaluate_reports_calibration(data_dir: Path, classifier: str) -> None:
     from proprioterrain.evaluation import expected_calibration_error
     from proprioterrain.io import load_model, read_recordings
