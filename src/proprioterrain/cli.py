@@ -42,6 +42,30 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _cluster_options(p: argparse.ArgumentParser, *, workers: bool = True, cache: bool = True) -> None:
+    """Where the per-file tasks run (proprioterrain.cluster) and the feature store (proprioterrain.feature_store)."""
+    g = p.add_argument_group("fleet (Dask; see docs/fleet.md)")
+    g.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run one task per file on this dask scheduler (tcp://host:8786)"
+    )
+    if workers:
+        g.add_argument(
+            "--workers", type=_positive_int, help="run one task per file on a local Dask cluster of N processes"
+        )
+    if cache:
+        g.add_argument(
+            "--cache", metavar="DIR", type=Path, help="feature store: compute each recording's features once"
+        )
+
+
+def _on_cluster(args: argparse.Namespace) -> bool:
+    return any(getattr(args, k, None) is not None for k in ("scheduler", "workers", "cache"))
+
+
+def _report_failure(failure: object) -> None:
+    console.print(f"[bold red]failed:[/] {failure}", highlight=False, soft_wrap=True)
+
+
 # ---------------------------------------------------------------------------------------------------- commands
 # (one _add_/_run_ pair each; a new one also goes into COMMANDS)
 
@@ -171,13 +195,44 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
         help="refuse recordings a killed recorder left unindexed or torn instead of recovering their complete messages",
     )
     p.add_argument("--out", required=True, type=Path, help="output folder")
+    _cluster_options(p, cache=False)
     p.set_defaults(run=_run_ingest)
+
+
+def _run_ingest_fleet(args: argparse.Namespace, topics: dict[str, str]) -> int:
+    from proprioterrain.cluster import executor
+    from proprioterrain.errors import InputError
+    from proprioterrain.fleet import ingest_fleet
+
+    if args.labels is not None:
+        raise InputError("--labels places intervals across all inputs at once; ingest in process, or use --terrain")
+
+    def report(src: Path, target: Path, line: str) -> None:
+        out.print(f"{src} → {target}: {line}", highlight=False, soft_wrap=True)
+
+    with executor(args.scheduler, args.workers) as ex:
+        outcome = ingest_fleet(
+            args.paths,
+            args.out,
+            ex,
+            terrain=args.terrain,
+            speed=args.speed,
+            topics=topics,
+            joint_prefix=args.joint_prefix,
+            strict=args.strict,
+            report=report,
+            on_failure=_report_failure,
+        )
+    outcome.raise_failures("inputs")
+    return 0
 
 
 def _run_ingest(args: argparse.Namespace) -> int:
     from proprioterrain.spot.ingest import describe, ingest
 
     topics = {s: t for s in ("joints", "feet", "odometry", "twist") if (t := getattr(args, f"topic_{s}"))}
+    if _on_cluster(args):
+        return _run_ingest_fleet(args, topics)
 
     def report(src: Path, rec: Any, target: Path) -> None:
         out.print(f"{src} → {target}: {describe(rec)}", highlight=False, soft_wrap=True)
@@ -240,6 +295,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     _add_classifier_options(p)
     p.add_argument("--json", type=Path, help="write a JSON summary of the trained model")
+    _cluster_options(p)
     p.set_defaults(run=_run_train)
 
 
@@ -290,22 +346,22 @@ def _run_train(args: argparse.Namespace) -> int:
     from proprioterrain.io import save_model, write_json
     from proprioterrain.model import train
 
-    recs = _read_all(args.recordings)
-    model = train(
-        recs,
-        window=args.window,
-        n_features=args.features,
-        variance=args.variance,
-        n_neighbors=args.neighbors,
-        scale=not args.no_scale,
-        families=args.families,
-        classifier=args.classifier,
-        classifier_params=_classifier_params(args),
-    )
+    fit: dict[str, Any] = {
+        "n_features": args.features,
+        "variance": args.variance,
+        "n_neighbors": args.neighbors,
+        "scale": not args.no_scale,
+        "classifier": args.classifier,
+        "classifier_params": _classifier_params(args),
+    }
+    if _on_cluster(args):
+        model = _train_fleet(args, fit)
+    else:
+        model = train(_read_all(args.recordings), window=args.window, families=args.families, **fit)
     save_model(model, args.model)
     summary = _model_summary(model)
     out.print(
-        f"trained on {summary['n_train_windows']} windows of {len(recs)} recording(s): "
+        f"trained on {summary['n_train_windows']} windows of {model.info.get('n_recordings')} recording(s): "
         f"{len(model.classes)} terrains {', '.join(model.classes)}; window {model.window} samples "
         f"({model.window_seconds:.2f} s at {model.rate_hz:.2f} Hz); {len(model.features)} features from "
         f"{len(model.signals)} signals → "
@@ -320,6 +376,23 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.json:
         write_json(summary, args.json)
     return 0
+
+
+def _train_fleet(args: argparse.Namespace, fit: dict[str, Any]) -> Any:
+    from proprioterrain.cluster import executor
+    from proprioterrain.fleet import train_fleet
+
+    def cached(counts: dict[str, int]) -> None:
+        out.print(
+            f"feature store {args.cache}: {counts['hit']} reused, {counts['computed']} computed, "
+            f"{counts['recomputed']} corrupt and recomputed",
+            highlight=False,
+        )
+
+    with executor(args.scheduler, args.workers) as ex:
+        return train_fleet(
+            args.recordings, ex, window=args.window, families=args.families, cache=args.cache, on_cache=cached, **fit
+        )
 
 
 def _add_extend(sub: argparse._SubParsersAction) -> None:
@@ -411,6 +484,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=_positive_int, help="window stride in samples (default: the window, S = N)")
     p.add_argument("--report", type=Path, help="folder for the confusion-matrix PNG and metrics.json")
     p.add_argument("--json", type=Path, help="write the metrics as JSON")
+    _cluster_options(p)
     p.set_defaults(run=_run_evaluate)
 
 
@@ -423,8 +497,17 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from proprioterrain.plots import plot_confusion, plot_reliability
 
     model = load_model(args.model)
-    recs = _read_all(args.recordings)
-    win = model.windows(recs, stride=args.stride).labelled()
+    if _on_cluster(args):
+        from proprioterrain.cluster import executor
+        from proprioterrain.fleet import evaluate_windows
+
+        with executor(args.scheduler, args.workers) as ex:
+            infos, win = evaluate_windows(args.recordings, model, ex, stride=args.stride, cache=args.cache)
+        sources = [i.source for i in infos]
+    else:
+        recs = _read_all(args.recordings)
+        win = model.windows(recs, stride=args.stride).labelled()
+        sources = [r.meta.source for r in recs]
     if len(win) == 0:
         from proprioterrain.errors import InputError
 
@@ -437,7 +520,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     metrics["ece"] = expected_calibration_error(proba[known], y_idx) if known.any() else float("nan")
     metrics["classifier"] = model.classifier
     metrics["model"] = str(args.model)
-    metrics["recordings"] = [r.meta.source for r in recs]
+    metrics["recordings"] = sources
     table = Table(title=f"accuracy {metrics['accuracy']:.3f} on {metrics['n']} windows, ECE {metrics['ece']:.3f}")
     for col in ("terrain", "precision", "recall", "F1", "windows"):
         table.add_column(col, justify="right" if col != "terrain" else "left")

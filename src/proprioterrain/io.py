@@ -36,6 +36,7 @@ __all__ = [
     "load_profiles",
     "read_recording",
     "read_recordings",
+    "remove_temporaries",
     "save_model",
     "write_json",
     "write_recording",
@@ -63,6 +64,16 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def remove_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporaries :func:`atomic_path` left beside ``path`` when its writer was killed (not merely
+    failed: those clean up); for a caller that knows it is the only writer. Returns what was removed."""
+    target = Path(path)
+    stale = sorted(target.parent.glob(f".{target.name}.*.tmp")) if target.parent.is_dir() else []
+    for tmp in stale:
+        tmp.unlink(missing_ok=True)
+    return stale
 
 
 def write_json(data: Any, path: str | os.PathLike[str]) -> None:

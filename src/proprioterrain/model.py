@@ -508,22 +508,30 @@ class TerrainClassifier(ClassifierMixin, BaseEstimator):
 
 def common_rate(recordings: Sequence[Recording]) -> float:
     """The sampling rate the recordings share (median; each must be within 5 % of it)."""
-    rates = np.array([r.measured_rate for r in recordings])
-    rate = float(np.median(rates))
-    off = np.flatnonzero(np.abs(rates - rate) > RATE_TOLERANCE * rate)
+    return shared_rate([r.measured_rate for r in recordings], [r.meta.source for r in recordings])
+
+
+def shared_rate(rates: Sequence[float], sources: Sequence[str | None]) -> float:
+    """:func:`common_rate` from each recording's measured rate and source (when only those travel back)."""
+    values = np.array(rates, dtype=float)
+    rate = float(np.median(values))
+    off = np.flatnonzero(np.abs(values - rate) > RATE_TOLERANCE * rate)
     if off.size:
-        bad = recordings[int(off[0])]
-        raise InputError(
-            f"{bad.meta.source or 'recording'}: sampled at {rates[off[0]]:.2f} Hz, the others at {rate:.2f} Hz"
-        )
+        bad = sources[int(off[0])]
+        raise InputError(f"{bad or 'recording'}: sampled at {values[off[0]]:.2f} Hz, the others at {rate:.2f} Hz")
     return rate
 
 
 def candidate_spec(recordings: Sequence[Recording], families: str | Sequence[str] = "paper") -> FeatureSpec:
     """The candidate features of a preset (the paper's by default) or kinds over the signals every recording has."""
-    if not recordings:
+    return shared_spec([r.names for r in recordings], families)
+
+
+def shared_spec(names: Sequence[Sequence[str]], families: str | Sequence[str] = "paper") -> FeatureSpec:
+    """:func:`candidate_spec` from each recording's signal names."""
+    if not names:
         raise InputError("no recordings given")
-    common = [n for n in recordings[0].names if all(n in r.names for r in recordings[1:])]
+    common = [n for n in names[0] if all(n in other for other in names[1:])]
     spec = families_spec(common, families)
     if not spec.names:
         raise InputError("the recordings share no feature signals")

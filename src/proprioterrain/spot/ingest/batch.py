@@ -15,7 +15,7 @@ from proprioterrain.spot.ingest.bag import BAG_SUFFIXES, read_bag
 from proprioterrain.spot.ingest.bddf import read_bddf
 from proprioterrain.spot.ingest.labels import label_recordings, read_labels
 
-__all__ = ["INPUT_SUFFIXES", "describe", "expand_inputs", "ingest", "output_name", "read_input"]
+__all__ = ["INPUT_SUFFIXES", "describe", "expand_inputs", "ingest", "output_name", "plan_ingest", "read_input"]
 
 INPUT_SUFFIXES = (*BAG_SUFFIXES, ".bddf")
 
@@ -65,6 +65,32 @@ def output_name(path: Path) -> str:
     return (name if path.is_dir() else Path(name).stem) + ".parquet"
 
 
+def plan_ingest(
+    paths: Iterable[str | os.PathLike[str]],
+    *,
+    terrain: str | None = None,
+    labels: str | os.PathLike[str] | None = None,
+    speed: float | None = None,
+) -> list[Path]:
+    """Check the options and expand the inputs; refuse two inputs that would write the same output."""
+    if terrain is not None and labels is not None:
+        raise InputError("give either a terrain for the whole file or a labels file, not both")
+    if terrain is not None and not terrain.strip():
+        raise InputError("terrain name is empty")
+    if speed is not None and not math.isfinite(speed):
+        raise InputError(f"speed must be a finite number of m/s, got {speed}")
+    inputs = expand_inputs(paths)
+    if not inputs:
+        raise InputError("no inputs given")
+    targets: dict[str, Path] = {}
+    for p in inputs:
+        name = output_name(p)
+        if name in targets:
+            raise InputError(f"{p}: output {name} would overwrite the one from {targets[name]}; rename one input")
+        targets[name] = p
+    return inputs
+
+
 def ingest(
     paths: Iterable[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
@@ -86,23 +112,9 @@ def ingest(
     """
     from proprioterrain.io import write_recording
 
-    if terrain is not None and labels is not None:
-        raise InputError("give either a terrain for the whole file or a labels file, not both")
-    if terrain is not None and not terrain.strip():
-        raise InputError("terrain name is empty")
-    if speed is not None and not math.isfinite(speed):
-        raise InputError(f"speed must be a finite number of m/s, got {speed}")
+    inputs = plan_ingest(paths, terrain=terrain, labels=labels, speed=speed)
     label_set = read_labels(labels) if labels is not None else None
-    inputs = expand_inputs(paths)
-    if not inputs:
-        raise InputError("no inputs given")
     out = Path(out_dir)
-    targets: dict[str, Path] = {}
-    for p in inputs:
-        name = output_name(p)
-        if name in targets:
-            raise InputError(f"{p}: output {name} would overwrite the one from {targets[name]}; rename one input")
-        targets[name] = p
     recs = [
         read_input(p, topics=topics, joint_prefix=joint_prefix, speed=speed, progress=progress, strict=strict)
         for p in inputs

@@ -1,0 +1,226 @@
+"""Fleet runs on a real Dask cluster (worker processes on 127.0.0.1) equal the single-process path, byte for byte
+where the output is bytes; failed and killed tasks; the feature store's reuse and invalidation."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from proprioterrain.cli import main
+from proprioterrain.cluster import Executor, executor
+from proprioterrain.feature_store import CacheWarning, FeatureStore
+from proprioterrain.features import window_features
+from proprioterrain.fleet import Part, fill_cache, ingest_fleet, part_windows, train_fleet
+from proprioterrain.io import load_model, read_recording, write_recording
+from proprioterrain.model import candidate_spec, train
+from proprioterrain.signals import Recording, RecordingMeta
+from proprioterrain.spot.bags import write_spot_bag
+from proprioterrain.spot.ingest import ingest
+from test_bags import RATE, small_recording
+
+from conftest import synthetic_recording
+
+TERRAINS = ("concrete", "grass", "rocks")
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Executor]:
+    with executor(workers=2) as ex:
+        yield ex
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Six labelled recordings on disk: each terrain twice, then one mixed held-out run."""
+    root = tmp_path_factory.mktemp("recs")
+    paths = []
+    for i, terrain in enumerate(TERRAINS * 2):
+        rec = synthetic_recording([terrain], seconds_each=12.0, seed=10 + i)
+        paths.append(write_recording(rec.with_meta(source=f"run{i}"), root / f"run{i}.parquet"))
+    return paths
+
+
+def _bags(folder: Path, n: int, samples: int) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i in range(n):
+        rec = small_recording(samples)
+        shifted = Recording.from_arrays(rec.time + 100.0 * i, values=rec.values + i, names=rec.names,
+                                        meta=RecordingMeta(rate_hz=RATE))  # fmt: skip
+        out.append(write_spot_bag(shifted, folder / f"run{i}.bag"))
+    return out
+
+
+def test_ingest_on_the_cluster_writes_the_bytes_of_the_in_process_ingest(tmp_path: Path, cluster: Executor) -> None:
+    bags = _bags(tmp_path / "in", 4, 80)
+    ingest(bags, tmp_path / "local", terrain="grass")
+    outcome = ingest_fleet(bags, tmp_path / "dask", cluster, terrain="grass", progress=False)
+    assert outcome.failures == []
+    names = sorted(p.name for p in (tmp_path / "local").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "dask").iterdir()) == [f"run{i}.parquet" for i in range(4)]
+    for name in names:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
+
+
+def test_a_failed_bag_is_named_and_the_others_are_written(
+    tmp_path: Path, cluster: Executor, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bags = _bags(tmp_path / "in", 2, 40)
+    (tmp_path / "in" / "broken.bag").write_bytes(b"#ROSBAG V2.0\nnot a bag at all")
+    address = cluster.client.scheduler.address
+    code = main(["ingest", str(tmp_path / "in"), "--terrain", "rocks", "--out", str(tmp_path / "out"),
+                 "--scheduler", address])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "1 of 3 inputs failed" in err and "broken.bag" in err and "Traceback" not in err
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [p.with_suffix(".parquet").name for p in bags]
+
+
+def test_killing_a_worker_mid_ingest_loses_nothing(tmp_path: Path) -> None:
+    bags = _bags(tmp_path / "in", 8, 1500)
+    ingest(bags, tmp_path / "local", terrain="concrete")
+    with executor(workers=2) as ex:
+        pids = ex.client.run(os.getpid)
+        killed: list[int] = []
+
+        def kill_one(*_: object) -> None:
+            if not killed:  # after the first bag is written, while the others are being read or written
+                killed.append(next(iter(pids.values())))
+                os.kill(killed[0], signal.SIGKILL)
+
+        outcome = ingest_fleet(bags, tmp_path / "dask", ex, terrain="concrete", report=kill_one, progress=False)
+    assert killed
+    failed = {Path(f.item).with_suffix(".parquet").name for f in outcome.failures}
+    written = sorted(p.name for p in (tmp_path / "dask").iterdir())  # hidden temporaries included
+    assert sorted(failed | set(written)) == [f"run{i}.parquet" for i in range(8)]
+    assert not failed & set(written)
+    for name in written:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
+
+
+def test_features_and_model_on_the_cluster_equal_the_in_process_ones(recordings: list[Path], cluster: Executor) -> None:
+    recs = [read_recording(p) for p in recordings]
+    spec = candidate_spec(recs[:5], "rich")
+    for path, rec in zip(recordings, recs, strict=True):
+        remote = cluster.client.submit(part_windows, Part(str(path), spec, 9), pure=False).result()[0]
+        local = window_features(rec, spec, 9)
+        np.testing.assert_array_equal(remote.X, local.X)
+        np.testing.assert_array_equal(remote.labels, local.labels)
+        np.testing.assert_array_equal(remote.pure, local.pure)
+    fit = {"n_features": 12, "variance": 0.95, "n_neighbors": 5}
+    ours = train_fleet([str(p) for p in recordings[:5]], cluster, window=9, families="rich", progress=False, **fit)
+    theirs = train(recs[:5], window=9, families="rich", **fit)
+    assert ours.features == theirs.features  # the FCQ ranking, in order
+    assert ours.classes == theirs.classes
+    np.testing.assert_allclose(ours.scale_mean, theirs.scale_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ours.scale_std, theirs.scale_std, rtol=1e-9)
+    assert ours.n_components == theirs.n_components
+    np.testing.assert_allclose(np.abs(ours.components @ theirs.components.T), np.eye(ours.n_components), atol=1e-9)
+    held_out = theirs.windows(recs[5])
+    a, pa = ours.predict_windows(held_out)
+    b, pb = theirs.predict_windows(held_out)
+    assert a.tobytes() == b.tobytes() and pa.tobytes() == pb.tobytes()
+
+
+def test_train_on_a_real_dask_scheduler_predicts_byte_identically(tmp_path: Path, recordings: list[Path]) -> None:
+    dask = Path(sys.executable).with_name("dask")
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    args = ["--no-dashboard"]
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--scheduler-file", sched_file, *args],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    worker = None
+    try:
+        deadline = time.monotonic() + 30
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        import json
+
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = subprocess.Popen(
+            [dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--host", "127.0.0.1", *args],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        train_set = [str(p) for p in recordings[:5]]
+        assert main(["train", *train_set, "--model", str(tmp_path / "local.npz")]) == 0
+        assert main(["train", *train_set, "--model", str(tmp_path / "dask.npz"), "--scheduler", address]) == 0
+        for name in ("local", "dask"):
+            code = main(["predict", str(recordings[5]), "--model", str(tmp_path / f"{name}.npz"),
+                         "--out", str(tmp_path / f"{name}.csv")])  # fmt: skip
+            assert code == 0
+        assert (tmp_path / "dask.csv").read_bytes() == (tmp_path / "local.csv").read_bytes()
+        assert load_model(tmp_path / "dask.npz").features == load_model(tmp_path / "local.npz").features
+    finally:
+        for proc in (worker, scheduler):
+            if proc is not None:
+                proc.terminate()
+                proc.wait(timeout=30)
+
+
+def test_the_feature_store_reuses_and_invalidates(tmp_path: Path, recordings: list[Path]) -> None:
+    paths = []
+    for p in recordings[:3]:
+        paths.append(tmp_path / p.name)
+        paths[-1].write_bytes(p.read_bytes())
+    spec = candidate_spec([read_recording(p) for p in paths], "paper")
+    ex, cache = Executor(), str(tmp_path / "cache")
+
+    def parts(window: int) -> list[Part]:
+        return [Part(str(p), spec, window, None, cache) for p in paths]
+
+    assert fill_cache(parts(9), ex, progress=False) == {"hit": 0, "computed": 3, "recomputed": 0}
+    assert fill_cache(parts(9), ex, progress=False) == {"hit": 3, "computed": 0, "recomputed": 0}
+    cached = part_windows(parts(9)[0])[0]
+    fresh = window_features(read_recording(paths[0]), spec, 9)
+    np.testing.assert_array_equal(cached.X, fresh.X)
+    np.testing.assert_array_equal(cached.labels, fresh.labels)
+    np.testing.assert_array_equal(cached.end, fresh.end)
+    # a changed recording, and another N, are computed again
+    rec = read_recording(paths[1])
+    write_recording(rec.with_labels(np.where(np.arange(len(rec)) < 20, "", rec.labels)), paths[1])
+    assert fill_cache(parts(9), ex, progress=False) == {"hit": 2, "computed": 1, "recomputed": 0}
+    assert fill_cache(parts(11), ex, progress=False) == {"hit": 0, "computed": 3, "recomputed": 0}
+    # a corrupt entry: a warning and the features again, not a crash
+    store = FeatureStore(Path(cache))
+    config = store.config_key(store.config(spec, 9, 9))
+    from proprioterrain.feature_store import content_hash
+
+    entry = store.entry(config, content_hash(paths[2]))
+    entry.write_bytes(entry.read_bytes()[: entry.stat().st_size // 2])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert fill_cache(parts(9), ex, progress=False) == {"hit": 2, "computed": 0, "recomputed": 1}
+    assert any(issubclass(w.category, CacheWarning) and "corrupt" in str(w.message) for w in caught)
+    np.testing.assert_array_equal(part_windows(parts(9)[2])[0].X, window_features(read_recording(paths[2]), spec, 9).X)
+    assert not list(Path(cache).rglob("*.tmp"))
+
+
+def test_train_with_a_cache_prints_what_it_reused(
+    tmp_path: Path, recordings: list[Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    cmd = ["train", *map(str, recordings[:5]), "--model", str(tmp_path / "m.npz"), "--cache", str(tmp_path / "c")]
+    assert main(cmd) == 0
+    assert "0 reused, 5 computed" in capsys.readouterr().out
+    assert main(cmd) == 0
+    assert "5 reused, 0 computed" in capsys.readouterr().out
+
+
+def test_cluster_options_are_validated(
+    tmp_path: Path, recordings: list[Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["train", str(recordings[0]), "--model", str(tmp_path / "m.npz")]
+    assert main([*base, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert not (tmp_path / "m.npz").exists()
