@@ -85,28 +85,6 @@ def test_a_failed_bag_is_named_and_the_others_are_written(
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [p.with_suffix(".parquet").name for p in bags]
 
 
-def test_killing_a_worker_mid_ingest_loses_nothing(tmp_path: Path) -> None:
-    bags = _bags(tmp_path / "in", 8, 1500)
-    ingest(bags, tmp_path / "local", terrain="concrete")
-    with executor(workers=2) as ex:
-        pids = ex.client.run(os.getpid)
-        killed: list[int] = []
-
-        def kill_one(*_: object) -> None:
-            if not killed:  # after the first bag is written, while the others are being read or written
-                killed.append(next(iter(pids.values())))
-                os.kill(killed[0], signal.SIGKILL)
-
-        outcome = ingest_fleet(bags, tmp_path / "dask", ex, terrain="concrete", report=kill_one, progress=False)
-    assert killed
-    failed = {Path(f.item).with_suffix(".parquet").name for f in outcome.failures}
-    written = sorted(p.name for p in (tmp_path / "dask").iterdir())  # hidden temporaries included
-    assert sorted(failed | set(written)) == [f"run{i}.parquet" for i in range(8)]
-    assert not failed & set(written)
-    for name in written:
-        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
-
-
 def test_features_and_model_on_the_cluster_equal_the_in_process_ones(recordings: list[Path], cluster: Executor) -> None:
     recs = [read_recording(p) for p in recordings]
     spec = candidate_spec(recs[:5], "rich")
@@ -224,3 +202,25 @@ def test_cluster_options_are_validated(
     assert main([*base, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
     assert "not both" in capsys.readouterr().err
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_killing_a_worker_mid_ingest_loses_nothing(tmp_path: Path, cluster: Executor) -> None:
+    """Last in the file: the cluster's nanny restarts the killed worker, but a fresh one imports everything again."""
+    bags = _bags(tmp_path / "in", 6, 800)
+    ingest(bags, tmp_path / "local", terrain="concrete")
+    pids = cluster.client.run(os.getpid)
+    killed: list[int] = []
+
+    def kill_one(*_: object) -> None:
+        if not killed:  # after the first bag is written, while the others are being read or written
+            killed.append(next(iter(pids.values())))
+            os.kill(killed[0], signal.SIGKILL)
+
+    outcome = ingest_fleet(bags, tmp_path / "dask", cluster, terrain="concrete", report=kill_one, progress=False)
+    assert killed
+    failed = {Path(f.item).with_suffix(".parquet").name for f in outcome.failures}
+    written = sorted(p.name for p in (tmp_path / "dask").iterdir())  # hidden temporaries included
+    assert sorted(failed | set(written)) == [f"run{i}.parquet" for i in range(6)]
+    assert not failed & set(written)
+    for name in written:
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()

@@ -123,7 +123,7 @@ class Executor:
                 for i, item in enumerate(items):
                     try:
                         result = fn(item)
-                    except (ProprioterrainError, OSError, ValueError) as err:
+                    except Exception as err:  # as on the cluster: every task failure is reported, not raised
                         failed(i, err)
                     else:
                         finished(i, result)

@@ -209,8 +209,7 @@ def train_fleet(
         if on_cache is not None:
             on_cache(counts)
     mapper = ex.map if ex.distributed else None
-    model = train_partitioned(parts, training_windows, mapper=mapper, window=n, rate_hz=rate, spec=spec, **fit)
-    return replace(model, info={**model.info, "n_recordings": len(parts)})
+    return train_partitioned(parts, training_windows, mapper=mapper, window=n, rate_hz=rate, spec=spec, **fit)
 
 
 # ---------------------------------------------------------------------------------------------------- evaluate
