@@ -8,15 +8,19 @@ its own seed: every window is new, the terrains' signatures are the simulated on
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from proprioterrain.features import Windows
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.sim.sensors import NoiseLevels
 
-__all__ = ["derive", "fleet_recording", "sensor_sigmas"]
+__all__ = ["FleetPart", "derive", "fleet_recording", "fleet_windows", "sensor_sigmas"]
 
 
 def sensor_sigmas(names: Sequence[str], noise: NoiseLevels | None = None) -> NDArray[np.float64]:
@@ -78,3 +82,34 @@ def fleet_recording(bases: Sequence[Recording], seconds: float, seed: int, *, so
         labels,
         meta,
     )
+
+
+@dataclass(frozen=True)
+class FleetPart:
+    """One derived recording of a fleet, as a task: ``hours`` of the recordings in ``bases`` (a folder of
+    ``<name>.parquet``, read once per process), tiled from ``seed``; features of ``families`` at window N."""
+
+    bases: str
+    names: tuple[str, ...]
+    hours: float
+    seed: int
+    families: str
+    window: int
+
+
+@functools.lru_cache(maxsize=2)
+def read_bases(folder: str, names: tuple[str, ...]) -> tuple[Recording, ...]:
+    """The base runs of a fleet, read once per process."""
+    from proprioterrain.io import read_recording
+
+    return tuple(read_recording(Path(folder) / f"{n}.parquet") for n in names)
+
+
+def fleet_windows(part: FleetPart) -> Windows:
+    """The part's training windows, derived where this runs (the ``load`` of ``train_partitioned``)."""
+    from proprioterrain.features import window_features
+    from proprioterrain.model import candidate_spec
+
+    bases = read_bases(part.bases, part.names)
+    rec = fleet_recording(bases, part.hours * 3600.0, part.seed, source=f"fleet-{part.seed}")
+    return window_features(rec, candidate_spec(bases, part.families), part.window).training()
