@@ -109,6 +109,18 @@ def test_features_and_model_on_the_cluster_equal_the_in_process_ones(recordings:
     assert a.tobytes() == b.tobytes() and pa.tobytes() == pb.tobytes()
 
 
+def test_tune_on_the_cluster_scores_every_cell_as_in_process(recordings: list[Path], cluster: Executor) -> None:
+    from proprioterrain import tuning
+
+    recs = [read_recording(p) for p in recordings[:5]]
+    grid = tuning.Grid((5, 9), (1, 2, 4), (0.6, 0.9), (1, 3))
+    ours = tuning.tune(recs, grid, block_seconds=2.0, workers=2, mapper=cluster.map)
+    theirs = tuning.tune(recs, grid, block_seconds=2.0, workers=1)
+    assert ours.accuracy.tobytes() == theirs.accuracy.tobytes()
+    assert ours.components.tobytes() == theirs.components.tobytes()
+    assert ours.best() == theirs.best()
+
+
 def test_train_on_a_real_dask_scheduler_predicts_byte_identically(tmp_path: Path, recordings: list[Path]) -> None:
     dask = Path(sys.executable).with_name("dask")
     sched_file = tmp_path / "scheduler.json"

@@ -606,6 +606,7 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         "SVM C 1/10 × γ 0.25/0.5 per K, LightGBM lr 0.1, 15 leaves, ≤ 600 rounds early-stopped, at each window",
     )
     p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
+    _cluster_options(p, workers=False, cache=False)
     p.set_defaults(run=_run_tune)
 
 
@@ -689,8 +690,15 @@ def _run_tune(args: argparse.Namespace) -> int:
             task.append(bar.add_task("windows × feature counts", total=total))
         bar.update(task[0], completed=done)
 
+    from proprioterrain.cluster import executor
+
     try:
-        result = tuning.tune(recs, grid, spec=spec, split=args.split, workers=args.workers, progress=step, **split)
+        with executor(args.scheduler) as ex:
+            workers = ex.n_workers if ex.distributed and args.workers is None else args.workers
+            mapper = ex.map if ex.distributed else None
+            result = tuning.tune(
+                recs, grid, spec=spec, split=args.split, workers=workers, progress=step, mapper=mapper, **split
+            )
     finally:
         bar.stop()
     best = result.best()

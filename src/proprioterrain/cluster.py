@@ -65,9 +65,10 @@ def task_error(err: BaseException) -> str:
 class Executor:
     """Runs functions over items in process (``client`` None) or as Dask tasks, one per item."""
 
-    def __init__(self, client: Any = None, *, where: str = "in process") -> None:
+    def __init__(self, client: Any = None, *, where: str = "in process", progress: bool = True) -> None:
         self.client = client
         self.where = where
+        self.progress = progress
 
     @property
     def distributed(self) -> bool:
@@ -81,14 +82,29 @@ class Executor:
         return max(1, len(self.client.scheduler_info(n_workers=-1)["workers"]))
 
     def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
-        """``[fn(x) for x in items]``, each a task on the cluster; the first failure is raised (a Mapper)."""
+        """``[fn(x) for x in items]``, each a task on the cluster, with a progress bar (a Mapper); the first
+        failure is raised, as an :class:`InputError` naming the task when it is not already one of ours."""
         if self.client is None:
             return [fn(x) for x in items]
+        from distributed import as_completed
+
         futures = self.client.map(fn, list(items), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: list[Any] = [None] * len(futures)
         try:
-            return list(self.client.gather(futures))
+            with progress_bar(enabled=self.progress, transient=True) as bar:
+                task = bar.add_task(f"tasks ({self.where})", total=len(futures))
+                for fut in as_completed(futures):
+                    if fut.status != "finished":
+                        err = fut.exception()
+                        if isinstance(err, ProprioterrainError):
+                            raise err
+                        raise InputError(f"task {index[fut.key]} of {len(futures)} failed: {task_error(err)}")
+                    results[index[fut.key]] = fut.result()
+                    bar.advance(task)
         finally:
             self.client.cancel(futures)
+        return results
 
     def run(
         self,
@@ -176,7 +192,7 @@ def executor(scheduler: str | None = None, workers: int | None = None) -> Iterat
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
-            dashboard_address=None,
+            dashboard_address="127.0.0.1:0",  # its HTTP server, on a free local port
             silence_logs=logging.ERROR,
         ) as cluster,
         Client(cluster) as client,

@@ -18,7 +18,7 @@ from sklearn.preprocessing import StandardScaler
 from proprioterrain import _parallel, vote
 from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec
-from proprioterrain.model import candidate_spec, common_rate, n_components_for
+from proprioterrain.model import Mapper, candidate_spec, common_rate, n_components_for
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
 from proprioterrain.tuning.neighbours import prefix_neighbours
@@ -350,6 +350,11 @@ def _score_job(task: Task, subset: Sequence[int], grid: Grid, scale: bool) -> tu
     return n, tuple(subset), scores
 
 
+def _score_packed(job: tuple[Task, Sequence[int], Grid, bool]) -> tuple[int, tuple[int, ...], GridScores]:
+    """:func:`_score_job` of one packed job (what a mapper's tasks receive)."""
+    return _score_job(*job)
+
+
 def _jobs(tasks: Sequence[Task], n_features: int, workers: int) -> list[tuple[int, list[int]]]:
     """(task, feature-count indices) jobs, heaviest first; big windows are split over K so the cores stay busy."""
     cost = [t[1].shape[0] * t[3].shape[0] for t in tasks]
@@ -367,9 +372,11 @@ def _run_tasks(
     scale: bool,
     workers: int,
     progress: Callable[[int], None] | None,
+    mapper: Mapper | None = None,
 ) -> dict[int, GridScores]:
-    """Score every window's grid, in ``workers`` processes or inline when 1; keyed by window index."""
-    if workers <= 1 or len(tasks) * len(grid.features) <= 1:  # inline; threads serve the k-d tree queries
+    """Score every window's grid, in ``workers`` processes or inline when 1, or as tasks of ``mapper`` (split as
+    for ``workers``); keyed by window index."""
+    if mapper is None and (workers <= 1 or len(tasks) * len(grid.features) <= 1):  # inline; threads serve k-d
         tick = (lambda: progress(1)) if progress else None
         out: dict[int, GridScores] = {}
         for n, Xa, ya, Xb, yb in tasks:
@@ -397,9 +404,16 @@ def _run_tasks(
         comps[n][list(subset)] = scores.components
         usable[n] = max(usable[n], scores.usable)
 
+    jobs = [(tasks[i], subset, grid, scale) for i, subset in _jobs(tasks, shape[0], workers)]
+    if mapper is not None:
+        for result in mapper(_score_packed, jobs):
+            take(0, result)
+            if progress:
+                progress(len(result[1]))
+        return {n: GridScores(grid.features, grid.variances, grid.neighbors, acc[n], comps[n], usable[n]) for n in acc}
     _parallel.run_processes(
         _score_job,
-        [(tasks[i], subset, grid, scale) for i, subset in _jobs(tasks, shape[0], workers)],
+        jobs,
         workers=workers,
         on_result=take,
         on_message=(lambda ticks: progress(len(ticks))) if progress else None,
@@ -421,11 +435,13 @@ def tune(
     scale: bool = True,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    mapper: Mapper | None = None,
 ) -> TuneResult:
     """Score every configuration of ``grid`` on a validation split of the labelled recordings.
 
     ``progress(done, total)`` counts (window, K) pairs. ``workers`` processes (default: one per core) share the
     windows, the costliest split over K; each cell equals refitting the classifier there (:func:`score_grid`).
+    ``mapper`` (e.g. a Dask cluster's) runs those jobs instead, split for ``workers`` of its workers.
     """
     spec = spec or candidate_spec(recordings)
     rate = common_rate(recordings)
@@ -462,7 +478,7 @@ def tune(
             progress(count[0], total)
 
     n_workers = min(workers or os.cpu_count() or 1, len(tasks) * len(grid.features))
-    scores = _run_tasks(tasks, grid, scale, n_workers, advance)
+    scores = _run_tasks(tasks, grid, scale, n_workers, advance, mapper)
     acc = np.stack([scores[n].accuracy for n in range(len(tasks))])
     comps = np.stack([scores[n].components for n in range(len(tasks))])
     return TuneResult(
