@@ -121,6 +121,22 @@ def test_tune_on_the_cluster_scores_every_cell_as_in_process(recordings: list[Pa
     assert ours.best() == theirs.best()
 
 
+def test_evaluate_on_the_cluster_writes_the_in_process_metrics(
+    tmp_path: Path, recordings: list[Path], cluster: Executor
+) -> None:
+    model = tmp_path / "m.npz"
+    assert main(["train", *map(str, recordings[:5]), "--model", str(model)]) == 0
+    test_set = [str(recordings[5]), str(recordings[0])]
+    assert main(["evaluate", *test_set, "--model", str(model), "--json", str(tmp_path / "local.json")]) == 0
+    address = cluster.client.scheduler.address
+    cmd = ["evaluate", *test_set, "--model", str(model), "--json", str(tmp_path / "dask.json"), "--scheduler", address]
+    assert main([*cmd, "--cache", str(tmp_path / "cache")]) == 0
+    assert (tmp_path / "dask.json").read_bytes() == (tmp_path / "local.json").read_bytes()
+    assert main([*cmd, "--cache", str(tmp_path / "cache")]) == 0  # from the feature store this time
+    assert (tmp_path / "dask.json").read_bytes() == (tmp_path / "local.json").read_bytes()
+    assert len(list((tmp_path / "cache").rglob("part-0.parquet"))) == 2
+
+
 def test_train_on_a_real_dask_scheduler_predicts_byte_identically(tmp_path: Path, recordings: list[Path]) -> None:
     dask = Path(sys.executable).with_name("dask")
     sched_file = tmp_path / "scheduler.json"
