@@ -15,14 +15,22 @@ from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.cli import main
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import FeatureSpec, Windows, resolve_window, window_features
+from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.io import load_model, save_model, write_recording
-from proprioterrain.model import TerrainModel, candidate_spec, common_rate, extend, train, train_partitioned
+from proprioterrain.model import (
+    STATS_TASKS,
+    TerrainModel,
+    candidate_spec,
+    common_rate,
+    extend,
+    train,
+    train_partitioned,
+)
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
 from proprioterrain.stats import WindowStats, fit_front, sum_stats
 
-from conftest import synthetic_recording
+from conftest import shared_data, synthetic_recording
 
 CUTS = (0, 1, 2, 2, 40, 41, 300, 700)  # a one-row part, an empty one, uneven sizes
 
@@ -147,6 +155,29 @@ def test_train_partitioned_gives_the_model_train_gives(families: str, classifier
     np.testing.assert_array_equal(parted.predict_windows(win)[0], in_memory.predict_windows(win)[0])
 
 
+def test_many_small_parts_are_summed_in_at_most_stats_tasks_tasks() -> None:
+    recs = _recordings()
+    in_memory = train(recs)
+    spec, rate = candidate_spec(recs, "paper"), common_rate(recs)
+    windows = window_features(recs, spec, 9).training()
+    bounds = np.linspace(0, len(windows), 41).astype(int)  # 40 parts, some holding one terrain only
+    calls: list[int] = []
+
+    def mapper(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+        calls.append(len(items))
+        return [f(item) for item in items]
+
+    def load(i: int) -> Windows:
+        return windows.subset(np.arange(bounds[i], bounds[i + 1]))
+
+    parted = train_partitioned(list(range(40)), load, mapper=mapper, window=9, rate_hz=rate, spec=spec)
+    assert calls == [STATS_TASKS, 40]
+    assert parted.features == in_memory.features
+    assert np.abs(parted.components - in_memory.components).max() < 1e-9
+    assert np.abs(parted.scale_std - in_memory.scale_std).max() < 1e-9
+    np.testing.assert_array_equal(parted.train_labels, in_memory.train_labels)
+
+
 def test_train_partitioned_refuses_one_terrain_and_foreign_windows() -> None:
     recs = [synthetic_recording(["grass"], seed=s) for s in range(2)]
     spec, rate = candidate_spec(recs, "paper"), common_rate(recs)
@@ -203,3 +234,28 @@ def test_cli_train_condense_and_extend_refusal(tmp_path: Path, capsys: pytest.Ca
     err = capsys.readouterr().err
     assert "condensed" in err and str(model_path) in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_real_borealtc_fcq_scaler_and_pca_from_per_run_statistics() -> None:
+    """Real data: one part per BorealTC run (S = N windows of its 250 rich candidates) gives the in-memory fit."""
+    from proprioterrain.borealtc import load_borealtc
+
+    data = load_borealtc(shared_data("borealtc"))
+    rate = float(np.median([r.recording.rate for r in data.runs]))
+    spec, window, terrains = families_spec(list(data.runs[0].recording.names), "rich"), round(1.7 * rate), data.terrains
+    wins = [
+        window_features([r.recording.with_labels(np.full(len(r.recording), r.terrain))], spec, window).training()
+        for r in data.runs
+    ]
+    X = np.concatenate([w.X for w in wins])
+    y = np.searchsorted(terrains, np.concatenate([w.labels for w in wins]))
+    total = sum_stats(WindowStats.from_windows(w.X, np.searchsorted(terrains, w.labels), len(terrains)) for w in wins)
+    ranking, _, _ = fcq_ranking(X, y)
+    assert ranking.size > 200
+    assert total.fcq_ranking()[0].tolist() == ranking.tolist()
+    sel = ranking[:22]
+    scaler = StandardScaler().fit(X[:, sel])
+    pca = PCA(svd_solver="full").fit((X[:, sel] - scaler.mean_) / scaler.scale_)
+    front = fit_front(total.select(sel))
+    assert np.abs(front.scale_std - scaler.scale_).max() <= 1e-9 * np.abs(scaler.scale_).max()
+    assert np.abs(front.components - pca.components_).max() < 1e-9
