@@ -111,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--part-hours",
         type=float,
-        default=5.0,
-        help="hours per derived recording, i.e. per task (5; each part's statistics travel back whole)",
+        default=1.0,
+        help="hours per derived recording, i.e. per feature task (1)",
     )
     parser.add_argument("--base-seconds", type=float, default=60.0, help="simulated seconds per terrain (60)")
     parser.add_argument("--families", default="rich", help="candidate features (rich)")
