@@ -187,7 +187,10 @@ def test_the_feature_store_reuses_and_invalidates(tmp_path: Path, recordings: li
         return [Part(str(p), spec, window, None, cache) for p in paths]
 
     assert fill_cache(parts(9), ex, progress=False) == {"hit": 0, "computed": 3, "recomputed": 0}
+    entries = {e: e.stat().st_mtime_ns for e in Path(cache).rglob("part-0.parquet")}
+    assert len(entries) == 3
     assert fill_cache(parts(9), ex, progress=False) == {"hit": 3, "computed": 0, "recomputed": 0}
+    assert {e: e.stat().st_mtime_ns for e in Path(cache).rglob("part-0.parquet")} == entries  # nothing rewritten
     cached = part_windows(parts(9)[0])[0]
     fresh = window_features(read_recording(paths[0]), spec, 9)
     np.testing.assert_array_equal(cached.X, fresh.X)
