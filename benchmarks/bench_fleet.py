@@ -137,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             ("small_2", args.small_hours, 2),
             ("fleet_2", args.hours, 2),
         ):
+            if key == "small_2" and hours == args.throughput_hours:
+                runs[key] = runs["throughput_2"]  # the same configuration
+                continue
             console.print(f"training on {hours:g} h with {workers} worker(s) ...")
             runs[key] = _in_subprocess(tmp, hours, args, workers)
     speedup = runs["throughput_2"]["hours_per_wall_s"] / runs["throughput_1"]["hours_per_wall_s"]

@@ -101,6 +101,7 @@ class Executor:
                             raise err
                         raise InputError(f"task {index[fut.key]} of {len(futures)} failed: {task_error(err)}")
                     results[index[fut.key]] = fut.result()
+                    fut.release()  # the worker may drop its copy now, not when the last task is done
                     bar.advance(task)
         finally:
             self.client.cancel(futures)
@@ -156,6 +157,7 @@ class Executor:
                             finished(i, fut.result())
                         else:
                             failed(i, fut.exception())
+                        fut.release()
                         bar.advance(task)
                 finally:
                     self.client.cancel(futures)
