@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             ("small_2", args.small_hours, 2),
             ("fleet_2", args.hours, 2),
         ):
-            if key == "small_2" and hours == args.throughput_hours:
+            if key != "throughput_2" and hours == args.throughput_hours and workers == 2:
                 runs[key] = runs["throughput_2"]  # the same configuration
                 continue
             console.print(f"training on {hours:g} h with {workers} worker(s) ...")
