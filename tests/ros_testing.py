@@ -27,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from proprioterrain.features import FeatureSpec
+from proprioterrain.gait import GaitWindowing
 from proprioterrain.io import save_model
 from proprioterrain.model import train
 from proprioterrain.schema import DOFS, DRIVER_JOINTS, LEGS, MSGTYPES
@@ -123,6 +124,26 @@ def trained_model(driver: Driver, path: Path) -> Path:
     recs = [terrain_recording((t,), 200, seed=10 + i, terrain_block=driver == "ros1") for i, t in enumerate(STYLE)]
     spec = FEATURES[driver]
     model = train(recs, window=5, n_features=len(spec.names), spec=spec)
+    return save_model(model, path)
+
+
+def trotting(rec: Recording, period: int = 8) -> Recording:
+    """``rec`` with a trot's foot contacts (1 made, 2 lost; a cycle of ``period`` samples, the front left foot and
+    the hind right down for its first half, the other pair for the second): the touchdowns gait windows need."""
+    made = (np.arange(len(rec)) % period) < period // 2
+    signals = {n: rec.values[:, i] for i, n in enumerate(rec.names)}
+    for leg, pair in (("fl", made), ("hr", made), ("fr", ~made), ("hl", ~made)):
+        signals[f"foot.{leg}.contact"] = np.where(pair, 1.0, 2.0)
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)
+
+
+def trained_gait_model(driver: Driver, path: Path) -> Path:
+    """:func:`trained_model` with gait windows (``train --gait 2``: two cycles of the front left foot)."""
+    recs = [
+        trotting(terrain_recording((t,), 200, seed=10 + i, terrain_block=driver == "ros1")) for i, t in enumerate(STYLE)
+    ]
+    spec = FEATURES[driver]
+    model = train(recs, n_features=len(spec.names), spec=spec, gait=GaitWindowing(cycles=2, max_samples=20))
     return save_model(model, path)
 
 

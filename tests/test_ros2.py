@@ -32,7 +32,9 @@ from ros_testing import (
     steady_speed,
     stop_process,
     terrain_recording,
+    trained_gait_model,
     trained_model,
+    trotting,
 )
 
 from conftest import IN_CI
@@ -302,6 +304,31 @@ def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, r
         assert "smoothed beside them on /spot/terrain/filtered/label" in log.read_text()
     finally:
         listener.close()
+
+
+def test_node_with_a_gait_model_publishes_the_streaming_classifiers_labels(
+    tmp_path: Path, ros_env: dict[str, str], listener: Listener
+) -> None:
+    """A gait-window model (``train --gait 2``) on the real middleware: the labels, reasons, costs and
+    probabilities of the streaming classifier fed the same (defective) bag, held between touchdowns."""
+    model = trained_gait_model("ros2", tmp_path / "gait.npz")
+    rec = trotting(replay_recording("ros2"))
+    bag = defective_bag(rec, tmp_path / "gait-bag", "ros2")
+    expected = expected_outputs(rec, model)
+    assert {"concrete", "grass"} <= set(expected.labels)
+    node, log = _start_node(tmp_path, model, ros_env, listener)
+    try:
+        _play(bag, ros_env, log, listener, node)
+        _wait_labels(listener, len(expected.labels), node)
+        listener.spin_until(lambda: len(listener.costs) >= len(expected.costs), 2, "the costs", node)
+    finally:
+        status = stop_process(node)
+    assert status == 0, log.read_text()
+    assert listener.labels == expected.labels and listener.reasons == expected.reasons
+    assert listener.costs == pytest.approx(expected.costs)
+    assert [list(m.data) for m in listener.probabilities] == [
+        pytest.approx(list(p.values()), abs=1e-6) for p in expected.probabilities
+    ]
 
 
 def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(

@@ -6,6 +6,7 @@ replays a real driver bag through :class:`NodeCore` and the real streaming class
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from collections.abc import Mapping, Sequence
@@ -33,7 +34,16 @@ from proprioterrain.spot.ros.common import (
     twist_signals,
 )
 from proprioterrain.spot.ros.interfaces import ros1_definition, ros2_msg_files
-from ros_testing import DEFECTS, defective_bag, expected_outputs, expected_samples, replay_recording, trained_model
+from ros_testing import (
+    DEFECTS,
+    defective_bag,
+    expected_outputs,
+    expected_samples,
+    replay_recording,
+    trained_gait_model,
+    trained_model,
+    trotting,
+)
 
 T = typestore_for("terrain").types
 T2 = typestore_for("ros2").types
@@ -419,6 +429,58 @@ def test_with_smoothing_the_raw_outputs_stay_and_the_filtered_ones_go_beside(tmp
     assert got == filtered and len(got) > 60
     # without a prediction there is nothing filtered to publish
     assert all(o.filtered_label is None for o in outputs if o.probabilities is None)
+
+
+@pytest.mark.parametrize("smoothing", [None, "bayes:0.5:0.2"])
+def test_a_gait_model_through_the_core_publishes_the_offline_windows(tmp_path: Path, smoothing: str | None) -> None:
+    """A gait-window model (``train --gait 2``) on the node: a real driver bag through the core publishes, at each
+    touchdown that completes a window, the offline windows' label and probabilities (within 1e-9; with
+    ``--smoothing`` the filtered ones of :func:`offline_filtered` beside them), holds them until the next one, and
+    publishes ``unknown`` with the reason until the first window completes."""
+    from rosbags.highlevel import AnyReader
+
+    from proprioterrain.io import load_model
+    from proprioterrain.smoothing import BayesFilter, parse_smoothing
+    from proprioterrain.spot.bags import write_spot_bag
+    from proprioterrain.spot.ros.common import load_classifier
+    from proprioterrain.streaming import offline_filtered
+
+    path = trained_gait_model("ros1", tmp_path / "gait.npz")
+    model = load_model(path)
+    rec = trotting(replay_recording("ros1"))
+    bag = write_spot_bag(rec, tmp_path / "spot.bag", driver="ros1", namespace="spot")
+    core = NodeCore(load_classifier(path, "ros1", smoothing=smoothing), lambda _: None, burst_window=0.03)
+    handler = {"/joint_states": core.on_joint_states, "/spot/status/feet": core.on_feet}
+    handler["/spot/odometry/twist"] = core.on_twist
+    outputs = []
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in handler]
+        for conn, stamp, raw in reader.messages(connections=conns):
+            outputs += core.poll(stamp * 1e-9)
+            outputs += handler[conn.topic](reader.deserialize(raw, conn.msgtype), stamp * 1e-9)
+    outputs += core.poll(math.inf)
+    assert len(outputs) == len(rec) and not core.counts
+
+    win = model.windows(rec)
+    labels, proba = model.predict_windows(win)
+    dist, _ = model.kneighbors(model.project(win.columns(model.features)))
+    labels = np.where(model.novelty(dist) > 1.0, UNKNOWN, labels)
+    at = win.end + 1  # a window is classified at the touchdown after its last sample
+    assert len(win) > 10 and len(set(labels)) > 1
+    assert [outputs[k].label for k in at] == labels.tolist()
+    got = [[outputs[k].probabilities[c] for c in model.classes] for k in at]  # type: ignore[index]
+    np.testing.assert_allclose(got, proba, rtol=0, atol=1e-9)
+    if smoothing is not None:
+        bayes = parse_smoothing(smoothing)
+        assert isinstance(bayes, BayesFilter)
+        _, filtered = offline_filtered(model, rec, bayes)
+        kept = [[outputs[k].filtered_probabilities[c] for c in model.classes] for k in at]  # type: ignore[index]
+        np.testing.assert_allclose(kept, filtered, rtol=0, atol=1e-9)
+        assert [outputs[k].filtered_label for k in at] == np.asarray(model.classes)[filtered.argmax(axis=1)].tolist()
+    # held between touchdowns; nothing to hold before the first window
+    for a, b in itertools.pairwise(at):
+        assert {outputs[k].label for k in range(a, b)} == {outputs[a].label}
+    assert all(o.label == UNKNOWN and o.probabilities is None and o.reason for o in outputs[: at[0]])
 
 
 def test_a_failing_callback_is_swallowed_and_reported_once() -> None:
