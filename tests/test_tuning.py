@@ -16,6 +16,8 @@ from proprioterrain.errors import InputError
 from proprioterrain.features import window_features
 from proprioterrain.io import load_model, write_recording
 from proprioterrain.model import TerrainClassifier, candidate_spec
+from proprioterrain.signals import Recording
+from proprioterrain.smoothing import SPEED_SIGNALS as SPEED
 from proprioterrain.tuning import (
     FIT,
     VALIDATION,
@@ -310,3 +312,90 @@ def test_cli_tune_searches_presets_and_classifiers_together(tmp_path: Path) -> N
     # a KNN winner keeps the search's variance and k (its model is the paper's kind)
     paper_knn = next(r for r in rows if r["classifier"] == "knn" and r["preset"] == "paper")
     assert 0.5 <= paper_knn["variance"] <= 0.99 and paper_knn["neighbors"] % 2 == 1
+
+
+# ---------------------------------------------------------------------------------------------------- by speed
+def _walking(rec: Recording, slow: float = 0.3, fast: float = 1.2) -> Recording:
+    """``rec`` walking at ``slow`` m/s for its first half and ``fast`` for the second (odometry twist, 3-4-5
+    split between x and y so both components count)."""
+    n = len(rec)
+    speed = np.where(np.arange(n) < n // 2, slow, fast)
+    signals = {name: rec.values[:, j] for j, name in enumerate(rec.names)}
+    signals |= {"body.vel_odom.linear.x": 0.6 * speed, "body.vel_odom.linear.y": -0.8 * speed}
+    return Recording.from_arrays(rec.time, signals, labels=rec.labels, meta=rec.meta)
+
+
+def test_window_speeds_are_the_mean_planar_speed_of_the_window() -> None:
+    rec = _walking(synthetic_recording(["grass"], seconds_each=2, seed=1))  # 33 samples: 16 at 0.3, 17 at 1.2
+    win = window_features(rec, candidate_spec([rec]), 4)
+    speeds = tuning.window_speeds([rec], win, 4)
+    ends = win.end
+    fast = np.clip(ends - 15, 0, 4)  # samples of the window at or after sample 16
+    np.testing.assert_allclose(speeds, (0.3 * (4 - fast) + 1.2 * fast) / 4, rtol=1e-12)
+    assert tuning.speed_bands(np.array([0.1, 0.4, 0.5, 2.0]), (0.4, 1.0)).tolist() == [0, 1, 1, 2]
+    bare = synthetic_recording(["grass"], seconds_each=2, seed=1)
+    with pytest.raises(InputError, match=r"needs body\.vel_odom\.linear\.x"):
+        tuning.window_speeds([bare], win, 4)
+    for bad in ("0.8,0.4", "x", "-1", ""):
+        with pytest.raises(InputError, match="--by-speed"):
+            tuning.parse_speed_edges(bad)
+
+
+def test_tune_by_speed_scores_each_bands_validation_windows_alone() -> None:
+    """Each band's accuracy at each N is the grid's best on that band's validation windows against the same fit
+    windows (computed here from the split and the speeds directly); the overall search is unchanged."""
+    recs = [_walking(r) for r in _recordings()]
+    grid = Grid((4, 9), (1, 3, 6), (0.6, 0.9), (1, 5))
+    plain = tuning.tune(recs, grid, workers=1)
+    by = tuning.tune(recs, grid, workers=2, speed_edges=(0.7,))
+    assert plain.speed is None and by.speed is not None
+    np.testing.assert_array_equal(by.accuracy, plain.accuracy)
+    spec = candidate_spec(recs)
+    blocks = time_blocks(recs, 5.0, validation=0.2, seed=0)
+    for n, N in enumerate(grid.windows):
+        win, sides = tuning.split_windows(recs, spec, N, blocks=blocks)
+        fit, val = sides == FIT, sides == VALIDATION
+        speed = np.array(
+            [np.hypot(*recs[g].values[e - N + 1 : e + 1][:, recs[g].index_of(list(SPEED))].T).mean()
+             for g, e in zip(win.groups, win.end, strict=True)]
+        )  # fmt: skip
+        for band, sel in enumerate((val & (speed < 0.7), val & (speed >= 0.7))):
+            assert by.speed.n_val[band, n] == sel.sum() > 10
+            alone = score_grid(
+                win.X[fit], win.labels[fit], win.X[sel], win.labels[sel],
+                features=grid.features, variances=grid.variances, neighbors=grid.neighbors,
+            )  # fmt: skip
+            assert by.speed.accuracy[band, n] == alone.accuracy.max()
+    table = by.speed.to_params()
+    assert table["edges"] == [0.7]
+    assert table["windows"] == [grid.windows[int(np.argmax(row))] for row in by.speed.accuracy]
+    assert [r["band_m_s"] for r in by.speed.report()] == ["0–0.7", "0.7–"]
+
+
+def test_cli_tune_by_speed_reports_and_records_the_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = tmp_path / "data"
+    for i, rec in enumerate(_recordings()):
+        write_recording(_walking(rec), data / f"rec{i}.parquet")
+    model, js = tmp_path / "best.npz", tmp_path / "tune.json"
+    argv = ["tune", str(data), "--model", str(model), "--json", str(js), "--windows", "4,8", "--features", "1:4",
+            "--variances", "0.9", "--neighbors", "1,5", "--workers", "1"]  # fmt: skip
+    assert main([*argv, "--by-speed", "0.7"]) == 0
+    printed = capsys.readouterr().out
+    assert "speed 0–0.7 m/s: N = " in printed and "speed 0.7– m/s: N = " in printed
+    rows = json.loads(js.read_text())["by_speed"]
+    assert [r["band_m_s"] for r in rows] == ["0–0.7", "0.7–"]
+    for r in rows:
+        assert r["accuracy"] == max(a for a in r["accuracy_by_window"].values() if a is not None)
+    loaded = load_model(model)
+    assert loaded.params["speed_table"] == {"edges": [0.7], "windows": [r["window"] for r in rows]}
+    # bad edges, or recordings without the twist: one line, no model
+    bad = tmp_path / "bad.npz"
+    assert main([*argv[:3], str(bad), "--by-speed", "0.8,0.4"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--by-speed" in err and len(err.splitlines()) == 1 and not bad.exists()
+    bare = tmp_path / "bare"
+    for i, rec in enumerate(_recordings()[:3]):
+        write_recording(rec, bare / f"rec{i}.parquet")
+    assert main(["tune", str(bare), "--model", str(bad), "--windows", "4", "--by-speed", "0.7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "needs body.vel_odom.linear.x" in err and len(err.splitlines()) == 1 and not bad.exists()

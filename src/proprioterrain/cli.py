@@ -701,6 +701,12 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         help="search these presets or family sets too, comma-separated (e.g. paper,rich); with --classifier knn "
         "alone too, the search above replaces the KNN grid",
     )
+    p.add_argument(
+        "--by-speed",
+        metavar="EDGES",
+        help="also learn a speed → N table: the best window per band of measured body speed, bands cut at these "
+        "m/s (e.g. 0.4,0.8); the model records it (its fixed N classifies); the KNN grid only",
+    )
     _cluster_options(p, workers=False, cache=False)
     p.set_defaults(run=_run_tune)
 
@@ -747,6 +753,8 @@ def _run_tune_heads(args: argparse.Namespace, classifiers: list[str], presets: l
 
 
 def _run_tune(args: argparse.Namespace) -> int:
+    import dataclasses
+
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
@@ -761,7 +769,10 @@ def _run_tune(args: argparse.Namespace) -> int:
     bad = [c for c in classifiers if c not in ("knn", "svm", "gbt", "ens")]
     if bad or not classifiers:
         raise InputError(f"--classifier: {bad[0] if bad else ''!r} is not knn, svm, gbt or ens")
+    speed_edges = None if args.by_speed is None else tuning.parse_speed_edges(args.by_speed)
     if classifiers != ["knn"] or args.presets:
+        if speed_edges is not None:
+            raise InputError("--by-speed searches the KNN grid only: drop --classifier/--presets")
         default = "paper" if classifiers == ["knn"] else "rich"
         presets = [
             p.strip() for p in (args.presets or args.families or default).split(";" if not args.presets else ",")
@@ -798,7 +809,15 @@ def _run_tune(args: argparse.Namespace) -> int:
             workers = ex.n_workers if ex.distributed and args.workers is None else args.workers
             mapper = ex.map if ex.distributed else None
             result = tuning.tune(
-                recs, grid, spec=spec, split=args.split, workers=workers, progress=step, mapper=mapper, **split
+                recs,
+                grid,
+                spec=spec,
+                split=args.split,
+                workers=workers,
+                progress=step,
+                mapper=mapper,
+                speed_edges=speed_edges,
+                **split,
             )
     finally:
         bar.stop()
@@ -825,6 +844,17 @@ def _run_tune(args: argparse.Namespace) -> int:
         highlight=False,
         soft_wrap=True,
     )
+    if result.speed is not None:
+        for row in result.speed.report():
+            got = (
+                "no validation window"
+                if row["window"] is None
+                else (
+                    f"N = {row['window']} ({row['window'] / rate:.2f} s): accuracy {row['accuracy']:.4f} on "
+                    f"{row['validation_windows']} validation windows"
+                )
+            )
+            out.print(f"speed {row['band_m_s']} m/s: {got}", highlight=False, soft_wrap=True)
     model = train(
         recs,
         window=best["window"],
@@ -834,6 +864,8 @@ def _run_tune(args: argparse.Namespace) -> int:
         scale=not args.no_scale,
         spec=spec,
     )
+    if result.speed is not None:
+        model = dataclasses.replace(model, params={**model.params, "speed_table": result.speed.to_params()})
     save_model(model, args.model)
     out.print(
         f"model trained on {model.info.get('n_train_windows')} windows written to {args.model}",
@@ -874,6 +906,7 @@ def _run_tune(args: argparse.Namespace) -> int:
                 "model": str(args.model),
                 "report": str(args.report) if args.report else None,
                 "notes": notes,
+                "by_speed": None if result.speed is None else result.speed.report(),
             },
             args.json,
         )

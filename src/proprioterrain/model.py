@@ -690,7 +690,8 @@ def extend(model: TerrainModel, recordings: Sequence[Recording]) -> TerrainModel
         fitted = fit_head(fitted, X, y_idx, classifier=model.classifier, hyper=model.params)
     added = {str(c): int(np.sum(win.labels == c)) for c in np.unique(win.labels)}
     info = {**model.info, "n_train_windows": int(X.shape[0]), "extended_with": added}
-    kept = {k: model.params[k] for k in ("smoothing", "gait") if k in model.params}  # a filter, gait windows stay
+    # a filter, gait windows and the speed table stay
+    kept = {k: model.params[k] for k in ("smoothing", "gait", "speed_table") if k in model.params}
     return replace(fitted, window=model.window, rate_hz=model.rate_hz, info=info, params={**fitted.params, **kept})
 
 

@@ -40,6 +40,7 @@ from proprioterrain.tuning.search import (
     split_accuracy,
     tune,
 )
+from proprioterrain.tuning.speed import SpeedTable, parse_speed_edges, speed_bands, window_speeds
 from proprioterrain.tuning.splits import (
     DROPPED,
     FIT,
@@ -66,18 +67,22 @@ __all__ = [
     "Grid",
     "GridScores",
     "HeadSearch",
+    "SpeedTable",
     "TimeBlocks",
     "TuneResult",
     "estimator",
     "parse_knob",
+    "parse_speed_edges",
     "prefix_neighbours",
     "random_sides",
     "score_grid",
     "search_heads",
     "search_recipes",
+    "speed_bands",
     "split_accuracy",
     "split_windows",
     "time_blocks",
     "tune",
     "tune_heads",
+    "window_speeds",
 ]

@@ -22,6 +22,7 @@ from proprioterrain.model import Mapper, candidate_spec, common_rate, n_componen
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
 from proprioterrain.tuning.neighbours import prefix_neighbours
+from proprioterrain.tuning.speed import SpeedTable, speed_bands, window_speeds
 from proprioterrain.tuning.splits import FIT, SPLITS, VALIDATION, split_windows, time_blocks
 
 __all__ = [
@@ -293,6 +294,7 @@ class TuneResult:
     usable: tuple[int, ...] = ()
     workers: int = 1
     info: dict[str, Any] = field(default_factory=dict)
+    speed: SpeedTable | None = None
 
     def best_index(self) -> tuple[int, int, int, int]:
         """Index of the best cell; ties go to the shorter window, fewer features, lower variance, smaller k."""
@@ -436,9 +438,12 @@ def tune(
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     mapper: Mapper | None = None,
+    speed_edges: Sequence[float] | None = None,
 ) -> TuneResult:
     """Score every configuration of ``grid`` on a validation split of the labelled recordings.
 
+    ``speed_edges`` (m/s) also scores the grid on each speed band's validation windows alone and learns the
+    speed → N table (:class:`~proprioterrain.tuning.speed.SpeedTable`, in :attr:`TuneResult.speed`).
     ``progress(done, total)`` counts (window, K) pairs. ``workers`` processes (default: one per core) share the
     windows, the costliest split over K; each cell equals refitting the classifier there (:func:`score_grid`).
     ``mapper`` (e.g. a Dask cluster's) runs those jobs instead, split for ``workers`` of its workers.
@@ -457,6 +462,8 @@ def tune(
     if max(grid.features) > len(spec.names):
         raise InputError(f"features: {max(grid.features)} exceeds the {len(spec.names)} candidate features")
     tasks: list[Task] = []
+    band_tasks: list[Task] = []  # keyed len(windows)·(1 + band) + window
+    band_val = np.zeros((0 if speed_edges is None else len(speed_edges) + 1, len(grid.windows)), dtype=np.intp)
     n_fit: list[int] = []
     n_val: list[int] = []
     for n, N in enumerate(grid.windows):
@@ -469,7 +476,16 @@ def tune(
         tasks.append((n, win.X[fit], win.labels[fit], win.X[val], win.labels[val]))
         n_fit.append(int(fit.sum()))
         n_val.append(int(val.sum()))
-    total = len(grid.windows) * len(grid.features)
+        if speed_edges is not None:  # the band's validation windows against the same fitted windows
+            band = speed_bands(window_speeds(recordings, win, N)[val], speed_edges)
+            X_val, y_val = win.X[val], win.labels[val]
+            for b in range(len(speed_edges) + 1):
+                band_val[b, n] = int((band == b).sum())
+                if band_val[b, n]:
+                    key = len(grid.windows) * (1 + b) + n
+                    band_tasks.append((key, win.X[fit], win.labels[fit], X_val[band == b], y_val[band == b]))
+    tasks += band_tasks
+    total = len(tasks) * len(grid.features)
     count = [0]
 
     def advance(k: int) -> None:
@@ -479,8 +495,15 @@ def tune(
 
     n_workers = min(workers or os.cpu_count() or 1, len(tasks) * len(grid.features))
     scores = _run_tasks(tasks, grid, scale, n_workers, advance, mapper)
-    acc = np.stack([scores[n].accuracy for n in range(len(tasks))])
-    comps = np.stack([scores[n].components for n in range(len(tasks))])
+    n_windows = len(grid.windows)
+    acc = np.stack([scores[n].accuracy for n in range(n_windows)])
+    comps = np.stack([scores[n].components for n in range(n_windows)])
+    speed = None
+    if speed_edges is not None:
+        band_acc = np.full(band_val.shape, np.nan)
+        for b, n in zip(*np.nonzero(band_val), strict=True):
+            band_acc[b, n] = float(scores[n_windows * (1 + int(b)) + int(n)].accuracy.max())
+        speed = SpeedTable(tuple(float(e) for e in speed_edges), tuple(grid.windows), band_acc, band_val)
     return TuneResult(
         grid=grid,
         rate_hz=rate,
@@ -491,7 +514,7 @@ def tune(
         split=split,
         seconds=time.perf_counter() - started,
         candidates=tuple(spec.names),
-        usable=tuple(scores[n].usable for n in range(len(tasks))),
+        usable=tuple(scores[n].usable for n in range(n_windows)),
         workers=n_workers,
         info={
             "block_seconds": block_seconds if split == "grouped" else None,
@@ -499,6 +522,7 @@ def tune(
             "seed": seed,
             "scale": scale,
         },
+        speed=speed,
     )
 
 
