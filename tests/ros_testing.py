@@ -142,7 +142,9 @@ def trained_gait_model(driver: Driver, path: Path) -> Path:
     recs = [
         trotting(terrain_recording((t,), 200, seed=10 + i, terrain_block=driver == "ros1")) for i, t in enumerate(STYLE)
     ]
-    spec = FEATURES[driver]
+    # the mean contact over whole cycles is the same in every window: not a feature here
+    full = FEATURES[driver]
+    spec = FeatureSpec(full.energy, tuple(s for s in full.mean if not s.endswith(".contact")), full.other)
     model = train(recs, n_features=len(spec.names), spec=spec, gait=GaitWindowing(cycles=2, max_samples=20))
     return save_model(model, path)
 
