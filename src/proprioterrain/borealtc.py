@@ -24,7 +24,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -48,10 +48,16 @@ from proprioterrain.tuning import (
     search_recipes,
 )
 
+if TYPE_CHECKING:
+    from proprioterrain.cluster import Executor, Failure
+
 __all__ = [
+    "BenchmarkPlan",
     "BorealRun",
     "BorealTC",
+    "FoldJob",
     "Method",
+    "benchmark_fold",
     "load_borealtc",
     "per_metre",
     "run_benchmark",
@@ -162,17 +168,25 @@ class Partition:
     windows: Windows  # every stride-1 window of the partition
 
 
-def _partitions(data: BorealTC, spec: FeatureSpec, seconds: float, window: int) -> list[Partition]:
-    parts: list[Partition] = []
+def _pieces(data: BorealTC, seconds: float) -> list[tuple[str, int, Recording]]:
+    """Terrain, run index and samples of every complete, gap-free partition (cheap: no features yet)."""
+    out: list[tuple[str, int, Recording]] = []
     for r, run in enumerate(data.runs):
         rec = run.recording
         size = round(seconds * rec.rate)
         for a in range(0, len(rec) - size + 1, size):
             piece = rec.slice(a, a + size)
-            if piece.gaps().size:
-                continue
-            parts.append(Partition(run.terrain, r, window_features(piece, spec, window, 1)))
-    return parts
+            if not piece.gaps().size:
+                out.append((run.terrain, r, piece))
+    return out
+
+
+def _partitions(data: BorealTC, spec: FeatureSpec, seconds: float, window: int) -> list[Partition]:
+    return _window_pieces(_pieces(data, seconds), spec, window)
+
+
+def _window_pieces(pieces: Sequence[tuple[str, int, Recording]], spec: FeatureSpec, window: int) -> list[Partition]:
+    return [Partition(t, r, window_features(piece, spec, window, 1)) for t, r, piece in pieces]
 
 
 def _take(parts: Sequence[Partition], idx: NDArray[np.intp], strides: dict[str, int]) -> Windows:
@@ -326,6 +340,111 @@ def default_methods(
     ]
 
 
+@dataclass(frozen=True)
+class BenchmarkPlan:
+    """The protocol's numbers and which pipelines to run: all a fold needs besides the data set's folder."""
+
+    folds: int = 5
+    seed: int = 21
+    partition_s: float = 5.0
+    window_s: float = 1.7
+    stride_s: float = 0.1
+    protocol: str = "published"
+    classifiers: tuple[str, ...] = tuple(CLASSIFIERS)
+    pipelines: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class FoldJob:
+    """One outer fold as a cluster task: the folder (which the worker must see), the plan and the fold number;
+    the worker loads and windows the data itself, so only these and the fold's metrics travel."""
+
+    root: str
+    fold: int
+    plan: BenchmarkPlan
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """What every fold shares, computed the same way in process and on each worker."""
+
+    rate: float
+    window: int
+    stride: int
+    specs: dict[str, FeatureSpec]
+    chosen: list[Method]
+    pieces: list[tuple[str, int, Recording]]
+    outer: list[tuple[NDArray[np.intp], NDArray[np.intp]]]
+
+
+def _setup(data: BorealTC, plan: BenchmarkPlan, methods: Sequence[Method] | None = None) -> _Setup:
+    if plan.protocol not in PROTOCOLS:
+        raise InputError(f"unknown protocol {plan.protocol!r} (use {' or '.join(PROTOCOLS)})")
+    rate = float(np.median([r.recording.rate for r in data.runs]))
+    window, stride = round(plan.window_s * rate), max(1, round(plan.stride_s * rate))
+    signals = list(data.runs[0].recording.names)
+    specs = {"paper": FeatureSpec(energy=tuple(signals), mean=tuple(signals)), "rich": families_spec(signals, "rich")}
+    chosen = (
+        list(methods)
+        if methods is not None
+        else default_methods(
+            len(specs["paper"].names),
+            plan.seed,
+            len(specs["rich"].names),
+            plan.classifiers,
+            {name: spec.names for name, spec in specs.items()},
+        )
+    )
+    if plan.pipelines is not None:
+        names = [m.name for m in chosen]
+        bad = [p for p in plan.pipelines if p not in names]
+        if bad:
+            raise InputError(f"unknown pipeline {bad[0]!r} (use {', '.join(names)})")
+        chosen = [m for m in chosen if m.name in plan.pipelines]
+    unknown = sorted({p.families for p in chosen} - set(specs))
+    if unknown:
+        raise InputError(f"unknown method families {unknown[0]!r} (use paper or rich)")
+    pieces = _pieces(data, plan.partition_s)
+    terrain = np.array([t for t, _, _ in pieces])
+    run = np.array([r for _, r, _ in pieces])
+    outer = _outer_folds(terrain, run, plan.protocol, plan.folds, plan.seed)
+    return _Setup(rate, window, stride, specs, chosen, pieces, outer)
+
+
+def _windowed(setup: _Setup, protocol: str) -> list[Partition]:
+    # the rich candidates hold the paper's energy + mean columns, computed the same way
+    spec = setup.specs["rich"] if any(p.families == "rich" for p in setup.chosen) else setup.specs["paper"]
+    return _validation_groups(_window_pieces(setup.pieces, spec, setup.window), protocol)
+
+
+def _run_fold(data: BorealTC, setup: _Setup, parts: Sequence[Partition], f: int) -> dict[str, dict[str, Any]]:
+    """Each chosen pipeline's figures on outer fold ``f``, by pipeline name."""
+    tr, te = setup.outer[f]
+    strides = _balanced_strides(parts, tr, setup.stride)
+    train_all = _take(parts, tr, strides)
+    test_all = _take(parts, te, dict.fromkeys(data.terrains, setup.stride))
+    out: dict[str, dict[str, Any]] = {}
+    for method in setup.chosen:
+        names = setup.specs[method.families].names
+        train, test = _columns(train_all, names), _columns(test_all, names)
+        pred, extra = method.fit_predict(train, test)
+        scores = _scores(test.labels, pred, data.terrains)
+        est = extra.pop(ESTIMATOR, None)
+        fitted = extra.pop(COLUMNS, names)  # the columns the estimator was fitted on
+        if isinstance(est, TerrainClassifier):
+            scores["ece"] = _ece(est, _columns(test, fitted))
+            scores["us_per_window"] = _us_per_window(est, fitted, data.runs[0].recording, setup.window)
+        out[method.name] = {"fold": f, **scores, "test_windows": len(test), **extra}
+    return out
+
+
+def benchmark_fold(job: FoldJob) -> dict[str, dict[str, Any]]:
+    """A cluster task: load the folder, window it and run one outer fold (:func:`run_benchmark`'s figures)."""
+    data = load_borealtc(job.root)
+    setup = _setup(data, job.plan)
+    return _run_fold(data, setup, _windowed(setup, job.plan.protocol), job.fold)
+
+
 def run_benchmark(
     data: BorealTC,
     *,
@@ -339,57 +458,57 @@ def run_benchmark(
     protocol: str = "published",
     classifiers: Sequence[str] = CLASSIFIERS,
     pipelines: Sequence[str] | None = None,
+    executor: Executor | None = None,
+    root: str | os.PathLike[str] | None = None,
+    on_failure: Callable[[Failure], None] | None = None,
 ) -> dict[str, Any]:
     """The published (or ``"runs"``) protocol; per-pipeline per-fold and mean test accuracy, macro-F1, F1, ECE
-    and µs per window (features of one raw window + classification, one thread)."""
-    if protocol not in PROTOCOLS:
-        raise InputError(f"unknown protocol {protocol!r} (use {' or '.join(PROTOCOLS)})")
-    rate = float(np.median([r.recording.rate for r in data.runs]))
-    window, stride = round(window_s * rate), max(1, round(stride_s * rate))
-    signals = list(data.runs[0].recording.names)
-    specs = {"paper": FeatureSpec(energy=tuple(signals), mean=tuple(signals)), "rich": families_spec(signals, "rich")}
-    chosen = (
-        list(methods)
-        if methods is not None
-        else default_methods(
-            len(specs["paper"].names),
-            seed,
-            len(specs["rich"].names),
-            classifiers,
-            {name: spec.names for name, spec in specs.items()},
+    and µs per window (features of one raw window + classification, one thread).
+
+    Given an ``executor`` (and ``root``, the folder ``data`` was loaded from, as its workers see it), each outer
+    fold is one task (:func:`benchmark_fold`) that loads and windows the data on its worker; a failed fold is
+    reported (``on_failure``) and the others go on, then every failure is raised. The figures are the same.
+    """
+    plan = BenchmarkPlan(
+        folds, seed, partition_s, window_s, stride_s, protocol, tuple(classifiers),
+        None if pipelines is None else tuple(pipelines),
+    )  # fmt: skip
+    setup = _setup(data, plan, methods)
+    per_fold: list[dict[str, dict[str, Any]]] = []
+
+    def heard(f: int, res: dict[str, dict[str, Any]]) -> None:
+        if progress:
+            for name, scores in res.items():
+                progress(f"fold {f + 1}/{folds} {name}: {scores['accuracy']:.4f}")
+
+    if executor is None or not executor.distributed:
+        parts = _windowed(setup, protocol)
+        for f in range(len(setup.outer)):
+            per_fold.append(_run_fold(data, setup, parts, f))
+            heard(f, per_fold[-1])
+    else:
+        if root is None or methods is not None:
+            raise InputError("a benchmark on a cluster needs the data set's folder and the named pipelines")
+        jobs = [FoldJob(str(root), f, plan) for f in range(len(setup.outer))]
+        outcome = executor.run(
+            benchmark_fold,
+            jobs,
+            names=[f"fold {f + 1}" for f in range(len(jobs))],
+            description="folds",
+            on_result=heard,
+            on_failure=on_failure,
         )
-    )
-    if pipelines is not None:
-        names = [m.name for m in chosen]
-        bad = [p for p in pipelines if p not in names]
-        if bad:
-            raise InputError(f"unknown pipeline {bad[0]!r} (use {', '.join(names)})")
-        chosen = [m for m in chosen if m.name in pipelines]
-    unknown = sorted({p.families for p in chosen} - set(specs))
-    if unknown:
-        raise InputError(f"unknown method families {unknown[0]!r} (use paper or rich)")
-    # the rich candidates hold the paper's energy + mean columns, computed the same way
-    spec = specs["rich"] if any(p.families == "rich" for p in chosen) else specs["paper"]
-    parts = _validation_groups(_partitions(data, spec, partition_s, window), protocol)
-    terrain = np.array([p.terrain for p in parts])
-    results: dict[str, dict[str, Any]] = {p.name: {"name": p.name, "folds": []} for p in chosen}
-    for f, (tr, te) in enumerate(_outer_folds(terrain, np.array([p.run for p in parts]), protocol, folds, seed)):
-        strides = _balanced_strides(parts, tr, stride)
-        train_all = _take(parts, tr, strides)
-        test_all = _take(parts, te, dict.fromkeys(data.terrains, stride))
-        for method in chosen:
-            names = specs[method.families].names
-            train, test = _columns(train_all, names), _columns(test_all, names)
-            pred, extra = method.fit_predict(train, test)
-            scores = _scores(test.labels, pred, data.terrains)
-            est = extra.pop(ESTIMATOR, None)
-            fitted = extra.pop(COLUMNS, names)  # the columns the estimator was fitted on
-            if isinstance(est, TerrainClassifier):
-                scores["ece"] = _ece(est, _columns(test, fitted))
-                scores["us_per_window"] = _us_per_window(est, fitted, data.runs[0].recording, window)
-            results[method.name]["folds"].append({"fold": f, **scores, "test_windows": len(test), **extra})
-            if progress:
-                progress(f"fold {f + 1}/{folds} {method.name}: {scores['accuracy']:.4f}")
+        outcome.raise_failures("folds")
+        per_fold = outcome.done()
+    return _summary(data, plan, setup, per_fold)
+
+
+def _summary(
+    data: BorealTC, plan: BenchmarkPlan, setup: _Setup, per_fold: Sequence[dict[str, dict[str, Any]]]
+) -> dict[str, Any]:
+    results: dict[str, dict[str, Any]] = {
+        p.name: {"name": p.name, "folds": [fold[p.name] for fold in per_fold]} for p in setup.chosen
+    }
     for res in results.values():
         res["accuracy"] = float(np.mean([x["accuracy"] for x in res["folds"]]))
         res["macro_f1"] = float(np.mean([x["macro_f1"] for x in res["folds"]]))
@@ -401,21 +520,21 @@ def run_benchmark(
     return {
         "dataset": "BorealTC",
         "protocol": {
-            "name": protocol,
-            "partition_s": partition_s,
-            "folds": folds,
-            "seed": seed,
-            "window_s": window_s,
-            "stride_s": stride_s,
-            "window_samples": window,
-            "stride_samples": stride,
-            "rate_hz": rate,
+            "name": plan.protocol,
+            "partition_s": plan.partition_s,
+            "folds": plan.folds,
+            "seed": plan.seed,
+            "window_s": plan.window_s,
+            "stride_s": plan.stride_s,
+            "window_samples": setup.window,
+            "stride_samples": setup.stride,
+            "rate_hz": setup.rate,
         },
         "runs": len(data.runs),
-        "partitions": len(parts),
+        "partitions": len(setup.pieces),
         "skipped": data.skipped,
-        "candidate_features": len(specs["paper"].names),
-        "candidate_features_rich": len(specs["rich"].names),
+        "candidate_features": len(setup.specs["paper"].names),
+        "candidate_features_rich": len(setup.specs["rich"].names),
         "accuracy": best["accuracy"],
         "best": {
             "pipeline": best["name"],
