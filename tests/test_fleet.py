@@ -3,6 +3,7 @@ where the output is bytes; failed and killed tasks; the feature store's reuse an
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -15,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proprioterrain.cli import main
+from proprioterrain.borealtc import load_borealtc, run_benchmark
+from proprioterrain.cli import main, simulate_on
 from proprioterrain.cluster import Executor, executor
+from proprioterrain.errors import InputError
 from proprioterrain.feature_store import CacheWarning, FeatureStore
 from proprioterrain.features import window_features
 from proprioterrain.fleet import Part, fill_cache, ingest_fleet, part_windows, train_fleet
@@ -26,6 +29,7 @@ from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.spot.ingest import ingest
 from test_bags import RATE, small_recording
+from test_borealtc import _write_run
 
 from conftest import synthetic_recording
 
@@ -236,6 +240,51 @@ def test_cluster_options_are_validated(
     assert main([*base, "--workers", "2", "--gait", "2"]) == 2  # gait windows train in process only
     assert "in process only" in capsys.readouterr().err
     assert not (tmp_path / "m.npz").exists()
+
+
+def _without_timings(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k != "us_per_window"}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def test_benchmark_on_the_cluster_writes_the_in_process_figures(tmp_path: Path, cluster: Executor) -> None:
+    """One task per fold, each loading and windowing the folder on its worker: the same JSON, timings aside."""
+    data = tmp_path / "boreal"
+    for c, level in (("A", 0.1), ("B", 1.0), ("C", 3.0)):
+        for r in range(3):
+            _write_run(data / c, f"0{r}", level, seconds=11)
+    cmd = ["benchmark", "borealtc", "--data", str(data), "--folds", "3", "--protocol", "runs",
+           "--pipelines", "paper,tuned,rich", "--classifier", "knn,svm"]  # fmt: skip
+    assert main([*cmd, "--json", str(tmp_path / "local.json")]) == 0
+    assert main([*cmd, "--workers", "2", "--json", str(tmp_path / "dask.json")]) == 0
+    local = json.loads((tmp_path / "local.json").read_text())
+    dask = json.loads((tmp_path / "dask.json").read_text())
+    assert [p["name"] for p in dask["pipelines"]] == ["paper", "tuned", "rich"]
+    assert all(len(p["folds"]) == 3 and p["us_per_window"] > 0 for p in dask["pipelines"])
+    assert _without_timings(dask) == _without_timings(local)
+    with pytest.raises(InputError, match="folder"):  # custom methods cannot be named to a worker
+        run_benchmark(load_borealtc(data), executor=cluster, methods=[], folds=3)
+    assert main([*cmd[:4], "--protocol", "speed", "--workers", "2"]) == 2
+
+
+def test_simulated_runs_on_the_cluster_equal_the_process_pool_ones(cluster: Executor) -> None:
+    """``benchmark speeds --scheduler``'s data source: one task per run, the recordings of the simulator's pool."""
+    pytest.importorskip("mujoco", reason="the simulator needs the 'sim' extra (mujoco)")
+    from proprioterrain.demo import simulate_with_mujoco
+
+    jobs = [{"terrain": "grass", "speed": 1.0, "duration": 2.0, "seed": 3},
+            {"terrain": "rocks", "speed": 0.5, "duration": 2.0, "seed": 4}]  # fmt: skip
+    pool = simulate_with_mujoco(jobs, 1)
+    tasks = simulate_on(cluster)(jobs, 1)
+    assert len(tasks) == 2 and set(tasks[1].labels.tolist()) != set(tasks[0].labels.tolist())
+    for a, b in zip(pool, tasks, strict=True):
+        np.testing.assert_array_equal(a.time, b.time)
+        np.testing.assert_array_equal(a.values, b.values)
+        assert a.names == b.names and a.labels.tolist() == b.labels.tolist()
+    assert main(["benchmark", "speeds", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
 
 
 def test_killing_a_worker_mid_ingest_loses_nothing(tmp_path: Path, cluster: Executor) -> None:

@@ -12,12 +12,17 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
 
 from proprioterrain.errors import ProprioterrainError
 from proprioterrain.paper import PAPER
+
+if TYPE_CHECKING:
+    from proprioterrain.cluster import Executor
+    from proprioterrain.demo import Simulate
+    from proprioterrain.signals import Recording
 
 __all__ = ["main"]
 
@@ -889,7 +894,18 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", type=Path, help="the data set's folder (borealtc)")
     p.add_argument("--seeds", default="7-8", help="speeds: simulation seeds, e.g. 7-8 or 3,5 (default 7-8)")
-    p.add_argument("--workers", type=_positive_int, default=2, help="speeds: simulation processes (default 2)")
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="borealtc: run one task per fold on a local Dask cluster of N processes; speeds: simulation processes "
+        "(default 2)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run one task per fold (borealtc; --data must be visible to the workers) or per simulated run (speeds) "
+        "on this dask scheduler (tcp://host:8786; see docs/fleet.md)",
+    )
     p.add_argument("--train-seconds", type=float, default=12.0, help="speeds: s per training run (default 12)")
     p.add_argument("--test-seconds", type=float, default=30.0, help="speeds: s per test run (default 30)")
     p.add_argument("--course-seconds", type=float, default=60.0, help="speeds: s of mixed/operator run (default 60)")
@@ -941,28 +957,40 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             write_recording(run.recording, args.export / f"{run.terrain}_{run.run}.parquet")
         out.print(f"exported {len(data.runs)} labelled recordings to {args.export}", highlight=False)
     if args.protocol == "speed":
+        if args.scheduler is not None or args.workers is not None:
+            raise InputError("benchmark borealtc --protocol speed runs in process only (no --scheduler/--workers)")
         return _boreal_speed(data, args)
-    with progress_bar() as bar:
-        task = bar.add_task("folds × pipelines", total=None)
+    classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
+    bad = [c for c in classifiers if c not in ("knn", "svm", "gbt", "ens")]
+    if bad:
+        raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt, ens)")
+    options: dict[str, Any] = {
+        "folds": args.folds,
+        "protocol": args.protocol,
+        "classifiers": classifiers,
+        "pipelines": None if not args.pipelines else [p.strip() for p in args.pipelines.split(",") if p.strip()],
+    }
+    if args.scheduler is not None or args.workers is not None:
+        from proprioterrain.cluster import executor
 
-        def step(msg: str) -> None:
-            bar.console.print(msg, highlight=False)
-            bar.advance(task)
+        with executor(args.scheduler, args.workers) as ex:  # the executor's bar counts the folds
+            result = run_benchmark(
+                data,
+                executor=ex,
+                root=args.data.resolve(),
+                progress=lambda m: console.print(m, highlight=False),
+                on_failure=_report_failure,
+                **options,
+            )
+    else:
+        with progress_bar() as bar:
+            task = bar.add_task("folds × pipelines", total=None)
 
-        from proprioterrain.errors import InputError
+            def step(msg: str) -> None:
+                bar.console.print(msg, highlight=False)
+                bar.advance(task)
 
-        classifiers = [c.strip() for c in args.classifier.split(",") if c.strip()]
-        bad = [c for c in classifiers if c not in ("knn", "svm", "gbt", "ens")]
-        if bad:
-            raise InputError(f"unknown classifier {bad[0]!r} (use knn, svm, gbt, ens)")
-        result = run_benchmark(
-            data,
-            folds=args.folds,
-            progress=step,
-            protocol=args.protocol,
-            classifiers=classifiers,
-            pipelines=None if not args.pipelines else [p.strip() for p in args.pipelines.split(",") if p.strip()],
-        )
+            result = run_benchmark(data, progress=step, **options)
     split = "stratified 5-fold" if args.protocol == "published" else "whole runs, stratified group 5-fold"
     table = Table(title=f"BorealTC, {args.protocol} protocol (5 s partitions, {split}, 1.7 s windows)")
     table.add_column("pipeline")
@@ -1026,6 +1054,25 @@ def _boreal_speed(data: Any, args: argparse.Namespace) -> int:
     return 0
 
 
+def simulate_on(ex: Executor) -> Simulate:
+    """A :data:`proprioterrain.demo.Simulate` running one task per simulated run on ``ex`` (a cluster
+    :class:`~proprioterrain.cluster.Executor`): failures reported in one line each, then all raised."""
+    from proprioterrain.demo import simulate_one
+
+    def run(jobs: Sequence[dict[str, Any]], _workers: int) -> list[Recording]:
+        outcome = ex.run(
+            simulate_one,
+            list(jobs),
+            names=[f"{j['terrain']} {j['speed']} m/s seed {j['seed']}" for j in jobs],
+            description="simulating Spot",
+            on_failure=_report_failure,
+        )
+        outcome.raise_failures("simulated runs")
+        return outcome.done()
+
+    return run
+
+
 def _run_speed_benchmark(args: argparse.Namespace) -> int:
     from rich.table import Table
 
@@ -1036,8 +1083,20 @@ def _run_speed_benchmark(args: argparse.Namespace) -> int:
     seconds = (args.train_seconds, args.test_seconds, args.course_seconds)
     if min(seconds) < 5.0:
         raise InputError("benchmark speeds: every run needs at least 5 s (--train/--test/--course-seconds)")
-    plan = SpeedPlan(tuple(_seed_list(args.seeds)), *seconds, workers=args.workers)
-    res = run_speed_benchmark(plan, log=lambda m: console.print(m, highlight=False))
+    plan = SpeedPlan(tuple(_seed_list(args.seeds)), *seconds, workers=2 if args.workers is None else args.workers)
+
+    def log(message: str) -> None:
+        console.print(message, highlight=False)
+
+    if args.scheduler is None:
+        res = run_speed_benchmark(plan, log=log)
+    else:
+        from proprioterrain.cluster import executor
+
+        if args.workers is not None:
+            raise InputError("give --scheduler (a running cluster) or --workers (simulation processes), not both")
+        with executor(args.scheduler) as ex:
+            res = run_speed_benchmark(plan, simulate=simulate_on(ex), log=log)
     table = Table(title=f"SIMULATED speed benchmark, trained at 1.0 m/s only (seeds {args.seeds}): accuracy")
     table.add_column("pipeline")
     for key in KEYS:

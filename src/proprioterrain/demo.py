@@ -69,12 +69,25 @@ class DemoPlan:
 Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
 
 
+def _sim_job(job: dict[str, Any]) -> Any:
+    from proprioterrain.sim import SimJob
+
+    return SimJob(what=job["terrain"], speed=job["speed"], duration=job["duration"], seed=job["seed"])
+
+
 def simulate_with_mujoco(jobs: Sequence[dict[str, Any]], workers: int) -> list[Recording]:
     """The default data source: each job run by :func:`proprioterrain.sim.simulate_many`."""
-    from proprioterrain.sim import SimJob, simulate_many
+    from proprioterrain.sim import simulate_many
 
-    sim_jobs = [SimJob(what=j["terrain"], speed=j["speed"], duration=j["duration"], seed=j["seed"]) for j in jobs]
-    return simulate_many(sim_jobs, workers=workers, progress=True, description="simulating Spot")
+    return simulate_many([_sim_job(j) for j in jobs], workers=workers, progress=True, description="simulating Spot")
+
+
+def simulate_one(job: dict[str, Any]) -> Recording:
+    """One planned run in this process, as :func:`simulate_with_mujoco` runs it (a cluster task)."""
+    from proprioterrain.sim import simulate
+
+    sim = _sim_job(job)
+    return simulate(sim.what, sim.speed, sim.duration, sim.seed, options=sim.options)
 
 
 def plot_clusters(model: TerrainModel, recordings: Sequence[Recording], path: Path) -> Path:
