@@ -267,6 +267,9 @@ def test_benchmark_on_the_cluster_writes_the_in_process_figures(tmp_path: Path, 
     assert _without_timings(dask) == _without_timings(local)
     with pytest.raises(InputError, match="folder"):  # custom methods cannot be named to a worker
         run_benchmark(load_borealtc(data), executor=cluster, methods=[], folds=3)
+    # every fold fails on its worker (a folder the workers cannot see): each named, no figures
+    with pytest.raises(InputError, match=r"3 of 3 folds failed: fold 1: .*no such folder; fold 2: .*; fold 3: "):
+        run_benchmark(load_borealtc(data), executor=cluster, root=tmp_path / "elsewhere", folds=3, pipelines=["paper"])
     assert main([*cmd[:4], "--protocol", "speed", "--workers", "2"]) == 2
 
 
