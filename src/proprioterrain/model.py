@@ -298,25 +298,18 @@ def fit_projection(
         mu, sd = scaler.mean_, scaler.scale_
     else:
         mu, sd = np.zeros(X_in.shape[1]), np.ones(X_in.shape[1])
-    Z = (X_in - mu) / sd
-    pca = PCA(svd_solver="full").fit(Z)
-    c = n_components_for(pca.explained_variance_ratio_, variance)
-    components = pca.components_[:c]
-    points = (Z - pca.mean_) @ components.T
-    k = min(n_neighbors, points.shape[0])
-    return TerrainModel(
+    pca = PCA(svd_solver="full").fit((X_in - mu) / sd)
+    return _projected_model(
+        X_selected,
+        X_in,
+        y_idx,
         features=features,
         classes=classes,
         scale_mean=np.asarray(mu, dtype=np.float64),
         scale_std=np.asarray(sd, dtype=np.float64),
         pca_mean=np.asarray(pca.mean_, dtype=np.float64),
-        components=np.asarray(components, dtype=np.float64),
+        components=np.asarray(pca.components_, dtype=np.float64),
         explained_variance_ratio=np.asarray(pca.explained_variance_ratio_, dtype=np.float64),
-        train_features=np.ascontiguousarray(X_selected, dtype=np.float64),
-        train_points=np.ascontiguousarray(points, dtype=np.float64),
-        train_labels=np.asarray(y_idx, dtype=np.intp),
-        n_neighbors=k,
-        novelty_threshold=_novelty_threshold(points, k),
         params={
             "n_features": int(n_features if n_features is not None else len(features)),
             "variance": float(variance),
@@ -324,6 +317,43 @@ def fit_projection(
             "scale": bool(scale),
             **({"log_energy": True} if log_energy else {}),
         },
+    )
+
+
+def _projected_model(
+    X_selected: NDArray[np.float64],
+    X_in: NDArray[np.float64],
+    y_idx: NDArray[np.intp],
+    *,
+    features: tuple[str, ...],
+    classes: tuple[str, ...],
+    scale_mean: NDArray[np.float64],
+    scale_std: NDArray[np.float64],
+    pca_mean: NDArray[np.float64],
+    components: NDArray[np.float64],
+    explained_variance_ratio: NDArray[np.float64],
+    params: dict[str, Any],
+) -> TerrainModel:
+    """The model of a fitted scaler and full PCA (from rows or from summed statistics): the components cut at
+    ``params["variance"]``, the training windows (``X_in``: their scaler input) projected into the neighbour index."""
+    c = n_components_for(explained_variance_ratio, float(params["variance"]))
+    kept = np.ascontiguousarray(components[:c], dtype=np.float64)
+    points = ((X_in - scale_mean) / scale_std - pca_mean) @ kept.T
+    k = min(int(params["n_neighbors"]), points.shape[0])
+    return TerrainModel(
+        features=features,
+        classes=classes,
+        scale_mean=scale_mean,
+        scale_std=scale_std,
+        pca_mean=pca_mean,
+        components=kept,
+        explained_variance_ratio=explained_variance_ratio,
+        train_features=np.ascontiguousarray(X_selected, dtype=np.float64),
+        train_points=np.ascontiguousarray(points, dtype=np.float64),
+        train_labels=np.asarray(y_idx, dtype=np.intp),
+        n_neighbors=k,
+        novelty_threshold=_novelty_threshold(points, k),
+        params=params,
         info={"n_train_windows": int(X_selected.shape[0])},
     )
 
@@ -853,24 +883,17 @@ def _model_from_front(
 ) -> TerrainModel:
     """:func:`fit_projection`'s model, with the scaler and PCA from ``stats`` instead of the rows."""
     front = fit_front(stats, scale=bool(est.scale))
-    c = n_components_for(front.explained_variance_ratio, float(est.variance))
-    components = front.components[:c]
-    X_in = log_columns(X_selected, log_mask(features)) if log_energy else X_selected
-    points = ((X_in - front.scale_mean) / front.scale_std - front.pca_mean) @ components.T
-    k = min(int(est.n_neighbors), points.shape[0])
-    return TerrainModel(
+    return _projected_model(
+        X_selected,
+        log_columns(X_selected, log_mask(features)) if log_energy else X_selected,
+        y_idx,
         features=features,
         classes=classes,
         scale_mean=front.scale_mean,
         scale_std=front.scale_std,
         pca_mean=front.pca_mean,
-        components=np.ascontiguousarray(components),
+        components=front.components,
         explained_variance_ratio=front.explained_variance_ratio,
-        train_features=np.ascontiguousarray(X_selected, dtype=np.float64),
-        train_points=np.ascontiguousarray(points, dtype=np.float64),
-        train_labels=np.asarray(y_idx, dtype=np.intp),
-        n_neighbors=k,
-        novelty_threshold=_novelty_threshold(points, k),
         params={
             "n_features": int(est.n_features),
             "variance": float(est.variance),
@@ -878,7 +901,6 @@ def _model_from_front(
             "scale": bool(est.scale),
             **({"log_energy": True} if log_energy else {}),
         },
-        info={"n_train_windows": int(X_selected.shape[0])},
     )
 
 
