@@ -20,6 +20,8 @@ from proprioterrain.features import (
     energy_and_mean,
     families_spec,
     family_features,
+    heading_dependent,
+    heading_free_spec,
     parse_feature_name,
     resolve_window,
     window_features,
@@ -418,3 +420,47 @@ def test_plan_computes_only_what_it_is_asked_for() -> None:
     full = _full_before_the_plan(values[:, [2, 0]], 9, 1)
     assert np.array_equal(got, np.column_stack([full["energy"][:, 0], full["mean"][:, 1], full["energy"][:, 1]]))
     assert FeaturePlan([]).compute(values[:, :0], 9, 1).shape == (len(values) - 8, 0)
+
+
+def _turned(values: np.ndarray, names: list[str], yaw: np.ndarray) -> np.ndarray:
+    """``values`` seen from an odometry frame rotated by ``yaw`` (per sample): every odom-frame x/y pair rotates,
+    the quaternion's yaw turns; body-frame signals and vertical axes are untouched."""
+    out = values.copy()
+    c, s = np.cos(yaw), np.sin(yaw)
+    col = {n: i for i, n in enumerate(names)}
+    for n in names:
+        if n.endswith(".x") and n[:-2] + ".y" in col and ("odom" in n or "slip" in n or "normal" in n):
+            i, j = col[n], col[n[:-2] + ".y"]
+            out[:, i] = c * values[:, i] - s * values[:, j]
+            out[:, j] = s * values[:, i] + c * values[:, j]
+    qz, qw = col["body.odom.orientation.z"], col["body.odom.orientation.w"]
+    out[:, qz], out[:, qw] = np.sin(yaw / 2), np.cos(yaw / 2)
+    return out
+
+
+def test_heading_free_features_do_not_change_with_the_heading() -> None:
+    names = [
+        "joint.fl_hx.load", "body.odom.position.x", "body.odom.position.y", "body.odom.position.z",
+        "body.odom.orientation.x", "body.odom.orientation.y", "body.odom.orientation.z", "body.odom.orientation.w",
+        "body.vel_odom.linear.x", "body.vel_odom.linear.y", "body.vel_body.linear.x", "body.vel_body.angular.z",
+        "foot.fl.contact_normal.x", "foot.fl.contact_normal.y", "foot.fl.contact_normal.z",
+        "foot.fl.slip_velocity.x", "foot.fl.slip_velocity.y", "foot.fl.penetration_mean",
+    ]  # fmt: skip
+    rng = np.random.default_rng(3)
+    n = 60
+    values = rng.normal(size=(n, len(names)))
+    values[:, names.index("body.odom.orientation.z")] = 0.0
+    values[:, names.index("body.odom.orientation.w")] = 1.0
+    straight = Recording.from_arrays(np.arange(n) * 0.06, values=values, names=names)
+    turning = Recording.from_arrays(np.arange(n) * 0.06, values=_turned(values, names, 0.5 * np.arange(n) * 0.06),
+                                    names=names)  # fmt: skip
+    spec = default_spec(names)
+    free = heading_free_spec(spec)
+    assert [heading_dependent(s) for s in names] == [
+        False, True, True, True, True, True, True, True, True, True, False, False, True, True, False, True, True, False
+    ]  # fmt: skip
+    assert free.energy == tuple(s for s in spec.energy if not heading_dependent(s)) and free.mean == spec.mean
+    a, b = window_features(straight, free, 9), window_features(turning, free, 9)
+    np.testing.assert_array_equal(a.X, b.X)
+    full_a, full_b = window_features(straight, spec, 9), window_features(turning, spec, 9)
+    assert not np.allclose(full_a.X, full_b.X)  # the paper's candidates see the turn

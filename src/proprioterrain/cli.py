@@ -317,6 +317,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--speed-features", action="store_true", help="add the measured body speed (and with --gait the cadence)"
     )
+    p.add_argument(
+        "--heading-free",
+        action="store_true",
+        help="leave out the candidates that depend on the heading (odometry-frame pose and twist, horizontal axes "
+        "of the feet's terrain vectors), so that turns do not look like rough ground",
+    )
     _add_classifier_options(p)
     p.add_argument(
         "--smoothing",
@@ -421,8 +427,10 @@ def _run_train(args: argparse.Namespace) -> int:
         "condense": args.condense,
     }
     if _on_cluster(args):
-        if gait is not None or args.speed_features:
-            raise InputError("--gait and --speed-features train in process only: drop --scheduler/--workers/--cache")
+        if gait is not None or args.speed_features or args.heading_free:
+            raise InputError(
+                "--gait, --speed-features and --heading-free train in process only: drop --scheduler/--workers/--cache"
+            )
         model = _train_fleet(args, fit)
     else:
         model = train(
@@ -431,6 +439,7 @@ def _run_train(args: argparse.Namespace) -> int:
             families=args.families,
             gait=gait,
             speed_features=args.speed_features,
+            heading_free=args.heading_free,
             **fit,
         )
     if smoothing != "none":

@@ -33,6 +33,7 @@ share 0; a window with a single non-DC bin has entropy 0.
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -57,6 +58,8 @@ __all__ = [
     "energy_and_mean",
     "families_spec",
     "family_features",
+    "heading_dependent",
+    "heading_free_spec",
     "parse_feature_name",
     "resolve_window",
     "window_features",
@@ -191,6 +194,36 @@ def families_spec(signals: Iterable[str], families: str | Sequence[str] = "paper
         energy=tuple(s for k, s in ranked if k == "energy"),
         mean=tuple(s for k, s in ranked if k == "mean"),
         other=tuple((k, s) for k, s in ranked if k not in PAPER_KINDS),
+    )
+
+
+_HEADING_DEPENDENT = re.compile(
+    r"^(body\.(odom|vision)\.|body\.vel_(odom|vision)\.|foot\.[a-z]+\.(slip_distance|slip_velocity|contact_normal)\.[xy]$)"
+)
+
+
+def heading_dependent(signal: str) -> bool:
+    """Whether ``signal`` changes with where the robot heads rather than with the ground under it: the body pose
+    and twist in an odometry frame (``body.odom.*``, ``body.vel_odom.*``, ``vision`` alike; the trunk-frame twist
+    ``body.vel_body.*`` carries the same motion) and the horizontal (x, y) axes of the feet's terrain vectors,
+    which the driver gives in the odometry frame (slip distance, slip velocity, contact normal; z is vertical in
+    every frame and stays)."""
+    return bool(_HEADING_DEPENDENT.match(signal))
+
+
+def heading_free_spec(spec: FeatureSpec) -> FeatureSpec:
+    """``spec`` without the features of :func:`heading_dependent` signals.
+
+    A model trained on straight runs meets a turn as a rotating heading: the energy of a heading-dependent signal
+    (e.g. the yaw quaternion component) grows with the turn rate as if the ground were rough, so a turn on smooth
+    ground reads as rocks. Features of the remaining signals are the same whichever way the robot faces.
+    """
+    keep = [not heading_dependent(s) for _, s in spec.pairs]
+    n_e, n_m = len(spec.energy), len(spec.mean)
+    return FeatureSpec(
+        tuple(s for s, k in zip(spec.energy, keep[:n_e], strict=True) if k),
+        tuple(s for s, k in zip(spec.mean, keep[n_e : n_e + n_m], strict=True) if k),
+        tuple(p for p, k in zip(spec.other, keep[n_e + n_m :], strict=True) if k),
     )
 
 

@@ -36,7 +36,14 @@ from proprioterrain.classifiers import (
     softmax,
 )
 from proprioterrain.errors import InputError, ModelError
-from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
+from proprioterrain.features import (
+    FeatureSpec,
+    Windows,
+    families_spec,
+    heading_free_spec,
+    resolve_window,
+    window_features,
+)
 from proprioterrain.gait import GaitFeaturizer, GaitWindowing, gait_window_features, speed_spec
 from proprioterrain.paper import PAPER
 from proprioterrain.selection import FCQSelector
@@ -634,6 +641,7 @@ def train(
     seed: int = 0,
     gait: GaitWindowing | None = None,
     speed_features: bool = False,
+    heading_free: bool = False,
 ) -> TerrainModel:
     """The offline phase: labelled recordings → S = N windows → fitted :class:`TerrainModel`.
 
@@ -645,12 +653,16 @@ def train(
     ``condense`` caps the neighbour index at that many k-means prototypes (:func:`condense_model`, ``seed``).
     ``gait`` replaces the fixed N-sample windows by gait-cycle windows (:mod:`proprioterrain.gait`; ``window``
     is then unused, the model's window is ``gait.max_samples``); ``speed_features`` adds the measured body speed
-    (and, with ``gait``, the cadence) to the candidates.
+    (and, with ``gait``, the cadence) to the candidates; ``heading_free`` drops the candidates whose signals
+    depend on the heading (:func:`~proprioterrain.features.heading_free_spec`: turns then do not look like rough
+    ground).
     """
     if not recordings:
         raise InputError("no recordings to train on")
     rate = common_rate(recordings)
     spec = spec or candidate_spec(recordings, families)
+    if heading_free:
+        spec = heading_free_spec(spec)
     if speed_features:
         spec = speed_spec(spec, gait)
     if gait is None:

@@ -4,9 +4,16 @@ at 0.3, 0.5, 1.0 and 1.5 m/s, on the mixed course and on operator runs (SIMULATE
 The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per seed (``DemoPlan.seed``). The paper
 pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is chosen per seed by
 validation inside the 1.0 m/s training data only (leave one training seed out, mean accuracy): gait-cycle
-windows (1 or 2 cycles, energy per cycle, per sample or per metre walked) or the fixed window, each with and
-without the speed-aware features (:func:`proprioterrain.gait.speed_spec`; the fixed window without them is the
-paper's pipeline itself); ties go to the earlier candidate.
+windows (1 or 2 cycles, energy per cycle or per sample) or the fixed window, each with and without the
+speed-aware features (:func:`proprioterrain.gait.speed_spec`); ties go to the earlier candidate.
+
+Two choices are the design's, not validation's, because straight runs at one speed cannot show them (both were
+measured on development seeds 20-22, every speed and operator runs, never on the benchmark's seeds): every
+candidate is *heading-free* (:func:`proprioterrain.features.heading_free_spec`): the paper's candidates include
+the odometry-frame pose, whose energy (the yaw quaternion's above all) separates the terrains on straight runs
+through their heading wobble and reads a turn as rocks; and energy per metre walked is not a candidate: at a
+cadence that changes less than the speed it grows as 1/speed, and the development runs at 0.3-0.5 m/s collapsed
+to 0.34-0.41 with it (validation at 1.0 m/s ranked it first).
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
@@ -42,18 +49,30 @@ KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
 
 @dataclass(frozen=True)
 class Candidate:
-    """One robust-pipeline configuration: gait windows (None: the fixed window) and the speed-aware features."""
+    """One robust-pipeline configuration: gait windows (None: the fixed window), the speed-aware features, and
+    whether the heading-dependent candidates are left out (:func:`proprioterrain.features.heading_free_spec`)."""
 
     gait: GaitWindowing | None
     speed_features: bool
+    heading_free: bool = True
 
     @property
     def name(self) -> str:
         window = "fixed N" if self.gait is None else f"{self.gait.cycles} cycle(s), energy per {self.gait.energy_per}"
-        return window + (" + speed features" if self.speed_features else "")
+        return (
+            window
+            + (" + speed features" if self.speed_features else "")
+            + (", heading-free" if self.heading_free else "")
+        )
 
     def train(self, recordings: Sequence[Recording]) -> TerrainModel:
-        return train(recordings, **paper_kwargs(), gait=self.gait, speed_features=self.speed_features)
+        return train(
+            recordings,
+            **paper_kwargs(),
+            gait=self.gait,
+            speed_features=self.speed_features,
+            heading_free=self.heading_free,
+        )
 
 
 def candidates() -> list[Candidate]:
@@ -61,7 +80,7 @@ def candidates() -> list[Candidate]:
     out = [
         Candidate(GaitWindowing(cycles=k, energy_per=per), speed)
         for k in (1, 2)
-        for per in ("cycle", "sample", "metre")
+        for per in ("cycle", "sample")
         for speed in (False, True)
     ]
     return [*out, Candidate(None, True), Candidate(None, False)]
