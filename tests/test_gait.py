@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from proprioterrain.errors import InputError
-from proprioterrain.features import FeatureSpec
+from proprioterrain.features import FeatureSpec, heading_dependent, parse_feature_name
 from proprioterrain.gait import GaitWindowing, gait_window_features, touchdowns
 from proprioterrain.io import load_model, save_model
 from proprioterrain.model import train
@@ -118,6 +118,10 @@ def test_train_cli_gait_option(tmp_path: Path, capsys: pytest.CaptureFixture[str
     args = ["train", str(tmp_path / "train"), "--model", str(model), "--features", "6", "--variance", "0.9"]
     assert main([*args, "--gait", "2:metre:hr", "--speed-features"]) == 0
     assert load_model(model).gait == GaitWindowing(foot="hr", cycles=2, energy_per="metre")
+    assert any(heading_dependent(parse_feature_name(f)[1]) for f in load_model(model).info["candidate_features"])
+    assert main([*args, "--heading-free"]) == 0
+    candidates = [parse_feature_name(f)[1] for f in load_model(model).info["candidate_features"]]
+    assert candidates and not any(heading_dependent(s) for s in candidates)
     capsys.readouterr()
     assert main([*args, "--gait", "2:hourly"]) == 2
     err = capsys.readouterr().err.strip()

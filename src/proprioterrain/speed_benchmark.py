@@ -2,18 +2,19 @@
 at 0.3, 0.5, 1.0 and 1.5 m/s, on the mixed course and on operator runs (SIMULATED, MuJoCo Spot).
 
 The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per seed (``DemoPlan.seed``). The paper
-pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is chosen per seed by
-validation inside the 1.0 m/s training data only (leave one training seed out, mean accuracy): gait-cycle
-windows (1 or 2 cycles, energy per cycle or per sample) or the fixed window, each with and without the
-speed-aware features (:func:`proprioterrain.gait.speed_spec`); ties go to the earlier candidate.
+pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is the paper's fixed window
+over the *heading-free* candidates (:func:`proprioterrain.features.heading_free_spec`), with or without the
+speed-aware features (:func:`proprioterrain.gait.speed_spec`) as validation inside the 1.0 m/s training data
+chooses (leave one training seed out, mean accuracy; ties go to the earlier candidate).
 
-Two choices are the design's, not validation's, because straight runs at one speed cannot show them (both were
-measured on development seeds 20-22, every speed and operator runs, never on the benchmark's seeds): every
-candidate is *heading-free* (:func:`proprioterrain.features.heading_free_spec`): the paper's candidates include
-the odometry-frame pose, whose energy (the yaw quaternion's above all) separates the terrains on straight runs
-through their heading wobble and reads a turn as rocks; and energy per metre walked is not a candidate: at a
-cadence that changes less than the speed it grows as 1/speed, and the development runs at 0.3-0.5 m/s collapsed
-to 0.34-0.41 with it (validation at 1.0 m/s ranked it first).
+The rest is the design's, not validation's, because straight runs at one speed cannot show it; it was measured on
+development seeds 20-22 (every speed, mixed and operator runs), never on the benchmark's seeds. Heading-free: the
+paper's candidates include the odometry-frame pose, whose energy (the yaw quaternion's above all) separates the
+terrains on straight runs through their heading wobble and reads a turn as rocks. No gait-cycle windows
+(:mod:`proprioterrain.gait`, still available to ``train --gait``): validation at 1.0 m/s ranked them by noise and
+chose them on most seeds, and they lost below the training speed (energy per metre collapsed to 0.34 at 0.3 m/s,
+per cycle 0.78-0.82, against 0.91 for the fixed window) and on operator runs.
+
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
@@ -76,14 +77,9 @@ class Candidate:
 
 
 def candidates() -> list[Candidate]:
-    """The configurations validation chooses among, in tie-break order."""
-    out = [
-        Candidate(GaitWindowing(cycles=k, energy_per=per), speed)
-        for k in (1, 2)
-        for per in ("cycle", "sample")
-        for speed in (False, True)
-    ]
-    return [*out, Candidate(None, True), Candidate(None, False)]
+    """The configurations validation chooses among, in tie-break order: the fixed window, heading-free, with and
+    without the speed-aware features (the gait-window candidates are left out: see the module docstring)."""
+    return [Candidate(None, True), Candidate(None, False)]
 
 
 @dataclass(frozen=True)
