@@ -258,6 +258,15 @@ def test_tilt_reflex_steps_towards_the_fall_beyond_its_dead_band() -> None:
     np.testing.assert_array_equal(footholds(narrow, 20.0, 0.0), footholds(narrow, 0.0, 0.0))  # no reflex
 
 
+def test_wide_trot_stands_4_cm_wider_than_the_hips() -> None:
+    geo = sim_model.leg_geometry(sim_model.robot_spec().compile())
+    for params, widen in ((GaitParams(**WIDE_GAIT), 0.04), (GaitParams(), 0.0)):
+        ctrl = TrotController(geo, params, 0.01, [0.04] * 12)
+        feet = leg_fk(geo, np.reshape(ctrl.q_neutral, (4, 3)))  # relative to each hx joint
+        np.testing.assert_allclose(np.abs(feet[:, 1]), np.abs(geo.abduction) + widen, atol=1e-9)
+        assert np.all(np.sign(feet[:, 1]) == np.sign(geo.abduction))  # outward on both sides
+
+
 def test_payload_rides_on_the_trunk() -> None:
     model = sim_model.robot_spec(payload=10.0, payload_x=0.05).compile()
     assert model.body_mass.sum() == pytest.approx(42.5, abs=0.01)

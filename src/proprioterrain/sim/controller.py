@@ -39,6 +39,15 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   most 12 cm: a capture step, what a legged robot does when pushed) and the stance legs level half the excess (the
   low side extends). Without it a trunk rolling off the top of a rock kept rolling at ~50°/s through several
   steps and tipped over. Inside the dead band the controller is exactly the one above.
+- **Stance width** (wide variety). Each foot's neutral point sits 4 cm further out than under its hip
+  (±0.205 m instead of ±0.165 m from the trunk's centre line): a support 24 % wider against rolling. On soft
+  ground a diagonal sinks, the trunk rocks about it and, with feet under the hips, the rocking grew until the
+  trunk tipped (long wet grass under a heavy payload, the acceptance's failing row). A wider base is the plain
+  static remedy (the roll margin grows with the support's half-width); it is this controller's choice, not a
+  measured Spot stance. Chosen on seeds 20–39, never the
+  acceptance's 0–9: long wet grass at 0.5 m/s fell in 8 of 20 20 s runs with the feet under the hips, 2 of 20 with
+  them 4 cm out (3 and 8 cm: 1 of 10 and 3 of 10 on seeds 20–29, against 5 of 10); the largest rocks at
+  0.5 / 1.0 m/s 2 / 1 of 10 → 0 / 0, long wet grass at 1.0 m/s 3 → 1 of 10 (seeds 20–29).
 - **Start.** Standing still for 0.5 s, then the command ramps in over 1 s (at the start and after a fall).
 
 Per-leg arithmetic is plain Python on floats: for four legs, numpy's per-call overhead (µs) costs more than the
@@ -78,6 +87,7 @@ WIDE_GAIT = {
     "reflex_deadband": math.radians(12.0),
     "reflex_step": 1.0,
     "reflex_level": 0.5,
+    "stance_widen": 0.04,
 }
 
 
@@ -101,6 +111,8 @@ class GaitParams:
     reflex_deadband: float = 0.0
     reflex_step: float = 0.0
     reflex_level: float = 0.0
+    #: the neutral feet this far (m) outside the hips' lines (0: under them, the narrow variety)
+    stance_widen: float = 0.0
     #: cadence and stride with speed (0 and 0: the narrow variety's fixed trot): period ∝ (1 m/s ÷ v)^exponent
     #: and duty + slope·(1 m/s − v), v the commanded speed (≥ MIN_GAIT_SPEED)
     cadence_exponent: float = 0.0
@@ -193,7 +205,10 @@ class TrotController:
         self.lead = [float(v) / dt for v in servo_lead]  # kv/kp per joint, per tick
         self.legs = [_Leg(geo, k) for k in range(4)]
         self.hip_xy = [(float(h[0]), float(h[1])) for h in geo.hip]
-        self.neutral = [(0.0, float(geo.abduction[k]), -params.height) for k in range(4)]
+        self.neutral = [
+            (0.0, float(geo.abduction[k]) + math.copysign(params.stance_widen, float(geo.abduction[k])), -params.height)
+            for k in range(4)
+        ]
         self.reflex_ticks = 0  # ticks with the tilt reflex active (over the whole run, falls included)
         self.q_neutral = [q for k in range(4) for q in self.legs[k].ik(*self.neutral[k])]
         self.reset(0.0, 0.0)
