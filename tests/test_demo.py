@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from proprioterrain.demo import DemoPlan, run_demo, simulate_with_mujoco
+from proprioterrain.demo import DemoPlan, plan_jobs, run_demo, simulate_with_mujoco
 from proprioterrain.io import load_model
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
@@ -86,3 +86,17 @@ def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
     assert rich["mixed_accuracy"] == pytest.approx(np.mean([a == b for a, b in scored]), abs=1e-12)
     assert 0.0 <= rich["operator_accuracy"] <= 1.0 and 0.0 <= rich["operator_unknown_fraction"] <= 1.0
     assert json.loads((tmp_path / "results.json").read_text())["rich"]["mixed_accuracy"] == rich["mixed_accuracy"]
+
+
+def test_default_plan_tests_each_terrain_and_speed_on_four_seeds_of_60_s_in_all() -> None:
+    jobs = plan_jobs(DemoPlan())
+    for terrain in ("concrete", "grass", "rocks"):
+        seeds_seen: list[int] = []
+        for speed in (1.0, 0.5, 1.5):
+            runs = [j for j in jobs if j["role"] == f"test-{speed}" and j["terrain"] == terrain]
+            assert len(runs) == 4 and sum(j["duration"] for j in runs) == 60.0  # the simulated time of one 60 s run
+            assert all(j["speed"] == speed for j in runs)
+            seeds_seen += [j["seed"] for j in runs]
+        assert len(set(seeds_seen)) == 12  # every test run of a terrain is its own draw
+        train = {j["seed"] for j in jobs if j["terrain"] == terrain and j["role"].startswith("train")}
+        assert not train & set(seeds_seen)  # never a training run's seed

@@ -1,9 +1,10 @@
 """The paper's experiment plan, run end to end on the MuJoCo Spot simulator (``make demo``).
 
 Mirrors Section III of the paper: ~30 s of walking per terrain at 1 m/s for training (from several seeds, with a
-validation split held out by seed); 60 s per terrain at 1.0 and 0.5 m/s with other seeds for testing ("another
-day"); and a mixed course concrete → grass → rocks at 1 m/s, classified at every sample (S = 1) to measure the lag
-at transitions. Every figure it prints is SIMULATED and says so.
+validation split held out by seed); 60 s per terrain at 1.0, 0.5 and 1.5 m/s with other seeds for testing
+("another day"), as four 15 s runs of four seeds (four terrain-family draws per terrain and speed, so that a speed
+effect is not swamped by one draw's luck); and a mixed course concrete → grass → rocks at 1 m/s, classified at
+every sample (S = 1) to measure the lag at transitions. Every figure it prints is SIMULATED and says so.
 
 Beside the paper's pipeline the same runs, with the same train/test split, go through the rich one (every feature
 family, FCQ K, then an RBF-SVM or LightGBM head): its window, K and head are chosen by ``tune``'s grouped
@@ -51,8 +52,9 @@ class DemoPlan:
 
     train_seeds: tuple[int, ...] = (1, 2, 3)
     train_seconds: float = 12.0
-    test_seeds: tuple[int, ...] = (101,)
-    test_seconds: float = 60.0
+    #: test runs per terrain and speed: one per seed (each seed + 10 × speed), ``test_seconds`` each
+    test_seeds: tuple[int, ...] = (101, 121, 141, 161)
+    test_seconds: float = 15.0
     test_speeds: tuple[float, ...] = (1.0, 0.5, 1.5)
     mixed_seed: int = 201
     mixed_seconds: float = 60.0

@@ -81,6 +81,7 @@ class SpeedPlan:
     def demo_plan(self, seed: int) -> DemoPlan:
         return DemoPlan(
             train_seconds=self.train_seconds,
+            test_seeds=(101,),
             test_seconds=self.test_seconds,
             test_speeds=SPEEDS,
             mixed_seconds=self.course_seconds,
