@@ -310,7 +310,8 @@ def test_missing_messages_are_waited_for_one_window_then_sent_without() -> None:
     core.on_feet(feet(), 1.001)  # complete (the twist came just before)
     assert core.on_joint_states(joints(5.06), 1.060) == []  # no feet, no twist this time
     assert core.poll(1.065) == []  # window still open
-    (out,) = core.poll(1.071)
+    assert core.poll(1.071) == []  # closed, but what arrived in time may not have been handled yet
+    (out,) = core.poll(1.076)  # closed already at the previous poll
     t, sample = rec.samples[-1]
     assert t == pytest.approx(5.06) and not any(k.startswith("foot.") for k in sample)
     assert sample["body.vel_odom.linear.x"] == 1.0  # the latest twist
@@ -323,6 +324,40 @@ def test_missing_messages_are_waited_for_one_window_then_sent_without() -> None:
     (out,) = core.on_joint_states(joints(5.18), 1.180)
     assert out.time == pytest.approx(5.12) and core.on_feet(feet(), 1.300) == []
     assert len(warnings) == 2  # once per kind
+
+
+def test_a_late_timer_does_not_split_a_burst_the_middleware_still_holds() -> None:
+    """The arrival pattern of a node paused between two callbacks (tests/test_ros2.py under load): a burst
+    arrived together, the node handled its joint_states, then, 40 ms later, rclpy ran the ready timer before the
+    ready feet and twist subscriptions. The burst stays one sample, and the next burst takes its own feet and
+    twist (not the ones of the burst before, which arrived within its window of the next joint_states)."""
+    core, rec, warnings = _core()
+    core.poll(0.995)
+    core.on_joint_states(joints(5.0), 1.000)
+    core.poll(1.005)
+    assert core.poll(1.040) == []  # the late timer: the window closed meanwhile
+    assert core.on_feet(feet(), 1.001) == []  # arrival times: handled late, arrived in time
+    (out,) = core.on_twist(twist(vx=7.0), 1.002)
+    assert out.time == 5.0 and rec.samples[0][1]["body.vel_odom.linear.x"] == 7.0
+    assert any(k.startswith("foot.") for k in rec.samples[0][1])
+    core.on_joint_states(joints(5.06), 1.060)
+    core.on_feet(feet(), 1.061)
+    (out,) = core.on_twist(twist(vx=8.0), 1.062)
+    assert out.time == pytest.approx(5.06) and rec.samples[1][1]["body.vel_odom.linear.x"] == 8.0
+    assert warnings == [] and len(rec.samples) == 2
+
+
+def test_arrival_time_is_when_the_middleware_received_the_message() -> None:
+    """ROS 2 passes the middleware's receive time (``MessageInfo``, system ns) on the monotonic clock: a
+    callback run 40 ms after the message arrived says it arrived 40 ms ago; without the info, the call time."""
+    from proprioterrain.spot.ros.ros2_node import arrival_time
+
+    wall_ns = 1_797_911_000_123_000_000
+    info = {"source_timestamp": wall_ns - 40_100_000, "received_timestamp": wall_ns - 40_000_000}
+    assert arrival_time(info, 500.0, wall_ns) == pytest.approx(499.960)
+    assert arrival_time({"received_timestamp": 0}, 500.0, wall_ns) == 500.0  # not filled by the middleware
+    assert arrival_time(None, 500.0, wall_ns) == 500.0
+    assert arrival_time({"received_timestamp": wall_ns + 5_000_000}, 500.0, wall_ns) == 500.0  # clock stepped
 
 
 def test_a_model_without_feet_or_twist_does_not_wait_for_them() -> None:

@@ -5,8 +5,10 @@ time), ``status/feet`` (no stamp) and ``odometry/twist``, in quick succession on
 arrival order is not guaranteed. :class:`NodeCore` pairs the feet message received within ``burst_window``
 seconds of a ``joint_states`` with it, adds the latest twist, turns the lot into one sample (signal name →
 value, the 144-signal naming) and feeds it to the streaming classifier. A sample is complete as soon as the
-messages the model needs have arrived; otherwise it is sent when the window closes (:meth:`NodeCore.poll`) or the
-next ``joint_states`` arrives, without what is missing.
+messages the model needs have arrived; otherwise it is sent once the window has closed (:meth:`NodeCore.poll`) or
+the next ``joint_states`` arrives, without what is missing. Receive times are when the middleware got the message
+(ROS 2 ``MessageInfo``), not when a callback ran: a node paused between two callbacks (scheduler, garbage
+collector, a slow callback before) still pairs the messages that arrived together.
 
 Messages are read by attribute, so the same code reads rospy (genpy), rclpy and ``rosbags`` message objects.
 Problems (a missing joint, NaN, a feet message without four feet, ...) are reported once per kind through the
@@ -524,6 +526,7 @@ class NodeCore:
         self._twist_received = -math.inf
         self._last_stamp: float | None = None
         self._last_received: float | None = None
+        self._last_poll = -math.inf
         self._fast = self._slow = 0
         self._in_burst = False
         self._publishers: dict[str, int] = {}
@@ -740,10 +743,15 @@ class NodeCore:
 
     def poll(self, now: float) -> list[Output]:
         """Send the pending sample once its burst window has closed (call this from a timer); also carry out a
-        requested reload and look at the model file for a replacement."""
+        requested reload and look at the model file for a replacement.
+
+        The window must already have been closed at the previous poll: messages that arrived in time may still
+        wait in the middleware when a late timer fires (rclpy runs ready timers before ready subscriptions), and
+        they are handled before the next poll."""
         self._maintain(now)
         with self._lock:
-            if self._pending is not None and now - self._pending.received > self.burst_window:
+            closed_by, self._last_poll = self._last_poll, now
+            if self._pending is not None and closed_by - self._pending.received > self.burst_window:
                 return self._flush()
             return []
 

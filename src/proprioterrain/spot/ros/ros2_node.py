@@ -62,9 +62,24 @@ from proprioterrain.spot.ros.common import (
     with_overrides,
 )
 
-__all__ = ["main"]
+__all__ = ["arrival_time", "main"]
 
 NODE_NAME = "proprioterrain_terrain"
+
+
+def arrival_time(info: Any, monotonic: float, wall_ns: int) -> float:
+    """When the middleware received a message, on :class:`NodeCore`'s monotonic clock: ``monotonic`` (now) less
+    the message's age by ``MessageInfo.received_timestamp`` (system time, ns); ``monotonic`` when there is none.
+
+    The callback's own time is late by whatever ran before it (other callbacks, a scheduler or GC pause), and
+    would split a burst that arrived together."""
+    received = int(info.get("received_timestamp") or 0) if isinstance(info, dict) else 0
+    age = (wall_ns - received) * 1e-9
+    return monotonic - age if received > 0 and age >= 0 else monotonic
+
+
+def _arrival(info: Any) -> float:
+    return arrival_time(info, time.monotonic(), time.time_ns())
 
 
 def _import_ros() -> Any:
@@ -124,10 +139,13 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
                 events = PublisherEventCallbacks(matched=self._matched(topic, "subscriber"))
                 return self.create_publisher(kind, topic, 10, event_callbacks=events)
 
-            def subscribe(kind: Any, topic: str, callback: Any) -> None:
+            def subscribe(kind: Any, topic: str, callback: Any, *, with_info: bool = False) -> None:
+                """``with_info``: ``callback(msg, info)`` gets the ``MessageInfo`` (rclpy passes it to a callback
+                of two parameters)."""
                 events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher", self.core.publishers))
                 guarded = self.core.guard(topic, callback)
-                self.create_subscription(kind, topic, guarded, qos_profile_sensor_data, event_callbacks=events)
+                handler = (lambda msg, info: guarded(msg, info)) if with_info else guarded
+                self.create_subscription(kind, topic, handler, qos_profile_sensor_data, event_callbacks=events)
 
             self._label = publisher(String, t.label)
             self._reason = publisher(String, t.reason)
@@ -135,9 +153,9 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self._cost = publisher(Float32, t.cost)
             self._filtered_label = publisher(String, t.filtered_label)
             self._filtered_proba = publisher(Float32MultiArray, t.filtered_probabilities)
-            subscribe(JointState, t.joint_states, self._on_joint_states)
-            subscribe(FootStateArray, t.feet, self._on_feet)
-            subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
+            subscribe(JointState, t.joint_states, self._on_joint_states, with_info=True)
+            subscribe(FootStateArray, t.feet, self._on_feet, with_info=True)
+            subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist, with_info=True)
             self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
             self.create_service(Trigger, "~/reload_model", self._on_reload)
             self._mobility(t)
@@ -183,14 +201,14 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
 
             return callback
 
-        def _on_joint_states(self, msg: Any) -> None:
-            self._publish(self.core.on_joint_states(msg, time.monotonic()))
+        def _on_joint_states(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_joint_states(msg, _arrival(info)))
 
-        def _on_feet(self, msg: Any) -> None:
-            self._publish(self.core.on_feet(msg, time.monotonic()))
+        def _on_feet(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_feet(msg, _arrival(info)))
 
-        def _on_twist(self, msg: Any) -> None:
-            self._publish(self.core.on_twist(msg, time.monotonic()))
+        def _on_twist(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_twist(msg, _arrival(info)))
 
         def _on_timer(self) -> None:
             self._publish(self.core.poll(time.monotonic()))
