@@ -15,11 +15,12 @@ The defects (by joint_states index ``k``; each sample is one driver burst: joint
 from __future__ import annotations
 
 import math
+import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -315,9 +316,9 @@ def wait_for(
 
 def start_ros2_player(bag: Path, env: dict[str, str], *args: str) -> subprocess.Popen[bytes]:
     """``tests/ros2_player.py BAG ARGS`` started and READY (its publishers made; it plays on "go" on stdin)."""
-    player = subprocess.Popen(
+    player = start_process(
         [sys.executable, str(Path(__file__).resolve().parent / "ros2_player.py"), str(bag), *args],
-        env=env,
+        env,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -378,15 +379,54 @@ class Ros2Listener:
         rclpy.try_shutdown(context=self.context)
 
 
+_GROUPS: set[int] = set()
+"""Process ids of the processes :func:`start_process` started that lead a process group of their own."""
+
+
+def start_process(argv: Sequence[str], env: Mapping[str, str], **options: Any) -> subprocess.Popen[bytes]:
+    """``argv`` started in a session (process group) of its own, for :func:`stop_process` to stop what it started
+    too: ``rosbag play`` and ``roscore`` run children (the C++ player; rosmaster and rosout) that a signal to
+    the leader alone leaves running, reparented to PID 1, past the test."""
+    proc: subprocess.Popen[bytes] = subprocess.Popen(list(argv), env=dict(env), start_new_session=True, **options)
+    _GROUPS.add(proc.pid)
+    return proc
+
+
+def run_process(argv: Sequence[str], env: Mapping[str, str], timeout: float) -> subprocess.CompletedProcess[bytes]:
+    """``subprocess.run(argv, capture_output=True, timeout=timeout)`` in a group of its own: on a timeout (which
+    raises ``TimeoutExpired`` as ``run`` does) the whole group is stopped, not only the leader."""
+    proc = start_process(argv, env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    finally:
+        stop_process(proc)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
 def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
-    """Stop a node or player as Ctrl-C would (SIGINT), killing it if it does not exit in ``timeout`` s."""
+    """Stop a node, player or master as Ctrl-C would (SIGINT), killing it if it does not exit in ``timeout`` s;
+    for one :func:`start_process` started, its whole process group, and what outlived the leader is killed."""
+    group = proc.pid in _GROUPS
+
+    def send(sig: signal.Signals) -> None:
+        try:
+            if group:
+                os.killpg(proc.pid, sig)
+            else:
+                proc.send_signal(sig)
+        except ProcessLookupError:  # already gone
+            pass
+
     if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+        send(signal.SIGINT)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            send(signal.SIGKILL)
             proc.wait()
+    if group:
+        send(signal.SIGKILL)  # children that outlived their leader
+        _GROUPS.discard(proc.pid)
     return proc.returncode
 
 

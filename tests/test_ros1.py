@@ -29,6 +29,8 @@ from ros_testing import (
     expected_outputs,
     expected_samples,
     replay_recording,
+    run_process,
+    start_process,
     steady_speed,
     stop_process,
     terrain_recording,
@@ -82,7 +84,7 @@ def roscore(tmp_path: Path) -> Iterator[dict[str, str]]:
     env = ros1_environment(os.environ)
     env.update(ROS_MASTER_URI=uri, ROS_HOSTNAME="127.0.0.1", ROS_HOME=str(tmp_path / "ros"), PYTHONUNBUFFERED="1")
     with (tmp_path / "roscore.log").open("wb") as fh:
-        core = subprocess.Popen(["roscore", "-p", str(port)], env=env, stdout=fh, stderr=subprocess.STDOUT)
+        core = start_process(["roscore", "-p", str(port)], env, stdout=fh, stderr=subprocess.STDOUT)
 
     def master_up() -> bool:
         try:
@@ -121,19 +123,16 @@ def test_node_publishes_the_streaming_classifiers_labels(tmp_path: Path, roscore
     log, heard = tmp_path / "node.log", tmp_path / "heard.jsonl"
     argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
-    listener = subprocess.Popen(
-        [str(python), str(HERE / "ros1_listener.py"), str(heard), "/spot"], env=roscore, stdout=subprocess.PIPE
+        node = start_process(argv, roscore, stdout=fh, stderr=subprocess.STDOUT)
+    listener = start_process(
+        [str(python), str(HERE / "ros1_listener.py"), str(heard), "/spot"], roscore, stdout=subprocess.PIPE
     )
     try:
         assert listener.stdout is not None
         assert listener.stdout.readline().strip() == b"READY", "the listener never connected to the node"
         # --wait-for-subscribers: play starts once the node is connected to every played topic
-        play = subprocess.run(
-            ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *TOPICS],
-            env=roscore,
-            capture_output=True,
-            timeout=40,
+        play = run_process(
+            ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *TOPICS], roscore, timeout=40
         )
         assert play.returncode == 0, play.stderr.decode()
         n = len(expected.labels)
@@ -279,25 +278,37 @@ class _Run:
         self.log, self.heard = tmp_path / "node.log", tmp_path / "heard.jsonl"
         argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03", *options]
         with self.log.open("wb") as fh:
-            self.node = subprocess.Popen(argv, env=env, stdout=fh, stderr=subprocess.STDOUT)
+            self.node = start_process(argv, env, stdout=fh, stderr=subprocess.STDOUT)
         filtered = ["filtered"] if "--smoothing" in options else []
-        self.listener = subprocess.Popen(
-            [str(self.python), str(HERE / "ros1_listener.py"), str(self.heard), "/spot", *filtered],
-            env=env,
-            stdout=subprocess.PIPE,
-        )
-        assert self.listener.stdout is not None
-        assert self.listener.stdout.readline().strip() == b"READY", "the listener never connected to the node"
+        try:
+            self.listener = start_process(
+                [str(self.python), str(HERE / "ros1_listener.py"), str(self.heard), "/spot", *filtered],
+                env,
+                stdout=subprocess.PIPE,
+            )
+            assert self.listener.stdout is not None
+            ready = self.listener.stdout.readline().strip() == b"READY"
+            assert ready, "the listener never connected to the node"
+        except BaseException:  # the test never gets a _Run to stop: nothing may outlive it
+            if hasattr(self, "listener"):
+                stop_process(self.listener)
+            stop_process(self.node)
+            raise
 
     def heard_(self, key: str) -> list[Any]:
         return _messages(self.heard)[key]
 
     def play(self, bag: Path, *options: str, players: int = 1) -> None:
         argv = ["rosbag", "play", "-q", "--wait-for-subscribers", *options, str(bag), "--topics", *TOPICS]
-        procs = [subprocess.Popen(argv, env=self.env, stderr=subprocess.PIPE) for _ in range(players)]
-        for proc in procs:
-            _, err = proc.communicate(timeout=60)
-            assert proc.returncode == 0, err.decode()
+        procs: list[subprocess.Popen[bytes]] = []
+        try:
+            procs += [start_process(argv, self.env, stderr=subprocess.PIPE) for _ in range(players)]
+            for proc in procs:
+                _, err = proc.communicate(timeout=60)
+                assert proc.returncode == 0, err.decode()
+        finally:
+            for proc in procs:
+                stop_process(proc)
 
     def wait_labels(self, n: int) -> None:
         _wait(lambda: min(len(self.heard_("label")), len(self.heard_("reason"))) >= n, 5, f"{n} labels", self.node)
@@ -309,7 +320,7 @@ class _Run:
             "r = rospy.ServiceProxy('/proprioterrain_terrain/reload_model', Trigger)(); "
             "print(json.dumps([r.success, r.message]))"
         )
-        run = subprocess.run([str(self.python), "-c", script], env=self.env, capture_output=True, timeout=60)
+        run = run_process([str(self.python), "-c", script], self.env, timeout=60)
         assert run.returncode == 0, run.stderr.decode()
         ok, message = json.loads(run.stdout)
         return bool(ok), str(message)
@@ -457,9 +468,9 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
     argv = [str(PROPRIOTERRAIN), "ros1", "--model", str(model), "--burst-window", "0.03",
             "--map-resolution", "0.5", "--map-extent", "20", "--map-rate", "5"]  # fmt: skip
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
-    listener = subprocess.Popen(
-        [str(python), str(HERE / "ros1_map_listener.py"), str(heard), "/spot"], env=roscore, stdout=subprocess.PIPE
+        node = start_process(argv, roscore, stdout=fh, stderr=subprocess.STDOUT)
+    listener = start_process(
+        [str(python), str(HERE / "ros1_map_listener.py"), str(heard), "/spot"], roscore, stdout=subprocess.PIPE
     )
     last = float(rec.time[-1])
 
@@ -475,10 +486,9 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
     try:
         assert listener.stdout is not None
         assert listener.stdout.readline().strip() == b"READY", "the map listener never connected to the node"
-        play = subprocess.run(
+        play = run_process(
             ["rosbag", "play", "-q", "--wait-for-subscribers", str(bag), "--topics", *TOPICS, "/spot/odometry"],
-            env=roscore,
-            capture_output=True,
+            roscore,
             timeout=60,
         )
         assert play.returncode == 0, play.stderr.decode()

@@ -28,6 +28,7 @@ from ros_testing import (
     expected_outputs,
     expected_samples,
     replay_recording,
+    start_process,
     start_ros2_player,
     steady_speed,
     stop_process,
@@ -131,7 +132,7 @@ def test_node_publishes_the_streaming_classifiers_labels(
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process(argv, ros_env, stdout=fh, stderr=subprocess.STDOUT)
     player = None
     try:
         # discovery, awaited from both sides of every topic: node → listener, then player → node
@@ -155,8 +156,8 @@ def test_node_publishes_the_streaming_classifiers_labels(
         listener.spin_until(lambda: len(listener.costs) >= len(expected.costs), 2, "the costs", node)
         assert node.poll() is None, "the node died"
     finally:
-        if player is not None and player.poll() is None:
-            player.kill()
+        if player is not None:
+            stop_process(player)
         status = stop_process(node)
     text = log.read_text()
     print(text)
@@ -210,7 +211,7 @@ def _start_node(
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen([*argv, *options], env=env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process([*argv, *options], env, stdout=fh, stderr=subprocess.STDOUT)
     topics = ["label", "reason", "probabilities", "cost"]
     topics += ["filtered/label", "filtered/probabilities"] if "--smoothing" in options else []
     outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in topics]
@@ -248,8 +249,7 @@ def _play(
             assert proc.returncode == 0, proc.communicate()[0].decode()
     finally:
         for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
+            stop_process(proc)
 
 
 def _settle(listener: Listener, node: Any, quiet: float = 1.0) -> None:
@@ -465,7 +465,7 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03",
             "--map-resolution", "0.5", "--map-extent", "20", "--map-rate", "5"]  # fmt: skip
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process(argv, ros_env, stdout=fh, stderr=subprocess.STDOUT)
     last = float(rec.time[-1])
 
     def stamp(msg: Any) -> float:

@@ -40,6 +40,8 @@ from ros_testing import (
     expected_outputs,
     expected_samples,
     replay_recording,
+    start_process,
+    stop_process,
     trained_gait_model,
     trained_model,
     trotting,
@@ -671,3 +673,29 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
     ):
         with pytest.raises(InputError, match=needle):
             MapConfig(**bad)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------------- test helpers
+def test_stop_process_stops_what_the_process_started() -> None:
+    """As ``rosbag play`` (Python) runs the C++ player: a child that Ctrl-C to its parent alone leaves running (a
+    shell's background job ignores SIGINT) goes with its parent, and does not outlive the test."""
+    import os
+    import subprocess
+    import time
+
+    proc = start_process(["sh", "-c", "sleep 300 & echo $!; wait"], os.environ, stdout=subprocess.PIPE)
+    assert proc.stdout is not None
+    child = int(proc.stdout.readline())
+    assert stop_process(proc, timeout=5.0) != 0
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                return fh.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie waits for PID 1 to reap it
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 5.0
+    while alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive(child), f"the child {child} outlived its stopped parent"

@@ -32,7 +32,7 @@ from proprioterrain.model import train
 from proprioterrain.signals import Recording
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.streaming import StreamingClassifier
-from ros_testing import Ros2Listener, _stamp, start_ros2_player, stop_process
+from ros_testing import Ros2Listener, _stamp, run_process, start_process, start_ros2_player, stop_process
 
 pytestmark = [
     pytest.mark.sim,
@@ -165,8 +165,8 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
     expected = _course_decisions(sim, course)
     bag = write_spot_bag(sim[course], tmp_path / "spot.bag", driver="ros1", time_offset=OFFSET)
     heard, log = tmp_path / "driver.jsonl", tmp_path / "node.log"
-    driver = subprocess.Popen(
-        [str(python), str(HERE / "ros1_mobility_driver.py"), str(heard)], env=roscore, stdout=subprocess.PIPE
+    driver = start_process(
+        [str(python), str(HERE / "ros1_mobility_driver.py"), str(heard)], roscore, stdout=subprocess.PIPE
     )
     node = None
     try:
@@ -174,12 +174,11 @@ def test_ros1_terrain_params_called_once_per_decision_with_mobility_hint_and_spe
         assert driver.stdout.readline().strip() == b"READY", "the stand-in driver never registered its service"
         with log.open("wb") as fh:
             argv = [str(PROPRIOTERRAIN), "ros1", *_settings_argv(sim), "--set-terrain-params"]
-            node = subprocess.Popen(argv, env=roscore, stdout=fh, stderr=subprocess.STDOUT)
+            node = start_process(argv, roscore, stdout=fh, stderr=subprocess.STDOUT)
         assert driver.stdout.readline().strip() == b"CONNECTED", "the node's mobility topics never connected"
-        play = subprocess.run(
+        play = run_process(
             ["rosbag", "play", "-q", "-r", str(RATE), "--wait-for-subscribers", str(bag), "--topics", *TOPICS1],
-            env=roscore,
-            capture_output=True,
+            roscore,
             timeout=180,
         )
         assert play.returncode == 0, play.stderr.decode()
@@ -258,7 +257,7 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", *_settings_argv(sim), "--namespace", "/spot"]
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process(argv, ros_env, stdout=fh, stderr=subprocess.STDOUT)
     player = None
     lis = mobility_listener
     try:
@@ -279,8 +278,8 @@ def test_ros2_mobility_hint_and_speed_limit_follow_the_decisions(
         lis.spin_until(lambda: time.monotonic() > deadline, 5, "anything more", node)
         assert node.poll() is None, "the node died"
     finally:
-        if player is not None and player.poll() is None:
-            player.kill()
+        if player is not None:
+            stop_process(player)
         status = stop_process(node)
     text = log.read_text()
     assert status == 0, text
