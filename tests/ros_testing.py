@@ -277,6 +277,19 @@ def expected_outputs(rec: Recording, model: Path) -> Expected:
     return out
 
 
+def filtered_outputs(rec: Recording, model: Path, smoothing: str) -> tuple[list[str], list[tuple[str, list[float]]]]:
+    """The classes and the smoothed (label, probabilities in class order) of a streaming classifier with
+    ``smoothing`` fed :func:`expected_samples`: what the node publishes on ``terrain/filtered/*``, one per sample
+    classified (none while the window fills or for a skipped sample)."""
+    twin = StreamingClassifier.load(model, smoothing=smoothing)
+    want = []
+    for t, sample in expected_samples(rec):
+        pred = None if sample is None else twin.update(t, sample)
+        if pred is not None and pred.ok:
+            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    return list(twin.classes), want
+
+
 def replay_recording(driver: Driver) -> Recording:
     """The replayed data: concrete → grass → concrete, 40 samples each (7.2 s at the driver's 16.7 Hz)."""
     return terrain_recording(("concrete", "grass", "concrete"), 40, seed=3, terrain_block=driver == "ros1")

@@ -27,7 +27,7 @@ from ros_testing import (
     LOGGED_ONCE,
     defective_bag,
     expected_outputs,
-    expected_samples,
+    filtered_outputs,
     replay_recording,
     run_process,
     start_process,
@@ -358,18 +358,11 @@ def test_node_survives_a_driver_restart_and_a_bag_played_in_a_loop(tmp_path: Pat
 def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, roscore: dict[str, str]) -> None:
     """--smoothing bayes: the four topics as without it; the filtered label/probabilities those of a streaming
     classifier with the same filter fed the same samples, one per sample classified."""
-    from proprioterrain.streaming import StreamingClassifier
-
     model = trained_model("ros1", tmp_path / "model.npz")
     rec = steady_speed(_short_bag(tmp_path)[0])
     bag = defective_bag(rec, tmp_path / "steady.bag", "ros1")
     expected = expected_outputs(rec, model)
-    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
-    want = []
-    for t, sample in expected_samples(rec):
-        pred = None if sample is None else twin.update(t, sample)
-        if pred is not None and pred.ok:
-            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    classes, want = filtered_outputs(rec, model, "bayes:0.5:0.2")
     run = _Run(tmp_path, model, roscore, "--smoothing", "bayes:0.5:0.2")
     try:
         run.play(bag)
@@ -380,7 +373,7 @@ def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, r
     assert run.heard_("label") == expected.labels and run.heard_("cost") == pytest.approx(expected.costs)
     assert run.heard_("filtered_label") == [w[0] for w in want] and len(want) > 10
     for msg, (_, want_p) in zip(run.heard_("filtered_probabilities"), want, strict=True):
-        assert msg["labels"] == [",".join(twin.classes)]
+        assert msg["labels"] == [",".join(classes)]
         assert msg["data"] == pytest.approx(want_p, abs=1e-6)
     assert "smoothed beside them on /spot/terrain/filtered/label" in text
 

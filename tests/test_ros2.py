@@ -26,7 +26,7 @@ from ros_testing import (
     Ros2Listener,
     defective_bag,
     expected_outputs,
-    expected_samples,
+    filtered_outputs,
     replay_recording,
     start_process,
     start_ros2_player,
@@ -272,18 +272,11 @@ def _wait_labels(listener: Listener, n: int, node: Any) -> None:
 def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, ros_env: dict[str, str]) -> None:
     """--smoothing bayes: the four topics as without it, the filtered label/probabilities those of a streaming
     classifier with the same filter fed the same samples."""
-    from proprioterrain.streaming import StreamingClassifier
-
     model = trained_model("ros2", tmp_path / "model.npz")
     rec = steady_speed(_short_bag(tmp_path)[0])
     bag = defective_bag(rec, tmp_path / "steady-bag", "ros2")
     expected = expected_outputs(rec, model)
-    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
-    want = []
-    for t, sample in expected_samples(rec):
-        pred = None if sample is None else twin.update(t, sample)
-        if pred is not None and pred.ok:
-            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    classes, want = filtered_outputs(rec, model, "bayes:0.5:0.2")
     listener = Listener("/spot", filtered=True)
     try:
         node, log = _start_node(tmp_path, model, ros_env, listener, "--smoothing", "bayes:0.5:0.2")
@@ -299,7 +292,7 @@ def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, r
         assert len(listener.filtered_labels) == len(listener.filtered_probabilities) == len(want) > 10
         assert listener.filtered_labels == [w[0] for w in want]
         for msg, (_, want_p) in zip(listener.filtered_probabilities, want, strict=True):
-            assert msg.layout.dim[0].label.split(",") == list(twin.classes)
+            assert msg.layout.dim[0].label.split(",") == classes
             assert list(msg.data) == pytest.approx(want_p, abs=1e-6)
         assert "smoothed beside them on /spot/terrain/filtered/label" in log.read_text()
     finally:
