@@ -349,6 +349,27 @@ def test_a_late_timer_does_not_split_a_burst_the_middleware_still_holds() -> Non
     assert warnings == [] and len(rec.samples) == 2
 
 
+def test_bursts_delivered_closer_than_the_window_keep_their_own_twist() -> None:
+    """A driver (or the middleware) catching up delivers robot states 21 ms apart, closer than a 30 ms window: the
+    twist that went with the burst before is not taken for an early twist of the next one (tests/test_ros2.py
+    under load: a probability off, no problem said)."""
+    warnings: list[str] = []
+    rec = Recorder(NEEDS_ALL)
+    core = NodeCore(rec, warnings.append, burst_window=0.03)
+    for k, at in enumerate((1.000, 1.021, 1.042)):
+        assert core.on_joint_states(joints(5.0 + 0.06 * k), at) == []
+        assert core.on_feet(feet(), at + 0.001) == []
+        (out,) = core.on_twist(twist(vx=k), at + 0.002)
+        assert out.time == pytest.approx(5.0 + 0.06 * k)
+    assert [s["body.vel_odom.linear.x"] for _, s in rec.samples] == [0.0, 1.0, 2.0]
+    # an early twist (before its joint_states) is still taken, once
+    core.on_twist(twist(vx=3.0), 1.100)
+    core.on_feet(feet(), 1.101)
+    (out,) = core.on_joint_states(joints(5.18), 1.102)
+    assert rec.samples[-1][1]["body.vel_odom.linear.x"] == 3.0
+    assert warnings == []
+
+
 def test_arrival_time_is_when_the_middleware_received_the_message() -> None:
     """ROS 2 passes the middleware's receive time (``MessageInfo``, system ns) on the monotonic clock: a
     callback run 40 ms after the message arrived says it arrived 40 ms ago; without the info, the call time."""

@@ -4,7 +4,9 @@ Both drivers publish one burst of messages per robot state: ``joint_states`` (st
 time), ``status/feet`` (no stamp) and ``odometry/twist``, in quick succession on separate topics, so their
 arrival order is not guaranteed. :class:`NodeCore` pairs the feet message received within ``burst_window``
 seconds of a ``joint_states`` with it, adds the latest twist, turns the lot into one sample (signal name →
-value, the 144-signal naming) and feeds it to the streaming classifier. A sample is complete as soon as the
+value, the 144-signal naming) and feeds it to the streaming classifier; each feet message and each twist goes with
+one ``joint_states`` only (robot states delivered closer together than the window, as by a driver catching up,
+keep their own). A sample is complete as soon as the
 messages the model needs have arrived; otherwise it is sent once the window has closed (:meth:`NodeCore.poll`) or
 the next ``joint_states`` arrives, without what is missing. Receive times are when the middleware got the message
 (ROS 2 ``MessageInfo``), not when a callback ran: a node paused between two callbacks (scheduler, garbage
@@ -524,6 +526,7 @@ class NodeCore:
         self._early_feet: tuple[float, dict[str, float]] | None = None
         self._twist: dict[str, float] | None = None
         self._twist_received = -math.inf
+        self._twist_taken = False  # the latest twist went with a joint_states: not an early one of the next
         self._last_stamp: float | None = None
         self._last_received: float | None = None
         self._last_poll = -math.inf
@@ -693,7 +696,8 @@ class NodeCore:
             if self._early_feet is not None and received - self._early_feet[0] <= self.burst_window:
                 pending.feet, pending.feet_done = self._early_feet[1], True
             self._early_feet = None
-            pending.twist_done = received - self._twist_received <= self.burst_window
+            pending.twist_done = not self._twist_taken and received - self._twist_received <= self.burst_window
+            self._twist_taken = self._twist_taken or pending.twist_done
             self._pending = pending
             return out + self._emit_if_complete()
 
@@ -730,14 +734,14 @@ class NodeCore:
             try:
                 values, problems = twist_signals(msg)
                 self._problems(problems)
-                self._twist, self._twist_received = values, received
+                self._twist, self._twist_received, self._twist_taken = values, received, False
             except BadMessageError as err:
                 self.problem(err.problem)
             except Exception as err:
                 self.problem(Problem("twist.unreadable", f"unreadable odometry twist: {err!r}"))
             pending = self._pending
             if pending is not None and received - pending.received <= self.burst_window:
-                pending.twist_done = True
+                pending.twist_done = self._twist_taken = True
                 return self._emit_if_complete()
             return []
 
