@@ -370,17 +370,24 @@ def test_bursts_delivered_closer_than_the_window_keep_their_own_twist() -> None:
     assert warnings == []
 
 
-def test_arrival_time_is_when_the_middleware_received_the_message() -> None:
-    """ROS 2 passes the middleware's receive time (``MessageInfo``, system ns) on the monotonic clock: a
-    callback run 40 ms after the message arrived says it arrived 40 ms ago; without the info, the call time."""
-    from proprioterrain.spot.ros.ros2_node import arrival_time
+def test_message_time_is_when_the_driver_published_it() -> None:
+    """ROS 2 passes when the driver published a message (``MessageInfo``, system ns) on the monotonic clock: a
+    message published 0.1 ms before the middleware received it, 40 ms before its callback ran, was published
+    40.1 ms ago; the way there is bounded (two computers' clocks), the call time stands in for missing times."""
+    from proprioterrain.spot.ros.ros2_node import MAX_TRANSIT, message_time
 
-    wall_ns = 1_797_911_000_123_000_000
-    info = {"source_timestamp": wall_ns - 40_100_000, "received_timestamp": wall_ns - 40_000_000}
-    assert arrival_time(info, 500.0, wall_ns) == pytest.approx(499.960)
-    assert arrival_time({"received_timestamp": 0}, 500.0, wall_ns) == 500.0  # not filled by the middleware
-    assert arrival_time(None, 500.0, wall_ns) == 500.0
-    assert arrival_time({"received_timestamp": wall_ns + 5_000_000}, 500.0, wall_ns) == 500.0  # clock stepped
+    now_ns = 1_797_911_000_123_000_000
+    received = now_ns - 40_000_000
+    info = {"source_timestamp": received - 100_000, "received_timestamp": received}
+    assert message_time(info, 500.0, now_ns) == pytest.approx(500.0 - 0.0401)
+    assert message_time({"received_timestamp": received}, 500.0, now_ns) == pytest.approx(499.960)
+    later_clock = {"source_timestamp": received + 2_000_000_000, "received_timestamp": received}
+    assert message_time(later_clock, 500.0, now_ns) == pytest.approx(499.960)
+    earlier_clock = {"source_timestamp": received - 60_000_000_000, "received_timestamp": received}
+    assert message_time(earlier_clock, 500.0, now_ns) == pytest.approx(499.960 - MAX_TRANSIT)
+    assert message_time({"source_timestamp": 0, "received_timestamp": 0}, 500.0, now_ns) == 500.0
+    assert message_time(None, 500.0, now_ns) == 500.0
+    assert message_time({"received_timestamp": now_ns + 5_000_000}, 500.0, now_ns) == 500.0  # clock stepped
 
 
 def test_a_model_without_feet_or_twist_does_not_wait_for_them() -> None:

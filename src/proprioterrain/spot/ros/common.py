@@ -8,9 +8,9 @@ value, the 144-signal naming) and feeds it to the streaming classifier; each fee
 one ``joint_states`` only (robot states delivered closer together than the window, as by a driver catching up,
 keep their own). A sample is complete as soon as the
 messages the model needs have arrived; otherwise it is sent once the window has closed (:meth:`NodeCore.poll`) or
-the next ``joint_states`` arrives, without what is missing. Receive times are when the middleware got the message
-(ROS 2 ``MessageInfo``), not when a callback ran: a node paused between two callbacks (scheduler, garbage
-collector, a slow callback before) still pairs the messages that arrived together.
+the next ``joint_states`` arrives, without what is missing. The ROS 2 node's receive times are when the driver
+published the message (the middleware's ``MessageInfo``), not when a callback ran: a node paused between two
+callbacks (scheduler, garbage collector, a slow callback before) still pairs what was published together.
 
 Messages are read by attribute, so the same code reads rospy (genpy), rclpy and ``rosbags`` message objects.
 Problems (a missing joint, NaN, a feet message without four feet, ...) are reported once per kind through the

@@ -62,24 +62,34 @@ from proprioterrain.spot.ros.common import (
     with_overrides,
 )
 
-__all__ = ["arrival_time", "main"]
+__all__ = ["MAX_TRANSIT", "main", "message_time"]
 
 NODE_NAME = "proprioterrain_terrain"
 
 
-def arrival_time(info: Any, monotonic: float, wall_ns: int) -> float:
-    """When the middleware received a message, on :class:`NodeCore`'s monotonic clock: ``monotonic`` (now) less
-    the message's age by ``MessageInfo.received_timestamp`` (system time, ns); ``monotonic`` when there is none.
-
-    The callback's own time is late by whatever ran before it (other callbacks, a scheduler or GC pause), and
-    would split a burst that arrived together."""
-    received = int(info.get("received_timestamp") or 0) if isinstance(info, dict) else 0
-    age = (wall_ns - received) * 1e-9
-    return monotonic - age if received > 0 and age >= 0 else monotonic
+MAX_TRANSIT = 1.0
+"""Seconds of a message's way to this node's middleware counted at most: two computers' clocks may differ."""
 
 
-def _arrival(info: Any) -> float:
-    return arrival_time(info, time.monotonic(), time.time_ns())
+def message_time(info: Any, monotonic: float, wall_ns: int) -> float:
+    """When the driver published a message, on :class:`NodeCore`'s monotonic clock: now (``monotonic``) less the
+    message's age by the middleware's ``MessageInfo`` (system time, ns): how long it waited since received
+    (``received_timestamp``), plus its way there since published (``source_timestamp``, bounded to
+    [0, :data:`MAX_TRANSIT`] s); ``monotonic`` when the middleware gives no times.
+
+    A callback runs late by whatever ran before it (other callbacks, a GC pause) and the middleware receives
+    late while the node is descheduled: either would split a burst the driver published together."""
+    times = info if isinstance(info, dict) else {}
+    received, source = int(times.get("received_timestamp") or 0), int(times.get("source_timestamp") or 0)
+    if received <= 0:
+        return monotonic
+    waited = max((wall_ns - received) * 1e-9, 0.0)
+    transit = min(max((received - source) * 1e-9, 0.0), MAX_TRANSIT) if source > 0 else 0.0
+    return monotonic - waited - transit
+
+
+def _message_time(info: Any) -> float:
+    return message_time(info, time.monotonic(), time.time_ns())
 
 
 def _import_ros() -> Any:
@@ -202,13 +212,13 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             return callback
 
         def _on_joint_states(self, msg: Any, info: Any) -> None:
-            self._publish(self.core.on_joint_states(msg, _arrival(info)))
+            self._publish(self.core.on_joint_states(msg, _message_time(info)))
 
         def _on_feet(self, msg: Any, info: Any) -> None:
-            self._publish(self.core.on_feet(msg, _arrival(info)))
+            self._publish(self.core.on_feet(msg, _message_time(info)))
 
         def _on_twist(self, msg: Any, info: Any) -> None:
-            self._publish(self.core.on_twist(msg, _arrival(info)))
+            self._publish(self.core.on_twist(msg, _message_time(info)))
 
         def _on_timer(self) -> None:
             self._publish(self.core.poll(time.monotonic()))
