@@ -14,6 +14,8 @@ The defects (by joint_states index ``k``; each sample is one driver burst: joint
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import math
 import os
 import signal
@@ -396,6 +398,15 @@ _GROUPS: set[int] = set()
 """Process ids of the processes :func:`start_process` started that lead a process group of their own."""
 
 
+@atexit.register
+def _kill_groups() -> None:
+    """At the test run's exit, what a test did not stop (out of a session of its own, a Ctrl-C at the terminal or
+    a kill of the run's process group no longer reaches it)."""
+    for pid in list(_GROUPS):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(pid, signal.SIGKILL)
+
+
 def start_process(argv: Sequence[str], env: Mapping[str, str], **options: Any) -> subprocess.Popen[bytes]:
     """``argv`` started in a session (process group) of its own, for :func:`stop_process` to stop what it started
     too: ``rosbag play`` and ``roscore`` run children (the C++ player; rosmaster and rosout) that a signal to
@@ -422,13 +433,11 @@ def stop_process(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
     group = proc.pid in _GROUPS
 
     def send(sig: signal.Signals) -> None:
-        try:
+        with contextlib.suppress(ProcessLookupError):  # already gone
             if group:
                 os.killpg(proc.pid, sig)
             else:
                 proc.send_signal(sig)
-        except ProcessLookupError:  # already gone
-            pass
 
     if proc.poll() is None:
         send(signal.SIGINT)
