@@ -69,6 +69,7 @@ def _play(
         outputs += core.poll(now)
         outputs += handler[topic](msg, now)
     outputs += core.poll(now + 0.1)
+    outputs += core.poll(now + 0.2)  # the window was closed by the previous poll
     return outputs
 
 
@@ -242,4 +243,5 @@ def test_after_silence_the_old_twist_is_dropped_but_not_one_of_the_new_burst(set
     # after more silence without a new twist: the old one is not used (reported missing instead)
     core.on_joint_states(joints[2][2], 12.0)
     core.poll(12.1)
+    core.poll(12.2)
     assert core.counts["twist.missing"] == 1 and core.events["restart"] == 2
