@@ -299,6 +299,11 @@ def main(config: NodeConfig, ros_args: Sequence[str] = (), *, map_config: MapCon
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # rclpy's Ctrl-C handler shuts the context down in between spin's check of it and the next wait set
+        # ("failed to initialize wait set: the given context is not valid"): an interrupt, not a failure
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             # the context is already shut down after Ctrl-C/SIGTERM, so not through the ROS logger
