@@ -4,13 +4,13 @@ Both drivers publish one burst of messages per robot state: ``joint_states`` (st
 time), ``status/feet`` (no stamp) and ``odometry/twist``, in quick succession on separate topics, so their
 arrival order is not guaranteed. :class:`NodeCore` pairs the feet message received within ``burst_window``
 seconds of a ``joint_states`` with it, adds the latest twist, turns the lot into one sample (signal name →
-value, the 144-signal naming) and feeds it to the streaming classifier; each feet message and each twist goes with
-one ``joint_states`` only (robot states delivered closer together than the window, as by a driver catching up,
-keep their own). A sample is complete as soon as the
-messages the model needs have arrived; otherwise it is sent once the window has closed (:meth:`NodeCore.poll`) or
-the next ``joint_states`` arrives, without what is missing. The ROS 2 node's receive times are when the driver
-published the message (the middleware's ``MessageInfo``), not when a callback ran: a node paused between two
-callbacks (scheduler, garbage collector, a slow callback before) still pairs what was published together.
+value, the 144-signal naming) and feeds it to the streaming classifier; each feet message and each twist goes
+with one ``joint_states`` only (robot states delivered closer together than the window, as by a driver catching
+up, keep their own). A sample is complete as soon as the messages the model needs have arrived; otherwise it is
+sent once the window has closed (:meth:`NodeCore.poll`) or the next ``joint_states`` arrives, without what is
+missing. The ROS 2 node's receive times are when the driver published the message (the middleware's
+``MessageInfo``), not when a callback ran: a node paused between two callbacks (scheduler, garbage collector, a
+slow callback before) still pairs what was published together.
 
 Messages are read by attribute, so the same code reads rospy (genpy), rclpy and ``rosbags`` message objects.
 Problems (a missing joint, NaN, a feet message without four feet, ...) are reported once per kind through the
