@@ -26,8 +26,9 @@ from ros_testing import (
     Ros2Listener,
     defective_bag,
     expected_outputs,
-    expected_samples,
+    filtered_outputs,
     replay_recording,
+    start_process,
     start_ros2_player,
     steady_speed,
     stop_process,
@@ -131,7 +132,7 @@ def test_node_publishes_the_streaming_classifiers_labels(
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process(argv, ros_env, stdout=fh, stderr=subprocess.STDOUT)
     player = None
     try:
         # discovery, awaited from both sides of every topic: node → listener, then player → node
@@ -155,8 +156,8 @@ def test_node_publishes_the_streaming_classifiers_labels(
         listener.spin_until(lambda: len(listener.costs) >= len(expected.costs), 2, "the costs", node)
         assert node.poll() is None, "the node died"
     finally:
-        if player is not None and player.poll() is None:
-            player.kill()
+        if player is not None:
+            stop_process(player)
         status = stop_process(node)
     text = log.read_text()
     print(text)
@@ -210,7 +211,7 @@ def _start_node(
     log = tmp_path / "node.log"
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03"]
     with log.open("wb") as fh:
-        node = subprocess.Popen([*argv, *options], env=env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process([*argv, *options], env, stdout=fh, stderr=subprocess.STDOUT)
     topics = ["label", "reason", "probabilities", "cost"]
     topics += ["filtered/label", "filtered/probabilities"] if "--smoothing" in options else []
     outputs = [f"/spot/terrain/{x}: 1 subscriber(s) matched" for x in topics]
@@ -248,8 +249,7 @@ def _play(
             assert proc.returncode == 0, proc.communicate()[0].decode()
     finally:
         for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
+            stop_process(proc)
 
 
 def _settle(listener: Listener, node: Any, quiet: float = 1.0) -> None:
@@ -272,18 +272,11 @@ def _wait_labels(listener: Listener, n: int, node: Any) -> None:
 def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, ros_env: dict[str, str]) -> None:
     """--smoothing bayes: the four topics as without it, the filtered label/probabilities those of a streaming
     classifier with the same filter fed the same samples."""
-    from proprioterrain.streaming import StreamingClassifier
-
     model = trained_model("ros2", tmp_path / "model.npz")
     rec = steady_speed(_short_bag(tmp_path)[0])
     bag = defective_bag(rec, tmp_path / "steady-bag", "ros2")
     expected = expected_outputs(rec, model)
-    twin = StreamingClassifier.load(model, smoothing="bayes:0.5:0.2")
-    want = []
-    for t, sample in expected_samples(rec):
-        pred = None if sample is None else twin.update(t, sample)
-        if pred is not None and pred.ok:
-            want.append((pred.label, [pred.probabilities[c] for c in twin.classes]))
+    classes, want = filtered_outputs(rec, model, "bayes:0.5:0.2")
     listener = Listener("/spot", filtered=True)
     try:
         node, log = _start_node(tmp_path, model, ros_env, listener, "--smoothing", "bayes:0.5:0.2")
@@ -299,7 +292,7 @@ def test_node_publishes_the_filtered_output_beside_the_raw_one(tmp_path: Path, r
         assert len(listener.filtered_labels) == len(listener.filtered_probabilities) == len(want) > 10
         assert listener.filtered_labels == [w[0] for w in want]
         for msg, (_, want_p) in zip(listener.filtered_probabilities, want, strict=True):
-            assert msg.layout.dim[0].label.split(",") == list(twin.classes)
+            assert msg.layout.dim[0].label.split(",") == classes
             assert list(msg.data) == pytest.approx(want_p, abs=1e-6)
         assert "smoothed beside them on /spot/terrain/filtered/label" in log.read_text()
     finally:
@@ -465,7 +458,7 @@ def test_node_publishes_the_terrain_map_as_cost_and_class_occupancy_grids(
     argv = [str(PROPRIOTERRAIN), "ros2", "--model", str(model), "--namespace", "/spot", "--burst-window", "0.03",
             "--map-resolution", "0.5", "--map-extent", "20", "--map-rate", "5"]  # fmt: skip
     with log.open("wb") as fh:
-        node = subprocess.Popen(argv, env=ros_env, stdout=fh, stderr=subprocess.STDOUT)
+        node = start_process(argv, ros_env, stdout=fh, stderr=subprocess.STDOUT)
     last = float(rec.time[-1])
 
     def stamp(msg: Any) -> float:

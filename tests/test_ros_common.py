@@ -40,6 +40,8 @@ from ros_testing import (
     expected_outputs,
     expected_samples,
     replay_recording,
+    start_process,
+    stop_process,
     trained_gait_model,
     trained_model,
     trotting,
@@ -310,7 +312,8 @@ def test_missing_messages_are_waited_for_one_window_then_sent_without() -> None:
     core.on_feet(feet(), 1.001)  # complete (the twist came just before)
     assert core.on_joint_states(joints(5.06), 1.060) == []  # no feet, no twist this time
     assert core.poll(1.065) == []  # window still open
-    (out,) = core.poll(1.071)
+    assert core.poll(1.071) == []  # closed, but what arrived in time may not have been handled yet
+    (out,) = core.poll(1.076)  # closed already at the previous poll
     t, sample = rec.samples[-1]
     assert t == pytest.approx(5.06) and not any(k.startswith("foot.") for k in sample)
     assert sample["body.vel_odom.linear.x"] == 1.0  # the latest twist
@@ -323,6 +326,68 @@ def test_missing_messages_are_waited_for_one_window_then_sent_without() -> None:
     (out,) = core.on_joint_states(joints(5.18), 1.180)
     assert out.time == pytest.approx(5.12) and core.on_feet(feet(), 1.300) == []
     assert len(warnings) == 2  # once per kind
+
+
+def test_a_late_timer_does_not_split_a_burst_the_middleware_still_holds() -> None:
+    """The arrival pattern of a node paused between two callbacks (tests/test_ros2.py under load): a burst
+    arrived together, the node handled its joint_states, then, 40 ms later, rclpy ran the ready timer before the
+    ready feet and twist subscriptions. The burst stays one sample, and the next burst takes its own feet and
+    twist (not the ones of the burst before, which arrived within its window of the next joint_states)."""
+    core, rec, warnings = _core()
+    core.poll(0.995)
+    core.on_joint_states(joints(5.0), 1.000)
+    core.poll(1.005)
+    assert core.poll(1.040) == []  # the late timer: the window closed meanwhile
+    assert core.on_feet(feet(), 1.001) == []  # arrival times: handled late, arrived in time
+    (out,) = core.on_twist(twist(vx=7.0), 1.002)
+    assert out.time == 5.0 and rec.samples[0][1]["body.vel_odom.linear.x"] == 7.0
+    assert any(k.startswith("foot.") for k in rec.samples[0][1])
+    core.on_joint_states(joints(5.06), 1.060)
+    core.on_feet(feet(), 1.061)
+    (out,) = core.on_twist(twist(vx=8.0), 1.062)
+    assert out.time == pytest.approx(5.06) and rec.samples[1][1]["body.vel_odom.linear.x"] == 8.0
+    assert warnings == [] and len(rec.samples) == 2
+
+
+def test_bursts_delivered_closer_than_the_window_keep_their_own_twist() -> None:
+    """A driver (or the middleware) catching up delivers robot states 21 ms apart, closer than a 30 ms window: the
+    twist that went with the burst before is not taken for an early twist of the next one (tests/test_ros2.py
+    under load: a probability off, no problem said)."""
+    warnings: list[str] = []
+    rec = Recorder(NEEDS_ALL)
+    core = NodeCore(rec, warnings.append, burst_window=0.03)
+    for k, at in enumerate((1.000, 1.021, 1.042)):
+        assert core.on_joint_states(joints(5.0 + 0.06 * k), at) == []
+        assert core.on_feet(feet(), at + 0.001) == []
+        (out,) = core.on_twist(twist(vx=k), at + 0.002)
+        assert out.time == pytest.approx(5.0 + 0.06 * k)
+    assert [s["body.vel_odom.linear.x"] for _, s in rec.samples] == [0.0, 1.0, 2.0]
+    # an early twist (before its joint_states) is still taken, once
+    core.on_twist(twist(vx=3.0), 1.100)
+    core.on_feet(feet(), 1.101)
+    (out,) = core.on_joint_states(joints(5.18), 1.102)
+    assert rec.samples[-1][1]["body.vel_odom.linear.x"] == 3.0
+    assert warnings == []
+
+
+def test_message_time_is_when_the_driver_published_it() -> None:
+    """ROS 2 passes when the driver published a message (``MessageInfo``, system ns) on the monotonic clock: a
+    message published 0.1 ms before the middleware received it, 40 ms before its callback ran, was published
+    40.1 ms ago; the way there is bounded (two computers' clocks), the call time stands in for missing times."""
+    from proprioterrain.spot.ros.ros2_node import MAX_TRANSIT, message_time
+
+    now_ns = 1_797_911_000_123_000_000
+    received = now_ns - 40_000_000
+    info = {"source_timestamp": received - 100_000, "received_timestamp": received}
+    assert message_time(info, 500.0, now_ns) == pytest.approx(500.0 - 0.0401)
+    assert message_time({"received_timestamp": received}, 500.0, now_ns) == pytest.approx(499.960)
+    later_clock = {"source_timestamp": received + 2_000_000_000, "received_timestamp": received}
+    assert message_time(later_clock, 500.0, now_ns) == pytest.approx(499.960)
+    earlier_clock = {"source_timestamp": received - 60_000_000_000, "received_timestamp": received}
+    assert message_time(earlier_clock, 500.0, now_ns) == pytest.approx(499.960 - MAX_TRANSIT)
+    assert message_time({"source_timestamp": 0, "received_timestamp": 0}, 500.0, now_ns) == 500.0
+    assert message_time(None, 500.0, now_ns) == 500.0
+    assert message_time({"received_timestamp": now_ns + 5_000_000}, 500.0, now_ns) == 500.0  # clock stepped
 
 
 def test_a_model_without_feet_or_twist_does_not_wait_for_them() -> None:
@@ -636,3 +701,29 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
     ):
         with pytest.raises(InputError, match=needle):
             MapConfig(**bad)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------------- test helpers
+def test_stop_process_stops_what_the_process_started() -> None:
+    """As ``rosbag play`` (Python) runs the C++ player: a child that Ctrl-C to its parent alone leaves running (a
+    shell's background job ignores SIGINT) goes with its parent, and does not outlive the test."""
+    import os
+    import subprocess
+    import time
+
+    proc = start_process(["sh", "-c", "sleep 300 & echo $!; wait"], os.environ, stdout=subprocess.PIPE)
+    assert proc.stdout is not None
+    child = int(proc.stdout.readline())
+    assert stop_process(proc, timeout=5.0) != 0
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                return fh.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie waits for PID 1 to reap it
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 5.0
+    while alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive(child), f"the child {child} outlived its stopped parent"

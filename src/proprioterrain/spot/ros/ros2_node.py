@@ -62,9 +62,34 @@ from proprioterrain.spot.ros.common import (
     with_overrides,
 )
 
-__all__ = ["main"]
+__all__ = ["MAX_TRANSIT", "main", "message_time"]
 
 NODE_NAME = "proprioterrain_terrain"
+
+
+MAX_TRANSIT = 1.0
+"""Seconds of a message's way to this node's middleware counted at most: two computers' clocks may differ."""
+
+
+def message_time(info: Any, monotonic: float, wall_ns: int) -> float:
+    """When the driver published a message, on :class:`NodeCore`'s monotonic clock: now (``monotonic``) less the
+    message's age by the middleware's ``MessageInfo`` (system time, ns): how long it waited since received
+    (``received_timestamp``), plus its way there since published (``source_timestamp``, bounded to
+    [0, :data:`MAX_TRANSIT`] s); ``monotonic`` when the middleware gives no times.
+
+    A callback runs late by whatever ran before it (other callbacks, a GC pause) and the middleware receives
+    late while the node is descheduled: either would split a burst the driver published together."""
+    times = info if isinstance(info, dict) else {}
+    received, source = int(times.get("received_timestamp") or 0), int(times.get("source_timestamp") or 0)
+    if received <= 0:
+        return monotonic
+    waited = max((wall_ns - received) * 1e-9, 0.0)
+    transit = min(max((received - source) * 1e-9, 0.0), MAX_TRANSIT) if source > 0 else 0.0
+    return monotonic - waited - transit
+
+
+def _message_time(info: Any) -> float:
+    return message_time(info, time.monotonic(), time.time_ns())
 
 
 def _import_ros() -> Any:
@@ -124,10 +149,13 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
                 events = PublisherEventCallbacks(matched=self._matched(topic, "subscriber"))
                 return self.create_publisher(kind, topic, 10, event_callbacks=events)
 
-            def subscribe(kind: Any, topic: str, callback: Any) -> None:
+            def subscribe(kind: Any, topic: str, callback: Any, *, with_info: bool = False) -> None:
+                """``with_info``: ``callback(msg, info)`` gets the ``MessageInfo`` (rclpy passes it to a callback
+                of two parameters)."""
                 events = SubscriptionEventCallbacks(matched=self._matched(topic, "publisher", self.core.publishers))
                 guarded = self.core.guard(topic, callback)
-                self.create_subscription(kind, topic, guarded, qos_profile_sensor_data, event_callbacks=events)
+                handler = (lambda msg, info: guarded(msg, info)) if with_info else guarded
+                self.create_subscription(kind, topic, handler, qos_profile_sensor_data, event_callbacks=events)
 
             self._label = publisher(String, t.label)
             self._reason = publisher(String, t.reason)
@@ -135,9 +163,9 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
             self._cost = publisher(Float32, t.cost)
             self._filtered_label = publisher(String, t.filtered_label)
             self._filtered_proba = publisher(Float32MultiArray, t.filtered_probabilities)
-            subscribe(JointState, t.joint_states, self._on_joint_states)
-            subscribe(FootStateArray, t.feet, self._on_feet)
-            subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist)
+            subscribe(JointState, t.joint_states, self._on_joint_states, with_info=True)
+            subscribe(FootStateArray, t.feet, self._on_feet, with_info=True)
+            subscribe(TwistWithCovarianceStamped, t.twist, self._on_twist, with_info=True)
             self.create_timer(max(self.config.burst_window / 2, 0.002), self.core.guard("timer", self._on_timer))
             self.create_service(Trigger, "~/reload_model", self._on_reload)
             self._mobility(t)
@@ -183,14 +211,14 @@ def _make_node(rclpy: Any, config: NodeConfig, map_config: MapConfig | None = No
 
             return callback
 
-        def _on_joint_states(self, msg: Any) -> None:
-            self._publish(self.core.on_joint_states(msg, time.monotonic()))
+        def _on_joint_states(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_joint_states(msg, _message_time(info)))
 
-        def _on_feet(self, msg: Any) -> None:
-            self._publish(self.core.on_feet(msg, time.monotonic()))
+        def _on_feet(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_feet(msg, _message_time(info)))
 
-        def _on_twist(self, msg: Any) -> None:
-            self._publish(self.core.on_twist(msg, time.monotonic()))
+        def _on_twist(self, msg: Any, info: Any) -> None:
+            self._publish(self.core.on_twist(msg, _message_time(info)))
 
         def _on_timer(self) -> None:
             self._publish(self.core.poll(time.monotonic()))
@@ -271,6 +299,11 @@ def main(config: NodeConfig, ros_args: Sequence[str] = (), *, map_config: MapCon
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # rclpy's Ctrl-C handler shuts the context down in between spin's check of it and the next wait set
+        # ("failed to initialize wait set: the given context is not valid"): an interrupt, not a failure
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             # the context is already shut down after Ctrl-C/SIGTERM, so not through the ROS logger
