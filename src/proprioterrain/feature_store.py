@@ -17,7 +17,7 @@ import hashlib
 import json
 import os
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ from proprioterrain.io import atomic_path, write_json
 
 __all__ = ["STORE_VERSION", "CacheWarning", "FeatureStore", "content_hash"]
 
-STORE_VERSION = 1
+STORE_VERSION = 2
 _META = b"proprioterrain.features"
 _TIME, _TERRAIN, _PURE, _END = "__time", "__terrain", "__pure", "__end"
 
@@ -110,6 +110,21 @@ class FeatureStore:
         _write(win, target, config, rkey, source=str(path))
         return win, status
 
+    def columns(
+        self, path: str | os.PathLike[str], spec: FeatureSpec, window: int, stride: int, names: Sequence[str]
+    ) -> Windows | None:
+        """The recording's windows at only the columns ``names`` (of ``spec``), read from its entry; None when
+        the store has no good entry for it (a bad one is left for :meth:`windows` to replace)."""
+        config = self.config(spec, window, stride)
+        rkey = content_hash(path)
+        target = self.entry(self.config_key(config), rkey)
+        if not target.exists():
+            return None
+        try:
+            return _read(target, config, rkey, tuple(names))
+        except Exception:  # unreadable or mismatched: the caller computes the columns
+            return None
+
 
 def _write(win: Windows, target: Path, config: dict[str, Any], recording_key: str, *, source: str) -> None:
     columns: dict[str, Any] = {name: pa.array(win.X[:, i], type=pa.float64()) for i, name in enumerate(win.names)}
@@ -123,12 +138,17 @@ def _write(win: Windows, target: Path, config: dict[str, Any], recording_key: st
         pq.write_table(table, tmp)
 
 
-def _read(target: Path, config: dict[str, Any], recording_key: str) -> Windows:
-    table = pq.read_table(target)
+def _read(target: Path, config: dict[str, Any], recording_key: str, names: tuple[str, ...] | None = None) -> Windows:
+    """The entry's windows, at every feature of ``config`` or only at ``names`` (only those columns are read)."""
+    stored = tuple(config["features"])
+    if names is not None and not set(names) <= set(stored):
+        raise ValueError("the entry does not hold those features")
+    names = stored if names is None else names
+    wanted = [*names, _TIME, _TERRAIN, _PURE, _END]
+    table = pq.read_table(target, columns=wanted).select(wanted)
     meta = json.loads((table.schema.metadata or {})[_META])
     if meta["config"] != config or meta["recording"] != recording_key:
         raise ValueError("the entry was written for another recording or configuration")
-    names = tuple(config["features"])
     if table.num_rows != meta["rows"] or table.column_names != [*names, _TIME, _TERRAIN, _PURE, _END]:
         raise ValueError("unexpected rows or columns")
     X = np.column_stack([table.column(n).to_numpy() for n in names]) if names else np.empty((table.num_rows, 0))

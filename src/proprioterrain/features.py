@@ -295,10 +295,16 @@ class FeaturePlan:
             "spectral": union(_SPECTRAL_KINDS),
             "diff": union(("denergy",)),
         }
+        # numpy reduces and multiplies the windows of ONE signal in another order than those of several (the
+        # last bits differ): a group of one signal is computed on two copies of it (a plan of one signal gets
+        # its values twice, see :meth:`_input`), so every column of a plan has the bits of the same column in
+        # a plan of more signals: a model's plan, pass 2 of ``train_partitioned``, the candidates' plan
+        groups = {g: v * 2 if len(v) == 1 else v for g, v in groups.items()}
         self._group = {k: self._group_of(k) for k in self.kinds}
-        in_ext = {sig: j for j, sig in enumerate(groups["extreme"])}
-        in_const = {sig: j for j, sig in enumerate(groups["constant"])}
+        in_ext = {sig: j for j, sig in reversed(list(enumerate(groups["extreme"])))}
+        in_const = {sig: j for j, sig in reversed(list(enumerate(groups["constant"])))}
         self._idx = {g: _positions(v, n) for g, v in groups.items()}
+        self._idx["all"] = None  # the input holds the group of every signal (twice if one)
         self._const_of_ext = _positions([in_ext[i] for i in groups["constant"]], len(groups["extreme"]))
         self._const_sub = {
             g: _positions([in_const[i] for i in groups[g]], len(groups["constant"])) for g in ("moment", "spectral")
@@ -312,7 +318,7 @@ class FeaturePlan:
         for kind in self.kinds:
             offset[kind] = width
             width += len(groups[self._group[kind]])
-        local = {g: {sig: j for j, sig in enumerate(v)} for g, v in groups.items()}
+        local = {g: {sig: j for j, sig in reversed(list(enumerate(v)))} for g, v in groups.items()}
         self._take = np.asarray([offset[k] + local[self._group[k]][pos[s]] for k, s in pairs], dtype=np.intp)
         self._paper_only = set(self.kinds) <= set(PAPER_KINDS)
 
@@ -339,8 +345,12 @@ class FeaturePlan:
 
     def window(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
         """The feature row of one window ``values`` (N samples × :attr:`signals`)."""
-        row: NDArray[np.float64] = self._block(np.asarray(values, dtype=np.float64).T[None])[0]
+        row: NDArray[np.float64] = self._block(self._input(np.asarray(values, dtype=np.float64)).T[None])[0]
         return row
+
+    def _input(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``values`` as the blocks are computed from: one signal twice, laid out as window_features picks columns."""
+        return values[:, [0, 0]] if len(self.signals) == 1 else values
 
     def compute(self, values: NDArray[np.float64], window: int, stride: int) -> NDArray[np.float64]:
         """Feature rows of every window of ``values`` (samples × :attr:`signals`), windows × :attr:`names`;
@@ -348,7 +358,7 @@ class FeaturePlan:
         n, s = values.shape
         if n < window:
             return np.empty((0, len(self.names)))
-        view = sliding_window_view(values, window, axis=0)[::stride]  # (m, s, N)
+        view = sliding_window_view(self._input(values), window, axis=0)[::stride]  # (m, s, N)
         m = view.shape[0]
         out = np.empty((m, len(self.names)))
         temporaries = 1 if self._paper_only else 8  # the paper's: the chunks of energy_and_mean before the plan
@@ -433,7 +443,8 @@ class FeaturePlan:
             got[_SHARES[i]] = np.where(flat, 0.0, band / tsafe)
         if "centroid" in self.kinds or "entropy" in self.kinds:
             share = power[..., 1:] / tsafe[..., None]
-            got["centroid"] = np.where(flat, 0.0, share @ rel[1:])
+            centroid = (share * rel[1:]).sum(axis=-1)  # not ``share @ rel``: BLAS sums by how many signals
+            got["centroid"] = np.where(flat, 0.0, centroid)
             if "entropy" in self.kinds:
                 bins = share.shape[-1]
                 plogp = np.where(share > 0, share * np.log(np.where(share > 0, share, 1.0)), 0.0)
