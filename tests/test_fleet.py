@@ -22,9 +22,17 @@ from proprioterrain.cluster import Executor, executor
 from proprioterrain.errors import InputError
 from proprioterrain.feature_store import CacheWarning, FeatureStore
 from proprioterrain.features import window_features
-from proprioterrain.fleet import Part, fill_cache, ingest_fleet, part_windows, train_fleet
+from proprioterrain.fleet import (
+    Part,
+    fill_cache,
+    ingest_fleet,
+    part_columns,
+    part_windows,
+    train_fleet,
+    training_windows,
+)
 from proprioterrain.io import load_model, read_recording, write_recording
-from proprioterrain.model import candidate_spec, train
+from proprioterrain.model import TerrainModel, candidate_spec, merge_named, part_stats, train
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.spot.bags import write_spot_bag
 from proprioterrain.spot.ingest import ingest
@@ -111,6 +119,55 @@ def test_features_and_model_on_the_cluster_equal_the_in_process_ones(recordings:
     a, pa = ours.predict_windows(held_out)
     b, pb = theirs.predict_windows(held_out)
     assert a.tobytes() == b.tobytes() and pa.tobytes() == pb.tobytes()
+
+
+def _arrays(model: TerrainModel) -> dict[str, bytes]:
+    names = ("scale_mean", "scale_std", "pca_mean", "components", "train_points", "train_features", "train_labels")
+    return {name: np.asarray(getattr(model, name)).tobytes() for name in names}
+
+
+def test_the_model_and_its_statistics_do_not_depend_on_the_workers(
+    tmp_path: Path, recordings: list[Path], cluster: Executor
+) -> None:
+    """Pass 1's tree of merges on the workers, pass 2 computing only the selected columns (or reading them from
+    the feature store): 2 workers, 1 and none give the same statistics and model, to the last bit."""
+    paths = [str(p) for p in recordings[:5]]
+    recs = [read_recording(p) for p in paths]
+    spec = candidate_spec(recs, "rich")
+    parts = [Part(p, spec, 9) for p in paths]
+    fit = {"n_features": 12, "variance": 0.95, "n_neighbors": 5}
+    held_out = train(recs, window=9, families="rich", **fit).windows(read_recording(recordings[5]))
+    with executor(workers=1) as one:
+        places = {"2 workers": cluster, "1 worker": one, "in process": Executor()}
+        sums = {k: ex.map_reduce(part_stats(training_windows, spec), merge_named, parts) for k, ex in places.items()}
+        models = {
+            k: train_fleet(paths, ex, window=9, families="rich", progress=False, **fit) for k, ex in places.items()
+        }
+        cached = train_fleet(paths, one, window=9, families="rich", cache=tmp_path / "c", progress=False, **fit)
+    classes, total = sums["in process"]
+    assert classes == list(TERRAINS)
+    for names, st in sums.values():
+        assert names == classes
+        for field in ("counts", "means", "scatter", "minimum", "maximum", "twins"):
+            assert getattr(st, field).tobytes() == getattr(total, field).tobytes(), field
+    reference = models["in process"]
+    labels, proba = reference.predict_windows(held_out)
+    for model in (*models.values(), cached):
+        assert model.features == reference.features
+        assert _arrays(model) == _arrays(reference)
+        a, pa = model.predict_windows(held_out)
+        assert a.tobytes() == labels.tobytes() and pa.tobytes() == proba.tobytes()
+    # pass 2's columns from the store are those of the full computation
+    stored = part_columns(Part(paths[0], spec, 9, None, str(tmp_path / "c")), reference.features)
+    full = window_features(recs[0], spec, 9)
+    assert stored.columns(reference.features).tobytes() == full.columns(reference.features).tobytes()
+
+
+def test_a_failed_part_of_the_tree_is_named(recordings: list[Path], cluster: Executor) -> None:
+    spec = candidate_spec([read_recording(recordings[0])], "paper")
+    parts = [Part(str(recordings[0]), spec, 9), Part(str(recordings[0].with_name("gone.parquet")), spec, 9)]
+    with pytest.raises(InputError, match=r"gone\.parquet"):
+        cluster.map_reduce(part_stats(training_windows, spec), merge_named, parts)
 
 
 def test_tune_on_the_cluster_scores_every_cell_as_in_process(recordings: list[Path], cluster: Executor) -> None:

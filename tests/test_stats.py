@@ -14,21 +14,22 @@ from sklearn.decomposition import PCA
 from sklearn.preprocessing import StandardScaler
 
 from proprioterrain.cli import main
+from proprioterrain.cluster import Executor
 from proprioterrain.errors import InputError, ModelError
 from proprioterrain.features import FeatureSpec, Windows, families_spec, resolve_window, window_features
 from proprioterrain.io import load_model, save_model, write_recording
 from proprioterrain.model import (
-    STATS_TASKS,
     TerrainModel,
     candidate_spec,
     common_rate,
     extend,
+    mapped_reducer,
     train,
     train_partitioned,
 )
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
-from proprioterrain.stats import WindowStats, fit_front, sum_stats
+from proprioterrain.stats import WindowStats, fit_front, sum_stats, tree_reduce
 
 from conftest import shared_data, synthetic_recording
 
@@ -125,23 +126,46 @@ def _loader(spec: FeatureSpec, window: int) -> Callable[[Recording], Windows]:
     return load
 
 
-@pytest.mark.parametrize(("families", "classifier"), [("paper", "knn"), ("rich", "knn"), ("rich", "svm")])
-def test_train_partitioned_gives_the_model_train_gives(families: str, classifier: str) -> None:
+def _columns_loader(window: int, asked: list[tuple[str, ...]]) -> Callable[[Recording, tuple[str, ...]], Windows]:
+    """Pass 2's loader: only the asked-for columns computed (a spec of just those, in another order)."""
+
+    def load(rec: Recording, features: tuple[str, ...]) -> Windows:
+        asked.append(features)
+        return window_features([rec], FeatureSpec.from_names(sorted(features)), window).training()
+
+    return load
+
+
+@pytest.mark.parametrize(
+    ("families", "classifier", "columns"),
+    [("paper", "knn", False), ("rich", "knn", False), ("rich", "knn", True), ("rich", "svm", True)],
+)
+def test_train_partitioned_gives_the_model_train_gives(families: str, classifier: str, columns: bool) -> None:
+    """Bit for bit where the model holds rows (the selected columns, also when pass 2 computes only those)."""
     recs = _recordings()
     held_out = synthetic_recording(["rocks", "concrete", "grass"], seconds_each=10.0, seed=50)
     in_memory = train(recs, families=families, classifier=classifier)
     spec, rate = candidate_spec(recs, families), common_rate(recs)
     n = resolve_window(9, rate)
     calls: list[int] = []
+    asked: list[tuple[str, ...]] = []
 
     def mapper(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
         calls.append(len(items))
         return list(map(f, items))
 
     parted = train_partitioned(
-        recs, _loader(spec, n), mapper=mapper, window=n, rate_hz=rate, spec=spec, classifier=classifier
+        recs,
+        _loader(spec, n),
+        load_columns=_columns_loader(n, asked) if columns else None,
+        mapper=mapper,
+        window=n,
+        rate_hz=rate,
+        spec=spec,
+        classifier=classifier,
     )
     assert calls == [len(recs), len(recs)]  # the two passes, one task per recording
+    assert asked == ([tuple(in_memory.features)] * len(recs) if columns else [])
     assert parted.features == in_memory.features
     assert parted.classes == in_memory.classes
     assert parted.n_components == in_memory.n_components
@@ -155,12 +179,31 @@ def test_train_partitioned_gives_the_model_train_gives(families: str, classifier
     np.testing.assert_array_equal(parted.predict_windows(win)[0], in_memory.predict_windows(win)[0])
 
 
-def test_many_small_parts_are_summed_in_at_most_stats_tasks_tasks() -> None:
+def test_the_reduction_tree_depends_only_on_the_number_of_items() -> None:
+    def show(n: int) -> str:
+        return tree_reduce(str, lambda a, b: f"({a}{b})", list(range(n)))
+
+    assert [show(n) for n in (1, 2, 3, 5)] == ["0", "(01)", "((01)2)", "(((01)2)(34))"]
+    assert show(8) == "(((01)(23))((45)(67)))"
+    # an executor in process runs the same tree, and records each task of it (once: records() clears them)
+    ex = Executor(record=True)
+    assert ex.map_reduce(str, lambda a, b: f"({a}{b})", list(range(5))) == show(5)
+    spans = [(r["kind"], r["lo"], r["hi"]) for r in ex.records()]
+    assert sorted(spans) == sorted([*(("leaf", i, i + 1) for i in range(5)), ("merge", 0, 2), ("merge", 0, 3),
+                                    ("merge", 3, 5), ("merge", 0, 5)])  # fmt: skip
+    assert ex.records() == []
+    with pytest.raises(InputError, match="nothing to reduce"):
+        tree_reduce(str, lambda a, b: a + b, [])
+
+
+def test_many_small_parts_one_task_each_and_the_same_bits_wherever_the_tree_runs() -> None:
+    """40 parts (some of one terrain): pass 1 is 40 tasks; the model's bits are the same whether the tree of
+    merges runs in process, after a mapper, or through an executor's map_reduce."""
     recs = _recordings()
     in_memory = train(recs)
     spec, rate = candidate_spec(recs, "paper"), common_rate(recs)
     windows = window_features(recs, spec, 9).training()
-    bounds = np.linspace(0, len(windows), 41).astype(int)  # 40 parts, some holding one terrain only
+    bounds = np.linspace(0, len(windows), 41).astype(int)
     calls: list[int] = []
 
     def mapper(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
@@ -170,12 +213,18 @@ def test_many_small_parts_are_summed_in_at_most_stats_tasks_tasks() -> None:
     def load(i: int) -> Windows:
         return windows.subset(np.arange(bounds[i], bounds[i + 1]))
 
-    parted = train_partitioned(list(range(40)), load, mapper=mapper, window=9, rate_hz=rate, spec=spec)
-    assert calls == [STATS_TASKS, 40]
+    def fit(**where: Any) -> TerrainModel:
+        return train_partitioned(list(range(40)), load, window=9, rate_hz=rate, spec=spec, **where)
+
+    parted = fit(mapper=mapper)
+    assert calls == [40, 40]
     assert parted.features == in_memory.features
     assert np.abs(parted.components - in_memory.components).max() < 1e-9
     assert np.abs(parted.scale_std - in_memory.scale_std).max() < 1e-9
     np.testing.assert_array_equal(parted.train_labels, in_memory.train_labels)
+    for other in (fit(), fit(reducer=Executor().map_reduce), fit(reducer=mapped_reducer(mapper))):
+        for name in ("scale_mean", "scale_std", "pca_mean", "components", "train_points"):
+            assert getattr(other, name).tobytes() == getattr(parted, name).tobytes(), name
 
 
 def test_train_partitioned_refuses_one_terrain_and_foreign_windows() -> None:

@@ -140,23 +140,40 @@ class Part:
     cache: str | None = None
 
 
-def part_windows(part: Part) -> tuple[Windows, str]:
-    """The part's windows and where they came from (``"computed"``, or the feature store's status)."""
+def _computed(part: Part, spec: FeatureSpec) -> Windows:
+    """The windows of the part's recording at the features of ``spec`` (the part's, or some of them)."""
     from proprioterrain.io import read_recording
 
-    def compute() -> Windows:
-        rec = read_recording(part.path)
-        missing = [s for s in part.spec.signals if s not in rec.names]
-        if missing:
-            raise InputError(f"{part.path}: lacks the signals {', '.join(missing[:3])}")
-        return window_features(rec, part.spec, part.window, part.stride)
+    rec = read_recording(part.path)
+    missing = [s for s in spec.signals if s not in rec.names]
+    if missing:
+        raise InputError(f"{part.path}: lacks the signals {', '.join(missing[:3])}")
+    return window_features(rec, spec, part.window, part.stride)
 
+
+def part_windows(part: Part) -> tuple[Windows, str]:
+    """The part's windows and where they came from (``"computed"``, or the feature store's status)."""
     if part.cache is None:
-        return compute(), "computed"
+        return _computed(part, part.spec), "computed"
     from proprioterrain.feature_store import FeatureStore
 
     stride = part.window if part.stride is None else part.stride
-    return FeatureStore(Path(part.cache)).windows(part.path, part.spec, part.window, stride, compute)
+    return FeatureStore(Path(part.cache)).windows(
+        part.path, part.spec, part.window, stride, lambda: _computed(part, part.spec)
+    )
+
+
+def part_columns(part: Part, features: Sequence[str]) -> Windows:
+    """The part's windows at only ``features``: read from the feature store when it holds the part, else
+    computed alone (a :class:`~proprioterrain.features.FeaturePlan` of them: the bits of the full computation)."""
+    if part.cache is not None:
+        from proprioterrain.feature_store import FeatureStore
+
+        stride = part.window if part.stride is None else part.stride
+        stored = FeatureStore(Path(part.cache)).columns(part.path, part.spec, part.window, stride, features)
+        if stored is not None:
+            return stored
+    return _computed(part, FeatureSpec.from_names(features))
 
 
 def part_status(part: Part) -> str:
@@ -167,6 +184,12 @@ def part_status(part: Part) -> str:
 def training_windows(part: Part) -> Windows:
     """The ``load`` of :func:`~proprioterrain.model.train_partitioned`: the part's labelled, pure windows."""
     return part_windows(part)[0].training()
+
+
+def training_columns(part: Part, features: tuple[str, ...]) -> Windows:
+    """The ``load_columns`` of :func:`~proprioterrain.model.train_partitioned` (pass 2): the part's labelled,
+    pure windows at only the selected features."""
+    return part_columns(part, features).training()
 
 
 def fill_cache(parts: Sequence[Part], ex: Executor, *, progress: bool = True) -> dict[str, int]:
@@ -208,8 +231,9 @@ def train_fleet(
         counts = fill_cache(parts, ex, progress=progress)
         if on_cache is not None:
             on_cache(counts)
-    mapper = ex.map if ex.distributed else None
-    return train_partitioned(parts, training_windows, mapper=mapper, window=n, rate_hz=rate, spec=spec, **fit)
+    mapper, reducer = (ex.map, ex.map_reduce) if ex.distributed else (None, None)
+    return train_partitioned(parts, training_windows, load_columns=training_columns, mapper=mapper, reducer=reducer,
+                             window=n, rate_hz=rate, spec=spec, **fit)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------- evaluate

@@ -9,7 +9,6 @@ apply it safely (feature names, window, rate, classes, versions). Prediction alw
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -41,13 +40,13 @@ from proprioterrain.gait import GaitFeaturizer, GaitWindowing, gait_window_featu
 from proprioterrain.paper import PAPER
 from proprioterrain.selection import FCQSelector
 from proprioterrain.signals import Recording
-from proprioterrain.stats import WindowStats, fit_front, sum_stats
+from proprioterrain.stats import WindowStats, fit_front, tree_reduce
 
 __all__ = [
     "PAPER",
     "RATE_TOLERANCE",
-    "STATS_TASKS",
     "Mapper",
+    "Reducer",
     "TerrainClassifier",
     "TerrainModel",
     "candidate_spec",
@@ -57,7 +56,10 @@ __all__ = [
     "fit_head",
     "fit_projection",
     "inner_split",
+    "mapped_reducer",
+    "merge_named",
     "n_components_for",
+    "part_stats",
     "train",
     "train_partitioned",
 ]
@@ -729,16 +731,28 @@ P = TypeVar("P")
 Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list[Any]]
 """Runs a function on every item and returns the results in order, like ``list(map(f, items))``: in process by
 default, or on a cluster (the Dask adapter passes one)."""
+Reducer = Callable[[Callable[[Any], Any], Callable[[Any, Any], Any], Sequence[Any]], Any]
+"""``reducer(f, merge, items)``: ``f`` of every item, combined by ``merge`` in the tree of
+:func:`~proprioterrain.stats.tree_reduce` (a fixed shape that depends only on ``len(items)``), in process or on a
+cluster (where the merges run too)."""
 
 
 def _local_map(f: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
     return [f(item) for item in items]
 
 
-STATS_TASKS = 16
-"""Pass 1 runs at most this many tasks, each summing the statistics of a run of consecutive parts: what is
-gathered is then ``STATS_TASKS`` matrices of ``p × p`` (rich features: p ≈ 3,000, 71 MB each), whatever the number
-of parts. A constant, so the sums (and the model, to the last bit) do not depend on the workers."""
+def mapped_reducer(mapper: Mapper) -> Reducer:
+    """A :data:`Reducer` whose ``f`` runs on ``mapper`` and whose merges run here, in the same tree."""
+
+    def reduce(f: Callable[[Any], Any], merge: Callable[[Any, Any], Any], items: Sequence[Any]) -> Any:
+        done = mapper(f, items)
+        return tree_reduce(lambda i: done[i], merge, range(len(done)))
+
+    return reduce
+
+
+Named = tuple[list[str], WindowStats]
+"""Window statistics with the names of their classes (a part seldom holds every terrain)."""
 
 
 def _on_classes(names: list[str], stats: WindowStats, union: list[str]) -> WindowStats:
@@ -746,37 +760,35 @@ def _on_classes(names: list[str], stats: WindowStats, union: list[str]) -> Windo
     return stats.with_classes([lookup[c] for c in names], len(union))
 
 
-def _group_stats(
-    load: Callable[[Any], Windows], spec: FeatureSpec
-) -> Callable[[Sequence[Any]], tuple[list[str], WindowStats]]:
-    """Pass 1 of a run of parts, loaded one at a time: their terrains and the summed window statistics of every
-    candidate over them."""
+def merge_named(a: Named, b: Named) -> Named:
+    """The statistics of both, on the sorted union of their classes (the merge of pass 1's tree)."""
+    union = sorted({*a[0], *b[0]})
+    return union, _on_classes(a[0], a[1], union) + _on_classes(b[0], b[1], union)
 
-    def run(group: Sequence[Any]) -> tuple[list[str], WindowStats]:
-        names: list[str] = []
-        total = WindowStats.empty(len(spec.names), 0)
-        for part in group:
-            win = load(part)
-            if win.names != tuple(spec.names):
-                raise InputError(f"{part}: windows do not hold the candidate features of the spec")
-            classes, y_idx = np.unique(win.labels, return_inverse=True)
-            mine = [str(c) for c in classes]
-            stats = WindowStats.from_windows(win.X, y_idx, classes.size)
-            union = sorted({*names, *mine})
-            total = _on_classes(names, total, union) + _on_classes(mine, stats, union)
-            names = union
-        return names, total
+
+def part_stats(load: Callable[[Any], Windows], spec: FeatureSpec) -> Callable[[Any], Named]:
+    """Pass 1 of one part: its terrains and the window statistics of every candidate."""
+
+    def run(part: Any) -> Named:
+        win = load(part)
+        if win.names != tuple(spec.names):
+            raise InputError(f"{part}: windows do not hold the candidate features of the spec")
+        classes, y_idx = np.unique(win.labels, return_inverse=True)
+        return [str(c) for c in classes], WindowStats.from_windows(win.X, y_idx, classes.size)
 
     return run
 
 
 def _part_selected(
-    load: Callable[[Any], Windows], features: tuple[str, ...]
+    load: Callable[[Any], Windows],
+    load_columns: Callable[[Any, tuple[str, ...]], Windows] | None,
+    features: tuple[str, ...],
 ) -> Callable[[Any], tuple[NDArray[np.float64], NDArray[np.str_]]]:
-    """Pass 2 of one part: the selected columns of its windows and their labels."""
+    """Pass 2 of one part: the selected columns of its windows and their labels (only those columns computed
+    or read when ``load_columns`` is given)."""
 
     def run(part: Any) -> tuple[NDArray[np.float64], NDArray[np.str_]]:
-        win = load(part)
+        win = load(part) if load_columns is None else load_columns(part, features)
         return np.ascontiguousarray(win.columns(features)), np.asarray(win.labels)
 
     return run
@@ -786,7 +798,9 @@ def train_partitioned(
     parts: Sequence[P],
     load: Callable[[P], Windows],
     *,
+    load_columns: Callable[[P, tuple[str, ...]], Windows] | None = None,
     mapper: Mapper | None = None,
+    reducer: Reducer | None = None,
     window: int,
     rate_hz: float,
     spec: FeatureSpec,
@@ -803,10 +817,15 @@ def train_partitioned(
     where ``mapper`` runs: FCQ, scaler and PCA are fitted from summed :class:`~proprioterrain.stats.WindowStats`.
 
     ``load(part)`` returns the training windows (S = N, labelled, straddling windows dropped) of one part over
-    ``spec``'s candidates. Pass 1 maps runs of parts to their summed statistics (:data:`STATS_TASKS` tasks at
-    most); pass 2 maps each part to its selected columns and labels,
-    which the neighbour index (and an SVM/GBT head) are fitted on; ``condense`` caps the index at that many
-    prototypes (:func:`condense_model`). With one part per recording the model equals :func:`train`'s.
+    ``spec``'s candidates; ``load_columns(part, features)`` (optional) the same windows holding at least those
+    columns, computed alone (:class:`~proprioterrain.features.FeaturePlan` gives them the full computation's
+    bits). Pass 1 is one task per part, its statistics summed by ``reducer`` in the fixed tree of
+    :func:`~proprioterrain.stats.tree_reduce`
+    tree (on the cluster, so one total comes back; without a reducer, the parts run on ``mapper`` and the tree
+    here); pass 2 maps each part to its selected columns and labels, which the neighbour index (and an SVM/GBT
+    head) are fitted on; ``condense`` caps the index at that many prototypes (:func:`condense_model`). With one
+    part per recording the model equals :func:`train`'s; its bits do not depend on where or on how many workers
+    the tasks ran.
     """
     if not parts:
         raise InputError("no partitions to train on")
@@ -820,19 +839,16 @@ def train_partitioned(
         **dict(classifier_params or {}),
     )
     _check_estimator(est)
-    bounds = np.linspace(0, len(parts), min(len(parts), STATS_TASKS) + 1).round().astype(int).tolist()
-    batches = [list(parts[a:b]) for a, b in itertools.pairwise(bounds)]
-    first = run(_group_stats(load, spec), batches)
-    classes = sorted({c for names, _ in first for c in names})
+    reduce = reducer or (tree_reduce if mapper is None else mapped_reducer(mapper))
+    classes, total = reduce(part_stats(load, spec), merge_named, list(parts))
     if len(classes) < 2:
         raise InputError(f"need labelled windows of at least two terrains, found {classes or 'none'}")
-    total = sum_stats(_on_classes(names, st, classes) for names, st in first)
     ranking, _, _ = total.fcq_ranking(int(est.n_features))
     sel = np.asarray(ranking, dtype=np.intp)
     if sel.size == 0:  # nothing relevant: keep every column rather than fail (as TerrainClassifier)
         sel = np.arange(len(spec.names))
     features = tuple(spec.names[i] for i in sel)
-    second = run(_part_selected(load, features), list(parts))
+    second = run(_part_selected(load, load_columns, features), list(parts))
     X_sel = np.concatenate([x for x, _ in second]) if second else np.empty((0, sel.size))
     labels = np.concatenate([lab for _, lab in second])
     y_idx = np.asarray(np.searchsorted(np.asarray(classes), labels), dtype=np.intp)

@@ -15,8 +15,10 @@ column is constant): rankings can then differ, by design, in favour of the exact
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import operator
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,7 +26,10 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain.errors import InputError
 from proprioterrain.selection import FCQResult, _check_k, rank_from_gram
 
-__all__ = ["Front", "WindowStats", "fit_front", "sum_stats"]
+__all__ = ["Front", "WindowStats", "fit_front", "sum_stats", "tree_reduce", "tree_split"]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,17 +244,36 @@ class WindowStats:
         return np.asarray(mean), np.ascontiguousarray(components), np.asarray(ratio)
 
 
+def tree_split(lo: int, hi: int) -> int:
+    """Where the reduction tree of items ``[lo, hi)`` (two or more) splits them: in halves, the left one no smaller.
+
+    The one definition of the tree's shape: every :data:`~proprioterrain.model.Reducer` builds it, so a sum
+    comes out bit-identical in process and on any number of workers."""
+    return (lo + hi + 1) // 2
+
+
+def tree_reduce(f: Callable[[T], R], merge: Callable[[R, R], R], items: Sequence[T]) -> R:
+    """The in-process :data:`~proprioterrain.model.Reducer`: ``merge(tree(left half), tree(right half))``, down
+    to ``f(item)``, depth first, so at most about log2(len(items)) partial results are held at once."""
+    if not items:
+        raise InputError("nothing to reduce")
+
+    def node(lo: int, hi: int) -> R:
+        if hi - lo == 1:
+            return f(items[lo])
+        mid = tree_split(lo, hi)
+        return merge(node(lo, mid), node(mid, hi))
+
+    return node(0, len(items))
+
+
 def sum_stats(stats: Iterable[WindowStats]) -> WindowStats:
-    """The sum of many statistics, added pairwise in a balanced tree (rounding grows as log of their number)."""
+    """The sum of many statistics, added in :func:`tree_reduce`'s balanced tree (rounding grows as the log of
+    their number)."""
     items = list(stats)
     if not items:
         raise InputError("no window statistics to add")
-    while len(items) > 1:
-        paired = [items[i] + items[i + 1] for i in range(0, len(items) - 1, 2)]
-        if len(items) % 2:
-            paired.append(items[-1])
-        items = paired
-    return items[0]
+    return tree_reduce(lambda s: s, operator.add, items)
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.features import Windows
+from proprioterrain.features import FeatureSpec, Windows
 from proprioterrain.signals import Recording, RecordingMeta
 from proprioterrain.sim.sensors import NoiseLevels
 
-__all__ = ["FleetPart", "derive", "fleet_recording", "fleet_windows", "sensor_sigmas"]
+__all__ = ["FleetPart", "derive", "fleet_columns", "fleet_recording", "fleet_windows", "sensor_sigmas"]
 
 
 def sensor_sigmas(names: Sequence[str], noise: NoiseLevels | None = None) -> NDArray[np.float64]:
@@ -107,9 +107,20 @@ def read_bases(folder: str, names: tuple[str, ...]) -> tuple[Recording, ...]:
 
 def fleet_windows(part: FleetPart) -> Windows:
     """The part's training windows, derived where this runs (the ``load`` of ``train_partitioned``)."""
-    from proprioterrain.features import window_features
     from proprioterrain.model import candidate_spec
+
+    return _part_features(part, candidate_spec(read_bases(part.bases, part.names), part.families))
+
+
+def fleet_columns(part: FleetPart, features: tuple[str, ...]) -> Windows:
+    """The part's training windows at only ``features`` (the ``load_columns`` of ``train_partitioned``): the
+    same derived recording, only those columns computed."""
+    return _part_features(part, FeatureSpec.from_names(features))
+
+
+def _part_features(part: FleetPart, spec: FeatureSpec) -> Windows:
+    from proprioterrain.features import window_features
 
     bases = read_bases(part.bases, part.names)
     rec = fleet_recording(bases, part.hours * 3600.0, part.seed, source=f"fleet-{part.seed}")
-    return window_features(rec, candidate_spec(bases, part.families), part.window).training()
+    return window_features(rec, spec, part.window).training()
