@@ -418,3 +418,22 @@ def test_plan_computes_only_what_it_is_asked_for() -> None:
     full = _full_before_the_plan(values[:, [2, 0]], 9, 1)
     assert np.array_equal(got, np.column_stack([full["energy"][:, 0], full["mean"][:, 1], full["energy"][:, 1]]))
     assert FeaturePlan([]).compute(values[:, :0], 9, 1).shape == (len(values) - 8, 0)
+
+
+@pytest.mark.parametrize("window", [2, 9, 16, 33])
+def test_a_plan_of_some_columns_has_the_bits_of_the_full_computation(window: int) -> None:
+    """What pass 2 of ``train_partitioned`` and a model's plan compute: any subset of the candidates, down to one
+    kind of one signal (a group of one signal is summed in another order by numpy unless computed twice)."""
+    rng = np.random.default_rng(window)
+    n = 600
+    signals = {f"s{j}": rng.normal(size=n) * 10 ** rng.uniform(-2, 3) + rng.uniform(-1e3, 1e3) for j in range(7)}
+    signals["slow"] = np.sin(np.arange(n) / 40.0)
+    rec = Recording.from_arrays(np.arange(n) / 50.0, signals, labels=np.array(["g"] * n), meta=RecordingMeta(50.0))
+    spec = families_spec(rec.names, "rich")
+    full = window_features(rec, spec, window)
+    subsets = [[name] for name in spec.names[:: max(1, len(spec.names) // 40)]]
+    subsets += [[f"{k}:slow" for k in FEATURE_KINDS if k not in GAIT_KINDS]]  # every kind of one signal
+    subsets += [list(rng.choice(spec.names, size, replace=False)) for size in (2, 5, 22, 60)]
+    for names in subsets:
+        got = window_features(rec, FeatureSpec.from_names(names), window)
+        assert got.columns(names).tobytes() == full.columns(names).tobytes(), names
