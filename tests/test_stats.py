@@ -184,7 +184,8 @@ def test_the_reduction_tree_depends_only_on_the_number_of_items() -> None:
         return tree_reduce(str, lambda a, b: f"({a}{b})", list(range(n)))
 
     assert [show(n) for n in (1, 2, 3, 5)] == ["0", "(01)", "((01)2)", "(((01)2)(34))"]
-    assert show(8) == "(((01)(23))((45)(67)))"
+    assert show(8) == "(((01)(23))((45)(67)))"  # up to TREE_BLOCK parts: balanced
+    assert show(10) == "((((01)(23))((45)(67)))(89))"  # more: balanced blocks of 8, added in turn
     # an executor in process runs the same tree, and records each task of it (once: records() clears them)
     ex = Executor(record=True)
     assert ex.map_reduce(str, lambda a, b: f"({a}{b})", list(range(5))) == show(5)

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain.errors import InputError
 from proprioterrain.selection import FCQResult, _check_k, rank_from_gram
 
-__all__ = ["Front", "WindowStats", "fit_front", "sum_stats", "tree_reduce", "tree_split"]
+__all__ = ["TREE_BLOCK", "Front", "WindowStats", "fit_front", "sum_stats", "tree_reduce", "tree_split"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -244,12 +244,22 @@ class WindowStats:
         return np.asarray(mean), np.ascontiguousarray(components), np.asarray(ratio)
 
 
-def tree_split(lo: int, hi: int) -> int:
-    """Where the reduction tree of items ``[lo, hi)`` (two or more) splits them: in halves, the left one no smaller.
+TREE_BLOCK = 8
+"""Parts per block of the reduction tree: balanced within a block, the blocks' sums added in turn."""
 
-    The one definition of the tree's shape: every :data:`~proprioterrain.model.Reducer` builds it, so a sum
-    comes out bit-identical in process and on any number of workers."""
-    return (lo + hi + 1) // 2
+
+def tree_split(lo: int, hi: int) -> int:
+    """Where the reduction tree of items ``[lo, hi)`` (two or more) splits them: up to :data:`TREE_BLOCK` items,
+    in halves (the left one no smaller); more, before the last block (blocks start at multiples of it).
+
+    The one definition of the tree's shape, which depends only on the number of items: every
+    :data:`~proprioterrain.model.Reducer` builds it, so a sum comes out bit-identical in process and on any
+    number of workers. Balanced blocks, chained: a merge runs as soon as its inputs exist, while the partial
+    sums waiting at once stay bounded by the block's depth (a balanced tree of ``P`` items keeps up to
+    log2 ``P`` of them), so a worker's memory does not grow with the number of parts."""
+    if hi - lo <= TREE_BLOCK:
+        return (lo + hi + 1) // 2
+    return lo + (hi - lo - 1) // TREE_BLOCK * TREE_BLOCK
 
 
 def tree_reduce(f: Callable[[T], R], merge: Callable[[R, R], R], items: Sequence[T]) -> R:
@@ -268,8 +278,7 @@ def tree_reduce(f: Callable[[T], R], merge: Callable[[R, R], R], items: Sequence
 
 
 def sum_stats(stats: Iterable[WindowStats]) -> WindowStats:
-    """The sum of many statistics, added in :func:`tree_reduce`'s balanced tree (rounding grows as the log of
-    their number)."""
+    """The sum of many statistics, added in :func:`tree_reduce`'s tree."""
     items = list(stats)
     if not items:
         raise InputError("no window statistics to add")
