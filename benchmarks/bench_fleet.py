@@ -16,8 +16,9 @@ before the timing), so peak memory is that configuration's:
 
 Every task's thread CPU and wall seconds are recorded (``Executor(record=True)``): the JSON's ``accounting``
 gives per pass the tasks' CPU, the serial rest (wall with no task running: the client's fit, scheduling, the
-root's transfer), pass 1's critical path and the wall predicted for 1 and 2 workers by list-scheduling the
-tasks' CPU seconds; that prediction does not depend on the machine's load, the measured ratio does.
+root's transfer), the client's fit CPU, pass 1's critical path and the wall predicted for 1 and 2 workers by
+list-scheduling the tasks' CPU seconds plus the fit; that prediction does not depend on the machine's load (it
+leaves out transfers, scheduling latency and the two cores slowing each other), the measured ratio does.
 
     nice -n 19 .venv/bin/python benchmarks/bench_fleet.py          # the acceptance run: 100 h, throughput at 20 h
     nice -n 19 .venv/bin/python benchmarks/bench_fleet.py --quick  # 8 h, throughput at 4 h: a few minutes
@@ -145,17 +146,23 @@ def busy_seconds(records: list[dict[str, Any]], start: float, stop: float) -> fl
     return busy
 
 
-def accounting(records: list[dict[str, Any]], n_parts: int, wall: float, start: float, workers: int) -> dict[str, Any]:
+def accounting(
+    records: list[dict[str, Any]], n_parts: int, wall: float, start: float, workers: int, client_fit_cpu: float
+) -> dict[str, Any]:
     """Where the wall time went: per-task thread CPU and wall seconds of pass 1 (leaves, merges) and pass 2, the
     serial rest (wall with no task running: the client's fit, scheduling, the root's transfer), pass 1's critical
-    path, and the wall predicted from the tasks' CPU seconds for 1 and 2 workers (list scheduling as above)."""
+    path, and the wall predicted for 1 and 2 workers from CPU seconds alone, which the machine's load does not
+    inflate: the tasks list-scheduled as above, plus the client's own fit (its main thread's CPU outside the two
+    passes; the transfers and the scheduler's latency are left out)."""
     kinds: dict[str, list[dict[str, Any]]] = {"leaf": [], "merge": [], "map": []}
     for r in records:
         kinds[r["kind"]].append(r)
     tree = {(r["lo"], r["hi"]): r["cpu_s"] for r in kinds["leaf"] + kinds["merge"]}
     pass2 = [r["cpu_s"] for r in sorted(kinds["map"], key=lambda r: r["start"])]
     serial = wall - busy_seconds(records, start, start + wall)
-    predicted = {str(k): round(makespan(tree, n_parts, k) + list_makespan(pass2, k) + serial, 2) for k in (1, 2)}
+    predicted = {
+        str(k): round(makespan(tree, n_parts, k) + list_makespan(pass2, k) + client_fit_cpu, 2) for k in (1, 2)
+    }
 
     def total(rs: list[dict[str, Any]], key: str) -> float:
         return round(sum(r[key] for r in rs), 2)
@@ -166,6 +173,7 @@ def accounting(records: list[dict[str, Any]], n_parts: int, wall: float, start: 
         "task_wall_s": {k: round(sum(r["stop"] - r["start"] for r in v), 2) for k, v in kinds.items()},
         "largest_task_cpu_s": {k: round(max((r["cpu_s"] for r in v), default=0.0), 2) for k, v in kinds.items()},
         "serial_wall_s": round(serial, 2),
+        "client_fit_cpu_s": round(client_fit_cpu, 2),
         "pass1_critical_path_cpu_s": round(critical_path(tree, n_parts), 2),
         "worker_utilisation": round(sum(r["stop"] - r["start"] for r in records) / (workers * wall), 3),
         "predicted_wall_s": predicted,
@@ -183,15 +191,29 @@ def measure(bases: str, hours: float, part_hours: float, workers: int, families:
     spec, rate = candidate_spec(recs, families), common_rate(recs)
     n_parts = max(1, round(hours / part_hours))
     parts = [FleetPart(bases, TERRAINS, hours / n_parts, seed, families, window) for seed in range(n_parts)]
+    in_passes = [0.0]  # the client's main-thread CPU seconds spent waiting in the two passes
+
+    def timed(run: Any) -> Any:
+        def wrapped(*args: Any) -> Any:
+            t0 = time.thread_time()
+            try:
+                return run(*args)
+            finally:
+                in_passes[0] += time.thread_time() - t0
+
+        return wrapped
+
     with executor(workers=workers, record=True) as ex:
         ex.client.run(_warm, bases)
         ex.progress = False  # no bar redrawn by the client, whose CPU the workers share
         cpu0 = ex.client.run(time.process_time)
-        client_cpu0, start, wall0 = time.process_time(), time.time(), time.perf_counter()
-        model = train_partitioned(parts, fleet_windows, load_columns=fleet_columns, mapper=ex.map,
-                                  reducer=ex.map_reduce, window=window, rate_hz=rate, spec=spec)  # fmt: skip
+        client_cpu0, thread0 = time.process_time(), time.thread_time()
+        start, wall0 = time.time(), time.perf_counter()
+        model = train_partitioned(parts, fleet_windows, load_columns=fleet_columns, mapper=timed(ex.map),
+                                  reducer=timed(ex.map_reduce), window=window, rate_hz=rate, spec=spec)  # fmt: skip
         wall = time.perf_counter() - wall0
         client_cpu = time.process_time() - client_cpu0
+        client_fit_cpu = time.thread_time() - thread0 - in_passes[0]
         cpu1 = ex.client.run(time.process_time)
         worker_rss = ex.client.run(_peak_rss_mb)
         records = ex.records()
@@ -209,7 +231,7 @@ def measure(bases: str, hours: float, part_hours: float, workers: int, families:
         "hours_per_wall_s": round(hours / wall, 4),
         "worker_peak_rss_mb": round(max(worker_rss.values()), 1),
         "client_peak_rss_mb": round(_peak_rss_mb(), 1),
-        "accounting": accounting(records, n_parts, wall, start, workers),
+        "accounting": accounting(records, n_parts, wall, start, workers, client_fit_cpu),
         "load_average": os.getloadavg(),
     }
 
@@ -306,15 +328,15 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['client_peak_rss_mb']:.0f}")  # fmt: skip
     console.print(table)
     cost = Table(title="where the time went (thread CPU s of the tasks; serial: wall with no task running)")
-    for col in ("run", "pass 1 leaves", "merges", "pass 2", "largest leaf", "serial s", "critical path",
-                "utilisation", "predicted 1 → 2 workers s", "predicted 2v1"):  # fmt: skip
+    for col in ("run", "pass 1 leaves", "merges", "pass 2", "largest leaf", "serial s", "client fit",
+                "critical path", "utilisation", "predicted 1 → 2 workers s", "predicted 2v1"):  # fmt: skip
         cost.add_column(col, justify="right" if col != "run" else "left")
     for key, r in runs.items():
         a = r["accounting"]
         cost.add_row(key, f"{a['cpu_s']['leaf']:.1f} ({a['tasks']['leaf']})", f"{a['cpu_s']['merge']:.1f}",
                      f"{a['cpu_s']['map']:.1f} ({a['tasks']['map']})", f"{a['largest_task_cpu_s']['leaf']:.1f}",
-                     f"{a['serial_wall_s']:.1f}", f"{a['pass1_critical_path_cpu_s']:.1f}",
-                     f"{a['worker_utilisation']:.0%}",
+                     f"{a['serial_wall_s']:.1f}", f"{a['client_fit_cpu_s']:.1f}",
+                     f"{a['pass1_critical_path_cpu_s']:.1f}", f"{a['worker_utilisation']:.0%}",
                      f"{a['predicted_wall_s']['1']:.1f} → {a['predicted_wall_s']['2']:.1f}",
                      f"{a['predicted_speedup_2_vs_1']:.2f}×")  # fmt: skip
     console.print(cost)
@@ -327,7 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     console.print(
         f"predicted from the 1-worker run's task CPU seconds: {predicted:.2f}× (perfect scheduling of these tasks "
-        f"on 2 workers, the serial rest kept); worker CPU with 2 workers / with 1: {inflation:.2f} (above 1: the "
+        f"on 2 workers, plus the client's fit); worker CPU with 2 workers / with 1: {inflation:.2f} (above 1: the "
         f"two cores slow each other, or the machine is loaded: load average {os.getloadavg()[0]:.1f})"
     )
     write_json(
