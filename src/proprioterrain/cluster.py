@@ -33,6 +33,16 @@ R = TypeVar("R")
 #: seconds to wait for a scheduler given by address
 CONNECT_TIMEOUT = 20.0
 
+#: a local cluster's own periodic work, made rarer: the statistical profiler (every 10 ms), the event loops' tick
+#: (20 ms), the system and memory monitors cost its processes ~0.1 CPU s per wall second on two workers, taken
+#: from the tasks when the workers fill the cores (``benchmarks/bench_fleet.py`` measured ~0.04 with these)
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
 
 @dataclass(frozen=True)
 class Failure:
@@ -321,7 +331,10 @@ def executor(scheduler: str | None = None, workers: int | None = None, *, record
             yield Executor(client, where=f"scheduler {scheduler}", record=record)
         return
     assert workers is not None
+    import dask
+
     with (
+        dask.config.set(LOCAL_CLUSTER_CONFIG),
         LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
