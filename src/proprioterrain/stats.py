@@ -15,8 +15,10 @@ column is constant): rankings can then differ, by design, in favour of the exact
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import operator
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,7 +26,10 @@ from numpy.typing import ArrayLike, NDArray
 from proprioterrain.errors import InputError
 from proprioterrain.selection import FCQResult, _check_k, rank_from_gram
 
-__all__ = ["Front", "WindowStats", "fit_front", "sum_stats"]
+__all__ = ["TREE_BLOCK", "Front", "WindowStats", "fit_front", "sum_stats", "tree_reduce", "tree_split"]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,17 +244,45 @@ class WindowStats:
         return np.asarray(mean), np.ascontiguousarray(components), np.asarray(ratio)
 
 
+TREE_BLOCK = 8
+"""Parts per block of the reduction tree: balanced within a block, the blocks' sums added in turn."""
+
+
+def tree_split(lo: int, hi: int) -> int:
+    """Where the reduction tree of items ``[lo, hi)`` (two or more) splits them: up to :data:`TREE_BLOCK` items,
+    in halves (the left one no smaller); more, before the last block (blocks start at multiples of it).
+
+    The one definition of the tree's shape, which depends only on the number of items: every
+    :data:`~proprioterrain.model.Reducer` builds it, so a sum comes out bit-identical in process and on any
+    number of workers. Balanced blocks, chained: a merge runs as soon as its inputs exist, while the partial
+    sums waiting at once stay bounded by the block's depth (a balanced tree of ``P`` items keeps up to
+    log2 ``P`` of them), so a worker's memory does not grow with the number of parts."""
+    if hi - lo <= TREE_BLOCK:
+        return (lo + hi + 1) // 2
+    return lo + (hi - lo - 1) // TREE_BLOCK * TREE_BLOCK
+
+
+def tree_reduce(f: Callable[[T], R], merge: Callable[[R, R], R], items: Sequence[T]) -> R:
+    """The in-process :data:`~proprioterrain.model.Reducer`: ``merge(tree(left half), tree(right half))``, down
+    to ``f(item)``, depth first, so at most about log2(len(items)) partial results are held at once."""
+    if not items:
+        raise InputError("nothing to reduce")
+
+    def node(lo: int, hi: int) -> R:
+        if hi - lo == 1:
+            return f(items[lo])
+        mid = tree_split(lo, hi)
+        return merge(node(lo, mid), node(mid, hi))
+
+    return node(0, len(items))
+
+
 def sum_stats(stats: Iterable[WindowStats]) -> WindowStats:
-    """The sum of many statistics, added pairwise in a balanced tree (rounding grows as log of their number)."""
+    """The sum of many statistics, added in :func:`tree_reduce`'s tree."""
     items = list(stats)
     if not items:
         raise InputError("no window statistics to add")
-    while len(items) > 1:
-        paired = [items[i] + items[i + 1] for i in range(0, len(items) - 1, 2)]
-        if len(items) % 2:
-            paired.append(items[-1])
-        items = paired
-    return items[0]
+    return tree_reduce(lambda s: s, operator.add, items)
 
 
 @dataclass(frozen=True, eq=False)
