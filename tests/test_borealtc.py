@@ -10,7 +10,7 @@ import pytest
 from proprioterrain.borealtc import (
     SPEED_VARIANTS,
     Partition,
-    _group_split,
+    _group_folds,
     _outer_folds,
     _take,
     _validation_groups,
@@ -112,13 +112,31 @@ def test_inner_validation_holds_out_whole_runs_under_the_runs_protocol() -> None
         grouped = _validation_groups(parts, protocol)
         train = _take(grouped, np.arange(len(grouped)), dict.fromkeys("ABC", 1))
         run = np.repeat([p.run for p in grouped], 3)
-        fit = _group_split(train, 21)
-        assert set(train.labels[fit]) == set(train.labels[~fit]) == {"A", "B", "C"}
-        shared = set(run[fit]) & set(run[~fit])
-        if protocol == "runs":
-            assert not shared  # a validation run is never seen in fitting, as a test run is not
-        else:
-            assert shared  # whole partitions only: neighbouring partitions of a run on both sides
+        for fit in _group_folds(train, 21):
+            assert set(train.labels[fit]) == set(train.labels[~fit]) == {"A", "B", "C"}
+            shared = set(run[fit]) & set(run[~fit])
+            if protocol == "runs":
+                assert not shared  # a validation run is never seen in fitting, as a test run is not
+            else:
+                assert shared  # whole partitions only: neighbouring partitions of a run on both sides
+
+
+def test_inner_selection_pools_several_group_folds_with_no_group_on_both_sides() -> None:
+    grouped = _validation_groups(_toy_partitions(), "runs")
+    train = _take(grouped, np.arange(len(grouped)), dict.fromkeys("ABC", 1))
+    folds = _group_folds(train, 21)
+    assert len(folds) == 3
+    held = np.zeros(len(train), dtype=int)
+    for fit in folds:
+        assert not set(train.groups[fit]) & set(train.groups[~fit])
+        held += ~fit
+    assert np.all(held == 1)  # every window (so every group) is validation in exactly one fold
+    # a terrain with only two groups gets two folds; with one, the nested search refuses in one line
+    two = _take(grouped, np.flatnonzero([p.run in (0, 1, 2, 3, 4, 5) for p in grouped]), dict.fromkeys("ABC", 1))
+    assert len(_group_folds(two, 21)) == 2
+    one = _take(grouped, np.flatnonzero([p.run < 3 for p in grouped]), dict.fromkeys("ABC", 1))
+    with pytest.raises(InputError, match="at least two groups"):
+        _group_folds(one, 21)
 
 
 def test_runs_protocol_reports_f1_and_rich_knn(tmp_path: Path) -> None:

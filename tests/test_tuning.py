@@ -399,3 +399,32 @@ def test_cli_tune_by_speed_reports_and_records_the_table(tmp_path: Path, capsys:
     assert main(["tune", str(bare), "--model", str(bad), "--windows", "4", "--by-speed", "0.7"]) == 2
     err = capsys.readouterr().err.strip()
     assert "needs body.vel_odom.linear.x" in err and len(err.splitlines()) == 1 and not bad.exists()
+
+
+def test_recipes_are_ranked_by_accuracy_pooled_over_every_validation_split() -> None:
+    X, y = _windows_like(900, 12, seed=5)
+    names = [f"energy:s{i}" if i % 2 else f"mean:s{i}" for i in range(12)]
+    splits = [(X[:600], y[:600], X[600:750], y[600:750]), (X[300:], y[300:], X[:200], y[:200])]
+    grid = {"features": (4, 12), "svm": {"C": (1.0, 10.0), "gamma": (0.5,)},
+            "gbt": {"learning_rate": (0.1,), "num_leaves": (7,), "n_rounds": (30,)}}  # fmt: skip
+    presets = {"all": names}
+    both = tuning.search_recipes(splits, names=names, presets=presets, classifiers=("knn", "svm", "gbt", "ens"),
+                                 grid=grid, knn_features=(3, 6))  # fmt: skip
+    alone = [tuning.search_recipes([s], names=names, presets=presets, classifiers=("svm", "gbt", "ens"), grid=grid)
+             for s in splits]  # fmt: skip
+    heads = [r for r in both.rows if r["classifier"] in ("svm", "gbt")]
+    assert len(heads) == 6
+    for r in heads:
+        single = [next(a for a in found.rows if a["classifier"] == r["classifier"] and a["n_features"] ==
+                       r["n_features"] and a.get("C") == r.get("C")) for found in alone]  # fmt: skip
+        assert r["validation_folds"] == [s["validation_accuracy"] for s in single]
+        assert r["validation_accuracy"] == pytest.approx((150 * single[0]["validation_accuracy"] +
+                                                          200 * single[1]["validation_accuracy"]) / 350)  # fmt: skip
+    # KNN's cell is the best of the pooled grid, not of either split
+    knn = next(r for r in both.rows if r["classifier"] == "knn")
+    knobs = {"variances": parse_knob(tuning.DEFAULT_VARIANCES, "variances"),
+             "neighbors": parse_knob(tuning.DEFAULT_NEIGHBORS, "neighbors")}  # fmt: skip
+    grids = [score_grid(a, b, c, d, features=[3, 6, 12], **knobs) for a, b, c, d in splits]
+    pooled = (150 * grids[0].accuracy + 200 * grids[1].accuracy) / 350
+    assert knn["validation_accuracy"] == pytest.approx(pooled.max())
+    assert both.best()["validation_accuracy"] == max(r["validation_accuracy"] for r in both.rows)

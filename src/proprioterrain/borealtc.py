@@ -30,7 +30,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 from numpy.typing import NDArray
-from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold, StratifiedShuffleSplit
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
 from proprioterrain._parallel import available_cpus
 from proprioterrain.classifiers import CLASSIFIERS
@@ -44,9 +44,11 @@ from proprioterrain.tuning import (
     DEFAULT_VARIANCES,
     estimator,
     parse_knob,
+    pool_grids,
     score_grid,
     search_recipes,
 )
+from proprioterrain.tuning.heads import Split
 
 if TYPE_CHECKING:
     from proprioterrain.cluster import Executor, Failure
@@ -231,41 +233,57 @@ def _validation_groups(parts: Sequence[Partition], protocol: str) -> list[Partit
     ]
 
 
-def _group_split(train: Windows, seed: int) -> NDArray[np.bool_]:
-    """Training-side mask of a validation split of the training fold by whole groups (stratified, 20 %)."""
+INNER_FOLDS = 3  # validation folds of a training fold that every nested search pools its scores over
+
+
+def _group_folds(train: Windows, seed: int, n_folds: int = INNER_FOLDS) -> list[NDArray[np.bool_]]:
+    """Fit-side masks of ``n_folds`` stratified group folds of the training fold (whole groups: partitions, or
+    runs under ``protocol="runs"``); every group is validation in exactly one fold and never on both sides.
+
+    Fewer folds when a terrain has fewer groups (at least 2)."""
     groups = np.unique(train.groups)
     labels = np.array([train.labels[train.groups == g][0] for g in groups])
-    # 20 % (as sklearn rounds it), but at least one group of each terrain: few runs per terrain under "runs"
-    n_val = max(int(np.ceil(0.2 * groups.size)), np.unique(labels).size)
-    split = StratifiedShuffleSplit(n_splits=1, test_size=n_val, random_state=seed)
-    fit_g, _ = next(split.split(groups, labels))
-    return np.isin(train.groups, groups[fit_g])
+    fewest = int(min(np.unique(labels, return_counts=True)[1]))
+    if fewest < 2:
+        raise InputError("a nested search needs at least two groups (partitions or runs) of each terrain")
+    split = StratifiedGroupKFold(n_splits=min(n_folds, fewest), shuffle=True, random_state=seed)
+    return [np.isin(np.arange(len(train)), fit) for fit, _ in split.split(train.X[:, :1], train.labels, train.groups)]
+
+
+def _splits(train: Windows, seed: int) -> list[Split]:
+    return [(train.X[m], train.labels[m], train.X[~m], train.labels[~m]) for m in _group_folds(train, seed)]
 
 
 def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
-    """K (among ``features``), variance and k chosen on a validation split by whole groups (partitions, or runs
-    under ``protocol="runs"``) of the training fold only, then refitted on the whole training fold; the test fold
-    is never seen. The window is fixed by the protocol."""
+    """K (among ``features``), variance and k chosen by their accuracy pooled over the group folds of the training
+    fold (whole partitions, or runs under ``protocol="runs"``: :func:`_group_folds`), then refitted on the whole
+    training fold; the test fold is never seen. The window is fixed by the protocol."""
 
     def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        fit_m = _group_split(train, seed)
-        grid = score_grid(
-            train.X[fit_m],
-            train.labels[fit_m],
-            train.X[~fit_m],
-            train.labels[~fit_m],
-            features=list(features),
-            variances=parse_knob(DEFAULT_VARIANCES, "variances"),
-            neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
-            workers=available_cpus(),
-        )
+        splits = _splits(train, seed)
+        grids = [
+            score_grid(
+                X_fit,
+                y_fit,
+                X_val,
+                y_val,
+                features=list(features),
+                variances=parse_knob(DEFAULT_VARIANCES, "variances"),
+                neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"),
+                workers=available_cpus(),
+            )
+            for X_fit, y_fit, X_val, y_val in splits
+        ]
+        grid = pool_grids(grids, [y.size for *_, y in splits])
         K, variance, k, val_acc = grid.best()
+        cell = np.unravel_index(int(np.argmax(grid.accuracy)), grid.accuracy.shape)
         est = TerrainClassifier(n_features=K, variance=variance, n_neighbors=k).fit(train.X, train.labels)
         return est.predict(test.X), {
             "features": K,
             "variance": variance,
             "neighbors": k,
             "validation_accuracy": val_acc,
+            "validation_folds": [float(g.accuracy[cell]) for g in grids],
             "n_components": est.n_components_,
             "configurations": int(grid.accuracy.size),
             ESTIMATOR: est,
@@ -276,17 +294,13 @@ def _searched(features: Sequence[int], seed: int) -> Callable[..., Any]:
 
 def _searched_recipes(presets: dict[str, Sequence[str]], classifiers: Sequence[str], seed: int) -> Callable[..., Any]:
     """Preset (its columns of the candidates), classifier and its hyperparameters (:func:`search_recipes`: KNN's
-    K, variance and k; the heads' K, C, γ, learning rate, leaves, rounds; their ensemble) chosen on the same
-    validation split by whole groups of the training fold, then refitted on the whole training fold (a head's
+    K, variance and k; the heads' K, C, γ, learning rate, leaves, rounds; their ensemble) chosen by their accuracy
+    pooled over the same group folds of the training fold, then refitted on the whole training fold (a head's
     temperature and rounds from an inner split of that fold, by the same groups); the test fold is never seen."""
 
     def run(train: Windows, test: Windows) -> tuple[NDArray[np.str_], dict[str, Any]]:
-        fit_m = _group_split(train, seed)
         search = search_recipes(
-            train.X[fit_m],
-            train.labels[fit_m],
-            train.X[~fit_m],
-            train.labels[~fit_m],
+            _splits(train, seed),
             names=train.names,
             presets=presets,
             classifiers=classifiers,
@@ -325,7 +339,7 @@ def default_methods(
     return [
         Method("paper", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)),
         Method("paper-unscaled", _fixed(K, PAPER["variance"], PAPER["n_neighbors"], False)),
-        # variance and k chosen on a validation split, K fixed at the paper's
+        # variance and k chosen on the pooled inner group folds, K fixed at the paper's
         Method("validated", _searched([K], seed)),
         # nested tuning of K, variance and k (the tune command's search)
         Method("tuned", _searched(range(1, n_candidates + 1), seed)),

@@ -1,4 +1,4 @@
-"""Choosing the preset, the classifier (KNN, SVM or LightGBM) and its main hyperparameters on a validation split.
+"""Choosing the preset, the classifier (KNN, SVM or LightGBM) and its main hyperparameters on validation splits.
 
 One FCQ ranking at the largest K serves every K (its prefixes, as in :func:`~proprioterrain.tuning.score_grid`);
 standardisation is fitted once per K; each configuration is one fit on the fit side and one prediction on the
@@ -6,7 +6,8 @@ validation side (the trees stop early on it). The winner is the best validation 
 grid order (K ascending, SVM before trees). :func:`search_recipes` adds the presets and KNN: each preset's
 columns of one candidate matrix, KNN scored by :func:`~proprioterrain.tuning.score_grid` (its K, variance and k
 all at once, so KNN keeps the tune command's speed). Refit the winner on the whole training set with
-:func:`estimator`.
+:func:`estimator`. Given several validation splits (e.g. group folds of a training set), every candidate is scored
+on each and ranked by its accuracy pooled over all their validation windows.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from proprioterrain.features import FeatureSpec
 from proprioterrain.model import TerrainClassifier, common_rate, log_columns, log_mask
 from proprioterrain.selection import fcq_ranking
 from proprioterrain.signals import Recording
-from proprioterrain.tuning.search import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, score_grid
+from proprioterrain.tuning.search import DEFAULT_NEIGHBORS, DEFAULT_VARIANCES, parse_knob, pool_grids, score_grid
 from proprioterrain.tuning.splits import FIT, VALIDATION, split_windows, time_blocks
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "DEFAULT_KNN_FEATURES",
     "HYPER_KEYS",
     "HeadSearch",
+    "Split",
     "estimator",
     "search_heads",
     "search_recipes",
@@ -59,69 +61,102 @@ class HeadSearch:
         return max(self.rows, key=lambda r: r["validation_accuracy"])
 
 
+Split = tuple[NDArray[np.float64], NDArray[Any], NDArray[np.float64], NDArray[Any]]
+"""One validation split: ``(X_fit, y_fit, X_val, y_val)``."""
+
+
+def _head_key(row: Mapping[str, Any]) -> tuple[Any, ...]:
+    return (row["n_features"], row["classifier"], *(row.get(k) for k in HYPER_KEYS))
+
+
 def search_heads(
-    X_fit: NDArray[np.float64],
-    y_fit: NDArray[Any],
-    X_val: NDArray[np.float64],
-    y_val: NDArray[Any],
+    splits: Sequence[Split],
     *,
     names: Sequence[str],
     classifiers: Sequence[str] = ("svm", "gbt"),
     grid: dict[str, Any] | None = None,
 ) -> HeadSearch:
-    """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`); ``ens`` is
-    the best SVM and the best trees of each K averaged (no further fit)."""
+    """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`) on each
+    validation split (FCQ, scaler and head fitted on its fit side); a row's ``validation_accuracy`` is pooled
+    over every split's validation windows (``validation_folds``: each split's). ``ens`` is, per K, the pooled best
+    SVM and the pooled best trees averaged on each split (no further fit)."""
     grid = DEFAULT_HEAD_GRID if grid is None else grid
-    classes, yf = np.unique(y_fit, return_inverse=True)
-    yv = np.searchsorted(classes, y_val)
-    known = np.isin(y_val, classes)
-    features = sorted({min(int(k), X_fit.shape[1]) for k in grid["features"]})
-    ranking = np.asarray(fcq_ranking(X_fit, yf, max(features))[0], dtype=np.intp)
+    if not splits:
+        raise InputError("no validation split to score the heads on")
+    features = sorted({min(int(k), splits[0][0].shape[1]) for k in grid["features"]})
+    table: dict[tuple[Any, ...], dict[str, Any]] = {}  # key → row, in grid order
+    correct: dict[tuple[Any, ...], list[int]] = {}
+    rounds: dict[tuple[Any, ...], list[int]] = {}
+    scores: list[dict[tuple[Any, ...], NDArray[np.float64]]] = []  # per split: key → validation scores
+    truth: list[tuple[NDArray[np.intp], NDArray[np.bool_]]] = []
+
+    def scored(row: dict[str, Any], v: NDArray[np.float64], yv: NDArray[np.intp], kept: dict[Any, Any]) -> None:
+        key = _head_key(row)
+        table.setdefault(key, row)
+        correct.setdefault(key, []).append(int(np.sum(v.argmax(axis=1) == yv)))
+        kept[key] = v
+
+    for X_fit, y_fit, X_val, y_val in splits:
+        classes, yf = np.unique(y_fit, return_inverse=True)
+        yv = np.searchsorted(classes, y_val)
+        known = np.isin(y_val, classes)
+        yv = np.where(known, yv, -1)
+        truth.append((yv, known))
+        kept: dict[tuple[Any, ...], NDArray[np.float64]] = {}
+        ranking = np.asarray(fcq_ranking(X_fit, yf, max(features))[0], dtype=np.intp)
+        for K in features:
+            cols = ranking[:K]
+            mask = log_mask([names[i] for i in cols])
+            A, B = log_columns(X_fit[:, cols], mask), log_columns(X_val[:, cols], mask)
+            mu, sd = A.mean(axis=0), A.std(axis=0)
+            sd = np.where(sd > 0, sd, 1.0)
+            Zf, Zv = (A - mu) / sd, (B - mu) / sd
+            if "svm" in classifiers or "ens" in classifiers:
+                for C in grid["svm"]["C"]:
+                    for gamma in grid["svm"]["gamma"]:
+                        sv = fit_svm(Zf, yf, C=float(C), gamma=float(gamma) / K).scores(Zv)
+                        row = {"n_features": K, "classifier": "svm", "C": float(C), "gamma": float(gamma)}
+                        scored(row, sv, yv, kept)
+            if "gbt" in classifiers or "ens" in classifiers:
+                g = grid["gbt"]
+                for lr in g["learning_rate"]:
+                    for leaves in g["num_leaves"]:
+                        for n_rounds in g["n_rounds"]:
+                            gbt, used = fit_gbt(
+                                Zf, yf, n_classes=classes.size, learning_rate=float(lr), num_leaves=int(leaves),
+                                n_rounds=int(n_rounds), validation=(Zv[known], yv[known]),
+                            )  # fmt: skip
+                            row = {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
+                                   "num_leaves": int(leaves), "n_rounds": int(n_rounds)}  # fmt: skip
+                            scored(row, gbt.scores(Zv), yv, kept)
+                            rounds.setdefault(_head_key(row), []).append(int(used))
+        scores.append(kept)
+    n_val = [y.size for _, _, _, y in splits]
+
+    def pooled(key: tuple[Any, ...]) -> dict[str, Any]:
+        hits = correct[key]
+        out = {**table[key], "validation_accuracy": sum(hits) / sum(n_val),
+               "validation_folds": [h / n for h, n in zip(hits, n_val, strict=True)]}  # fmt: skip
+        if key in rounds:
+            out["rounds_used"] = int(np.median(rounds[key]))
+        return out
+
     rows: list[dict[str, Any]] = []
     for K in features:
-        cols = ranking[:K]
-        mask = log_mask([names[i] for i in cols])
-        A, B = log_columns(X_fit[:, cols], mask), log_columns(X_val[:, cols], mask)
-        mu, sd = A.mean(axis=0), A.std(axis=0)
-        sd = np.where(sd > 0, sd, 1.0)
-        Zf, Zv = (A - mu) / sd, (B - mu) / sd
-        best: dict[str, tuple[float, dict[str, Any], NDArray[np.float64]]] = {}  # per head: (acc, row, scores)
-        found: list[dict[str, Any]] = []
-        if "svm" in classifiers or "ens" in classifiers:
-            for C in grid["svm"]["C"]:
-                for gamma in grid["svm"]["gamma"]:
-                    sv = fit_svm(Zf, yf, C=float(C), gamma=float(gamma) / K).scores(Zv)
-                    acc = float(np.mean((sv.argmax(axis=1) == yv) & known))
-                    row = {"n_features": K, "classifier": "svm", "C": float(C), "gamma": float(gamma),
-                           "validation_accuracy": acc}  # fmt: skip
-                    found.append(row)
-                    if acc > best.get("svm", (-1.0,))[0]:
-                        best["svm"] = (acc, row, sv)
-        if "gbt" in classifiers or "ens" in classifiers:
-            g = grid["gbt"]
-            for lr in g["learning_rate"]:
-                for leaves in g["num_leaves"]:
-                    for rounds in g["n_rounds"]:
-                        gbt, used = fit_gbt(
-                            Zf, yf, n_classes=classes.size, learning_rate=float(lr), num_leaves=int(leaves),
-                            n_rounds=int(rounds), validation=(Zv[known], yv[known]),
-                        )  # fmt: skip
-                        gv = gbt.scores(Zv)
-                        acc = float(np.mean((gv.argmax(axis=1) == yv) & known))
-                        row = {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
-                               "num_leaves": int(leaves), "n_rounds": int(rounds), "rounds_used": used,
-                               "validation_accuracy": acc}  # fmt: skip
-                        found.append(row)
-                        if acc > best.get("gbt", (-1.0,))[0]:
-                            best["gbt"] = (acc, row, gv)
+        found = [pooled(key) for key in table if key[0] == K]
         rows += [r for r in found if r["classifier"] in classifiers]
-        if "ens" in classifiers and known.any():
-            # the best SVM's and the best trees' probabilities averaged, each at the temperature the validation
+        if "ens" in classifiers:
+            # the pooled best SVM's and trees' probabilities averaged, each at the temperature each validation
             # side gives it (one number each: as the refit calibrates it on its inner split)
-            (_, srow, sv), (_, grow, gv) = best["svm"], best["gbt"]
-            p = sum(softmax(v[known], fit_temperature(v[known], yv[known])) for v in (sv, gv))
-            acc = float(np.sum(np.argmax(p, axis=1) == yv[known]) / yv.size)
-            rows.append({**grow, **srow, "classifier": "ens", "validation_accuracy": acc})
+            srow, grow = (max((r for r in found if r["classifier"] == c), key=lambda r: r["validation_accuracy"])
+                          for c in ("svm", "gbt"))  # fmt: skip
+            hits = []
+            for kept, (yv, known) in zip(scores, truth, strict=True):
+                sv, gv = kept[_head_key(srow)][known], kept[_head_key(grow)][known]
+                p = sum(softmax(v, fit_temperature(v, yv[known])) for v in (sv, gv)) if known.any() else sv
+                hits.append(int(np.sum(np.argmax(p, axis=1) == yv[known])))
+            rows.append({**grow, **srow, "classifier": "ens", "validation_accuracy": sum(hits) / sum(n_val),
+                         "validation_folds": [h / n for h, n in zip(hits, n_val, strict=True)]})  # fmt: skip
     return HeadSearch(rows)
 
 
@@ -131,10 +166,7 @@ DEFAULT_KNN_FEATURES = (10, 20, 30, 45, 60, 90, 125, 175, 250)
 
 
 def search_recipes(
-    X_fit: NDArray[np.float64],
-    y_fit: NDArray[Any],
-    X_val: NDArray[np.float64],
-    y_val: NDArray[Any],
+    splits: Sequence[Split],
     *,
     names: Sequence[str],
     presets: Mapping[str, Sequence[str]],
@@ -143,31 +175,39 @@ def search_recipes(
     knn_features: Sequence[int] = DEFAULT_KNN_FEATURES,
     workers: int = 1,
 ) -> HeadSearch:
-    """Every preset × classifier on one validation split; ``presets`` maps a name to its columns of ``names``.
+    """Every preset × classifier on the validation ``splits``; ``presets`` maps a name to its columns of ``names``.
 
-    KNN contributes its best (K, variance, k) per preset (one :func:`score_grid`), the heads every configuration
-    of ``grid``; each row carries its ``preset``. :meth:`HeadSearch.best` is the winner (ties to the first:
-    presets in the given order, KNN first).
+    Every candidate is scored on each split and ranked by its accuracy pooled over all their validation windows
+    (a single split's winner is the luckiest of many candidates; several splits damp that). KNN contributes its
+    best (K, variance, k) of the pooled grid per preset (one :func:`score_grid` per split), the heads every
+    configuration of ``grid``; each row carries its ``preset``. :meth:`HeadSearch.best` is the winner (ties to the
+    first: presets in the given order, KNN first).
     """
     col = {n: i for i, n in enumerate(names)}
     rows: list[dict[str, Any]] = []
     heads = [c for c in classifiers if c != "knn"]
+    n_val = [y.size for _, _, _, y in splits]
     for preset, columns in presets.items():
         idx = np.array([col[n] for n in columns], dtype=np.intp)
-        A, B = X_fit[:, idx], X_val[:, idx]
+        sub = [(Xa[:, idx], ya, Xb[:, idx], yb) for Xa, ya, Xb, yb in splits]
         if "knn" in classifiers:
             features = sorted({min(int(k), idx.size) for k in knn_features} | {idx.size})
-            knn = score_grid(
-                A, y_fit, B, y_val, features=features, variances=parse_knob(DEFAULT_VARIANCES, "variances"),
-                neighbors=parse_knob(DEFAULT_NEIGHBORS, "neighbors"), workers=workers,
-            )  # fmt: skip
-            K, variance, k, acc = knn.best()
+            variances = parse_knob(DEFAULT_VARIANCES, "variances")
+            neighbors = parse_knob(DEFAULT_NEIGHBORS, "neighbors")
+            grids = [
+                score_grid(A, ya, B, yb, features=features, variances=variances, neighbors=neighbors, workers=workers)
+                for A, ya, B, yb in sub
+            ]
+            pooled = pool_grids(grids, n_val)
+            K, variance, k, acc = pooled.best()
+            cell = np.unravel_index(int(np.argmax(pooled.accuracy)), pooled.accuracy.shape)
             rows.append(
                 {"preset": preset, "n_features": int(K), "classifier": "knn", "variance": float(variance),
-                 "neighbors": int(k), "validation_accuracy": acc}
+                 "neighbors": int(k), "validation_accuracy": acc,
+                 "validation_folds": [float(g.accuracy[cell]) for g in grids]}
             )  # fmt: skip
         if heads:
-            found = search_heads(A, y_fit, B, y_val, names=list(columns), classifiers=heads, grid=grid)
+            found = search_heads(sub, names=list(columns), classifiers=heads, grid=grid)
             rows += [{"preset": preset, **r} for r in found.rows]
     return HeadSearch(rows)
 
@@ -208,15 +248,13 @@ def tune_heads(
     for N in windows:
         win, sides = split_windows(recordings, spec, N, split=split, blocks=blocks, validation=validation, seed=seed)
         fit, val = sides == FIT, sides == VALIDATION
+        one = [(win.X[fit], win.labels[fit], win.X[val], win.labels[val])]
         if presets is None:
-            found = search_heads(
-                win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names, classifiers=classifiers,
-                grid=grid,
-            )  # fmt: skip
+            found = search_heads(one, names=win.names, classifiers=classifiers, grid=grid)
         else:
             found = search_recipes(
-                win.X[fit], win.labels[fit], win.X[val], win.labels[val], names=win.names,
-                presets={p: s.names for p, s in presets.items()}, classifiers=classifiers, grid=grid,
+                one, names=win.names, presets={p: s.names for p, s in presets.items()}, classifiers=classifiers,
+                grid=grid,
             )  # fmt: skip
         rows += [{"window": int(N), **row} for row in found.rows]
     return HeadSearch(rows)

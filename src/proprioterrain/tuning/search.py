@@ -8,7 +8,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ __all__ = [
     "GridScores",
     "TuneResult",
     "parse_knob",
+    "pool_grids",
     "score_grid",
     "split_accuracy",
     "tune",
@@ -146,6 +147,22 @@ def score_grid(
         comps,
         int(ranking.size),
     )
+
+
+def pool_grids(grids: Sequence[GridScores], n_val: Sequence[int]) -> GridScores:
+    """The grids of several validation splits as one: each cell's accuracy pooled over every split's validation
+    windows (``n_val`` of each), so the best cell is chosen on all of them rather than on one noisy split.
+
+    The grids must share their knobs; ``components`` are the first split's, ``usable`` the fewest.
+    """
+    if not grids or len(grids) != len(n_val):
+        raise ValueError("pool_grids needs one validation size per grid")
+    first = grids[0]
+    if any((g.features, g.variances, g.neighbors) != (first.features, first.variances, first.neighbors) for g in grids):
+        raise ValueError("pooled grids must share their features, variances and neighbours")
+    weights = np.asarray(n_val, dtype=np.float64)
+    acc = np.tensordot(weights / weights.sum(), np.stack([g.accuracy for g in grids]), axes=1)
+    return replace(first, accuracy=acc, usable=min(g.usable for g in grids))
 
 
 def _score_features(
