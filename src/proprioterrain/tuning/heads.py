@@ -41,12 +41,13 @@ __all__ = [
 ]
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
-    "features": (30, 60, 90),
+    "features": (60, 90, 125),
     "svm": {"C": (1.0, 10.0), "gamma": (0.25, 0.5)},
     "gbt": {"learning_rate": (0.1,), "num_leaves": (15,), "n_rounds": (600,)},
 }
-"""The grid the rich pipeline searches (an earlier nested study: C = 100, γ = 2/K, K = all never won; K = 90 helped
-a little)."""
+"""The grid the rich pipeline searches (earlier nested studies: C = 100, γ = 2/K, K = all never won; K = 30 never
+won; on 3 partition folds of BorealTC's first training fold K = 125 scored as well as or better than 90 for both
+heads, with or without extra spectral families)."""
 
 
 @dataclass(frozen=True)
