@@ -42,12 +42,13 @@ __all__ = [
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
     "features": (60, 90, 125),
-    "svm": {"C": (1.0, 10.0), "gamma": (0.25, 0.5)},
+    "svm": {"C": (1.0,), "gamma": (0.25, 0.5)},
     "gbt": {"learning_rate": (0.1,), "num_leaves": (15,), "n_rounds": (600,)},
 }
-"""The grid the rich pipeline searches (earlier nested studies: C = 100, γ = 2/K, K = all never won; K = 30 never
-won; on 3 partition folds of BorealTC's first training fold K = 125 scored as well as or better than 90 for both
-heads, with or without extra spectral families)."""
+"""The grid the rich pipeline searches. Earlier nested studies: C = 100, γ = 2/K, K = all never won; in the ten
+outer folds of both BorealTC protocols C = 10 and K = 30 never won either (so they are dropped: each candidate is
+now fitted on 3 inner folds). On 3 partition folds of BorealTC's first training fold K = 125 scored as well as or
+better than 90 for both heads, with or without extra spectral families."""
 
 
 @dataclass(frozen=True)
