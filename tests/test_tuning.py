@@ -276,9 +276,12 @@ def test_cli_tune_searches_svm_and_gbt_heads(tmp_path: Path) -> None:
     assert main(argv) == 0
     result = json.loads(js.read_text())
     rows = result["configurations"]
-    # K 30 and 60 capped at the candidates; 4 SVMs and 1 tree model per (window, K)
+    # every K of the grid capped at the candidates; C × γ SVMs and 1 tree model per (window, K)
     assert {r["window"] for r in rows} == {4, 8}
-    assert sum(r["classifier"] == "svm" for r in rows) == 4 * sum(r["classifier"] == "gbt" for r in rows)
+    svm = tuning.DEFAULT_HEAD_GRID["svm"]
+    per_k = len(svm["C"]) * len(svm["gamma"])
+    assert per_k == 2  # C = 1, γ ∈ {0.25, 0.5}/K
+    assert sum(r["classifier"] == "svm" for r in rows) == per_k * sum(r["classifier"] == "gbt" for r in rows)
     best = result["best"]
     assert best["validation_accuracy"] == max(r["validation_accuracy"] for r in rows)
     loaded = load_model(model)
