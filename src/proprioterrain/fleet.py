@@ -139,6 +139,11 @@ class Part:
     stride: int | None = None
     cache: str | None = None
 
+    @property
+    def step(self) -> int:
+        """The stride in samples: the window itself when none is given (the paper's S = N for training)."""
+        return self.window if self.stride is None else self.stride
+
 
 def _computed(part: Part, spec: FeatureSpec) -> Windows:
     """The windows of the part's recording at the features of ``spec`` (the part's, or some of them)."""
@@ -157,9 +162,8 @@ def part_windows(part: Part) -> tuple[Windows, str]:
         return _computed(part, part.spec), "computed"
     from proprioterrain.feature_store import FeatureStore
 
-    stride = part.window if part.stride is None else part.stride
     return FeatureStore(Path(part.cache)).windows(
-        part.path, part.spec, part.window, stride, lambda: _computed(part, part.spec)
+        part.path, part.spec, part.window, part.step, lambda: _computed(part, part.spec)
     )
 
 
@@ -169,8 +173,7 @@ def part_columns(part: Part, features: Sequence[str]) -> Windows:
     if part.cache is not None:
         from proprioterrain.feature_store import FeatureStore
 
-        stride = part.window if part.stride is None else part.stride
-        stored = FeatureStore(Path(part.cache)).columns(part.path, part.spec, part.window, stride, features)
+        stored = FeatureStore(Path(part.cache)).columns(part.path, part.spec, part.window, part.step, features)
         if stored is not None:
             return stored
     return _computed(part, FeatureSpec.from_names(features))
