@@ -681,8 +681,9 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
     from proprioterrain.spot.ros.common import MapConfig
 
     config = MapConfig(
-        resolution=0.25, extent=30.0, frame="map", origin=(-1.5, 2.0), rate=2.0, min_confidence=0.7, cost_topic="/c"
-    )
+        resolution=0.25, extent=30.0, frame="map", origin=(-1.5, 2.0), rate=2.0, min_confidence=0.7, spatial=0.5,
+        cost_topic="/c",
+    )  # fmt: skip
     base = NodeConfig(Path("m.npz")).to_argv()
     assert _ros_map_config(build_parser().parse_args([command, *base, *config.to_argv()])) == config
     assert _ros_map_config(build_parser().parse_args([command, *base])) == MapConfig()
@@ -698,6 +699,7 @@ def test_map_options_round_trip_through_the_cli_and_bad_ones_are_refused(command
         ({"resolution": -1.0}, "resolution"),
         ({"extent": 0.1}, "extent"),
         ({"min_confidence": 1.5}, "min confidence"),
+        ({"spatial": -1.0}, "spatial"),
     ):
         with pytest.raises(InputError, match=needle):
             MapConfig(**bad)  # type: ignore[arg-type]

@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 
 from proprioterrain.cli import main
+from proprioterrain.errors import InputError
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import train
-from proprioterrain.speed_benchmark import _filtered
+from proprioterrain.smoothing import BayesFilter
+from proprioterrain.speed_benchmark import SpeedPlan, _filtered
 from proprioterrain.streaming import StreamingClassifier
 
 from conftest import TERRAIN_STYLE, synthetic_recording, with_gait
@@ -46,8 +48,8 @@ def test_filtered_labels_line_up_with_the_streamed_windows(gait: GaitWindowing |
     recs = [with_gait(synthetic_recording([t], seed=s), seed=s) for s, t in enumerate(TERRAIN_STYLE)]
     model = train(recs, n_features=8, variance=0.9, gait=gait)
     run = with_gait(synthetic_recording(["grass", "rocks"], seconds_each=6.0, seed=5), seed=5)
-    labels, win, at = _filtered(model, run, 0.1)
-    clf = StreamingClassifier(model, unknown_threshold=None, smoothing="bayes:0.1")
+    labels, win, at = _filtered(model, run, BayesFilter(0.2, evidence_metres=0.4, floor=0.002))
+    clf = StreamingClassifier(model, unknown_threshold=None, smoothing="bayes:0.2:0.4:0.002")
     values = run.values[:, run.index_of(clf.signals)]
     fresh = []
     for i, (t, v) in enumerate(zip(run.time.tolist(), values, strict=True)):
@@ -57,3 +59,11 @@ def test_filtered_labels_line_up_with_the_streamed_windows(gait: GaitWindowing |
     assert len(labels) == len(win) == len(at) == len(fresh) > 10
     assert [i for i, _ in fresh] == at.tolist()
     assert [lab for _, lab in fresh] == labels.tolist()
+
+
+def test_the_plan_filters_with_its_bayes_spelling_and_refuses_other_smoothing() -> None:
+    bayes = SpeedPlan(smoothing="bayes:0.3:0.5:0.01").bayes()
+    assert (bayes.change_per_metre, bayes.evidence_metres, bayes.floor) == (0.3, 0.5, 0.01)
+    assert SpeedPlan().bayes().spec == "bayes:0.1:0.4:0.0005"  # the knobs validation chose (ROBUST_FILTER)
+    with pytest.raises(InputError, match="must be a bayes filter"):
+        SpeedPlan(smoothing="majority:5").bayes()

@@ -14,9 +14,10 @@ COSTS = {"a": 0.2, "b": 0.8, "unknown": 1.0}
 
 
 def small_map(window: int = 1, floor: float = 0.1) -> TerrainMap:
-    """4 × 4 cells of 1 m centred on (0, 0): cell (row 2, col 2) spans [0, 1) × [0, 1)."""
+    """4 × 4 cells of 1 m centred on (0, 0): cell (row 2, col 2) spans [0, 1) × [0, 1). The spatial prior is off:
+    these tests reason about the fused evidence itself (the prior has its own tests below)."""
     return TerrainMap(("a", "b"), COSTS, window=window, resolution=1.0, width=4.0, height=4.0, origin=(0.0, 0.0),
-                      floor=floor)  # fmt: skip
+                      floor=floor, spatial=0.0)  # fmt: skip
 
 
 def test_one_window_is_floored_and_gives_the_expected_cost() -> None:
@@ -97,6 +98,41 @@ def test_origin_is_the_robots_start_unless_given() -> None:
     m.push([[3.0, 4.0], [5.0, 4.0]])
     assert m.origin == (4.0 - 5.0, 4.0 - 3.0)
     assert (m.rows, m.cols) == (12, 20)
+
+
+def _block(spatial: float, centre: list[float], repeats: int = 1) -> TerrainMap:
+    """3 × 3 cells of 1 m: the eight outer ones fused once with a sure "a", the centre with ``centre`` ×
+    ``repeats``; one cell (row 0, column 0 of a 4 × 4 map) stays unvisited."""
+    m = TerrainMap(("a", "b"), COSTS, window=1, resolution=1.0, width=4.0, height=4.0, origin=(0.0, 0.0),
+                   spatial=spatial)  # fmt: skip
+    for x in (-0.5, 0.5, 1.5):
+        for y in (-0.5, 0.5, 1.5):
+            m.push([[x, y]])
+            for _ in range(repeats if (x, y) == (0.5, 0.5) else 1):
+                m.fuse(centre if (x, y) == (0.5, 0.5) else [1.0, 0.0])
+    return m
+
+
+def test_the_spatial_prior_lets_a_weakly_evidenced_cell_take_its_neighbours_terrain() -> None:
+    # centre: q = 0.9·(0.3, 0.7) + 0.05 = (0.32, 0.68), log-odds 0.75 for "b"; its 8 neighbours are each
+    # (0.95, 0.05) or more for "a", so with β = 1 the field favours "a" by about 8 × 0.9 = 7.2 > 0.75
+    off, on = _block(0.0, [0.3, 0.7]), _block(1.0, [0.3, 0.7])
+    assert off.layers().class_layer[2, 2] == 1
+    assert on.layers().class_layer[2, 2] == 0
+    assert (on.layers().class_layer[1:4, 1:4] == 0).all()
+    assert on.layers().probabilities[0, 0] == pytest.approx([0.5, 0.5])  # unvisited: uniform, not smoothed
+    assert on.layers().class_layer[0, 0] == -1 and on.visited.sum() == 9
+    # the fused evidence is untouched: switching the prior off gives back the plain posterior
+    on.spatial = 0.0
+    assert on.layers().probabilities == pytest.approx(off.layers().probabilities)
+
+
+def test_the_spatial_prior_keeps_a_cell_with_much_consistent_evidence() -> None:
+    # ten sure "b" windows: log-odds 10 · ln(0.95/0.05) ≈ 29 for "b", far above the neighbours' field (≤ 8 β, β = 1)
+    m = _block(1.0, [0.0, 1.0], repeats=10)
+    assert m.layers().class_layer[2, 2] == 1
+    with pytest.raises(InputError, match="spatial"):
+        TerrainMap(("a", "b"), COSTS, window=1, spatial=-0.5)
 
 
 @pytest.mark.parametrize(

@@ -37,6 +37,9 @@ COURSES = {"mixed": SimJob("mixed", 1.0, 60.0, seed=201), "operator": SimJob("op
 MIN_CELL_ACCURACY = {"mixed": 0.9, "operator": 0.65}
 """The acceptance's 0.9 on the mixed course; on the operator run, more than the demo's model reaches (0.62): the
 0.9 of the acceptance is not met there yet (README, "Terrain map")."""
+MAP_MODEL = {"window": PAPER["window"], "n_features": PAPER["n_features"], "variance": 0.99, "classifier": "svm"}
+"""The map model's settings: the paper's window and FCQ features, then the calibrated RBF-SVM head (chosen over the
+paper's k-NN on the validation operator runs 11-16)."""
 FAMILIES = {1: 0.0, 2: 0.5, 3: 1.0}
 """Seed → pinned family position of the pinned operator training runs."""
 TRAIN_JOBS = [
@@ -51,10 +54,9 @@ TRAIN_JOBS = [
 
 @pytest.fixture(scope="module")
 def runs() -> tuple[StreamingClassifier, dict[str, Recording]]:
-    """The map model (operator runs on training seeds, paper settings) and the two test courses."""
+    """The map model (operator runs on training seeds, :data:`MAP_MODEL`) and the two test courses."""
     recs = simulate_many([*TRAIN_JOBS, *COURSES.values()], workers=2)
-    keys = ("window", "n_features", "variance", "n_neighbors")
-    model = train(recs[: len(TRAIN_JOBS)], **{k: PAPER[k] for k in keys})
+    model = train(recs[: len(TRAIN_JOBS)], **MAP_MODEL)
     return StreamingClassifier(model), dict(zip(COURSES, recs[len(TRAIN_JOBS) :], strict=True))
 
 

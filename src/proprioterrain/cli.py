@@ -1220,7 +1220,7 @@ def _replay_views(
 def _map_options(p: argparse.ArgumentParser) -> None:
     """The terrain map's outputs and grid (see proprioterrain.terrain_map)."""
     from proprioterrain.spot.ros.common import DEFAULT_MAP_RATE
-    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_MIN_CONFIDENCE, DEFAULT_RESOLUTION
+    from proprioterrain.terrain_map import DEFAULT_EXTENT, DEFAULT_MIN_CONFIDENCE, DEFAULT_RESOLUTION, DEFAULT_SPATIAL
 
     g = p.add_argument_group("terrain map")
     g.add_argument("--map", type=Path, metavar="PNG", help="write the terrain map (class layer and path) as a PNG")
@@ -1241,6 +1241,13 @@ def _map_options(p: argparse.ArgumentParser) -> None:
         default=DEFAULT_MIN_CONFIDENCE,
         metavar="P",
         help=f"windows whose top probability is below P are not fused ({DEFAULT_MIN_CONFIDENCE:g})",
+    )
+    g.add_argument(
+        "--map-spatial",
+        type=float,
+        default=DEFAULT_SPATIAL,
+        metavar="BETA",
+        help=f"coupling of the spatial prior between neighbouring cells, 0 = off ({DEFAULT_SPATIAL:g})",
     )
 
 
@@ -1402,7 +1409,7 @@ def _replay_map(
     snapshots = MapSnapshots(timeline.time, args.map_rate) if views else None
     tmap, feet = map_timeline(
         timeline, rec, clf, resolution=args.map_resolution, width=args.map_extent, height=args.map_extent,
-        frame=args.map_frame, min_confidence=args.map_min_confidence, snapshots=snapshots,
+        frame=args.map_frame, min_confidence=args.map_min_confidence, spatial=args.map_spatial, snapshots=snapshots,
     )  # fmt: skip
     grids = [] if snapshots is None else [(i, *map_grids(lay, t)) for i, lay, t in snapshots.taken]
     if not (wanted or rec.is_labelled):
@@ -1493,6 +1500,9 @@ def _ros_map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--map-min-confidence", type=float, metavar="P", help="windows whose top probability is below P are not fused"
     )
+    g.add_argument(
+        "--map-spatial", type=float, metavar="BETA", help="coupling of the spatial prior between neighbouring cells"
+    )
     g.add_argument("--odometry-topic", metavar="TOPIC", help="default <namespace>/odometry")
     g.add_argument("--map-cost-topic", metavar="TOPIC", help="default <namespace>/terrain/map/cost")
     g.add_argument("--map-class-topic", metavar="TOPIC", help="default <namespace>/terrain/map/class")
@@ -1516,6 +1526,7 @@ def _ros_map_config(args: argparse.Namespace) -> Any:
         "origin": args.map_origin,
         "rate": args.map_rate,
         "min_confidence": args.map_min_confidence,
+        "spatial": args.map_spatial,
         "odometry_topic": args.odometry_topic,
         "cost_topic": args.map_cost_topic,
         "class_topic": args.map_class_topic,

@@ -44,6 +44,7 @@ from proprioterrain.terrain_map import (
     DEFAULT_FLOOR,
     DEFAULT_MIN_CONFIDENCE,
     DEFAULT_RESOLUTION,
+    DEFAULT_SPATIAL,
     Footprints,
     MapLayers,
     TerrainMap,
@@ -270,16 +271,18 @@ def map_timeline(
     frame: str = "odom",
     floor: float = DEFAULT_FLOOR,
     min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+    spatial: float = DEFAULT_SPATIAL,
     snapshots: MapSnapshots | None = None,
 ) -> tuple[TerrainMap, Footprints]:
     """The terrain map of a replay: each window ``clf`` classified (not "unknown", no problem) fused into the
     cells under its stance feet (:mod:`proprioterrain.terrain_map`), with ``clf``'s cost map. Also returns the
-    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path. ``snapshots``
-    collects the map at its rate while it is built."""
+    footprints, for :func:`~proprioterrain.terrain_map.map_cell_accuracy` and the figure's path. ``spatial`` is
+    the coupling of the spatial prior between neighbouring cells (:class:`~proprioterrain.terrain_map.TerrainMap`);
+    ``snapshots`` collects the map at its rate while it is built."""
     feet = footprints(rec.names, rec.values, frame=frame)
     tmap = TerrainMap(
         clf.classes, clf.costs, window=clf.window, resolution=resolution, width=width, height=height,
-        origin=origin, floor=floor, frame=frame, min_confidence=min_confidence,
+        origin=origin, floor=floor, frame=frame, min_confidence=min_confidence, spatial=spatial,
     )  # fmt: skip
     use = tl.predicted & (tl.reason == "") & (tl.label != UNKNOWN)
     fused = fuse_series(

@@ -18,9 +18,9 @@ per cycle 0.78-0.82, against 0.91 for the fixed window) and on operator runs.
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
 forward filter (:func:`proprioterrain.smoothing.forward_filter`) over the robust windows with the metres walked
-between them (the filter's defaults). ``lag_s`` is its median transition lag on the mixed course,
-``flips_per_min`` its label changes per minute on the uniform-terrain test runs (mean over the runs; labels
-held between windows, :func:`proprioterrain.evaluation.flips_per_minute`).
+between them, with the plan's knobs (:data:`ROBUST_FILTER`, chosen by validation: see there). ``lag_s`` is its
+median transition lag on the mixed course, ``flips_per_min`` its label changes per minute on the uniform-terrain
+test runs (mean over the runs; labels held between windows, :func:`proprioterrain.evaluation.flips_per_minute`).
 """
 
 from __future__ import annotations
@@ -33,19 +33,27 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proprioterrain.demo import DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco
+from proprioterrain.errors import InputError
 from proprioterrain.evaluation import flips_per_minute, median_lag, transition_lags
 from proprioterrain.features import Windows
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import TerrainModel, train
 from proprioterrain.replay import replay, summarize
 from proprioterrain.signals import UNLABELLED, Recording
-from proprioterrain.smoothing import CHANGE_PER_METRE, BayesFilter
+from proprioterrain.smoothing import BayesFilter, parse_smoothing
 from proprioterrain.streaming import StreamingClassifier, offline_filtered
 
-__all__ = ["KEYS", "SPEEDS", "Candidate", "SpeedPlan", "candidates", "run_speed_benchmark"]
+__all__ = ["KEYS", "ROBUST_FILTER", "SPEEDS", "Candidate", "SpeedPlan", "candidates", "run_speed_benchmark"]
 
 SPEEDS = (0.3, 0.5, 1.0, 1.5)
 KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
+ROBUST_FILTER = "bayes:0.1:0.4:0.0005"
+"""The robust pipeline's Bayes filter (λ per metre, metres per full window, emission floor). Chosen on validation
+runs of development seeds 20-21 (never the benchmark's seeds): each seed's robust model (trained as here),
+its 24 uniform test runs (flips) and 14 mixed courses (its own and courses 21-25, lags of 28 transitions),
+grid λ ∈ {0.01 … 0.4}, M ∈ {0.1 … 0.6}, floor ∈ {0.0005 … 0.05}: the fewest flips per minute among the settings
+whose median lag is ≤ 0.5 s, ties to the better mixed accuracy (4.2 flips per minute, 0.48 s, 95.3 %, against
+5.4, 0.48 s, 95.2 % for the filter's defaults; docs/smoothing.md)."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +99,15 @@ class SpeedPlan:
     test_seconds: float = 30.0
     course_seconds: float = 60.0
     workers: int = 2
-    change_per_metre: float = CHANGE_PER_METRE
+    #: the robust pipeline's filter, a ``--smoothing`` spelling of a Bayes filter
+    smoothing: str = ROBUST_FILTER
+
+    def bayes(self) -> BayesFilter:
+        """The plan's filter (refused with one line unless it spells a Bayes filter)."""
+        filt = parse_smoothing(self.smoothing)
+        if not isinstance(filt, BayesFilter):
+            raise InputError(f"benchmark speeds: the robust filter must be a bayes filter, got {self.smoothing!r}")
+        return filt
 
     def demo_plan(self, seed: int) -> DemoPlan:
         return DemoPlan(
@@ -130,11 +146,11 @@ def _hold(n: int, at: NDArray[np.intp], labels: NDArray[np.str_]) -> NDArray[np.
 
 
 def _filtered(
-    model: TerrainModel, rec: Recording, change_per_metre: float
+    model: TerrainModel, rec: Recording, bayes: BayesFilter
 ) -> tuple[NDArray[np.str_], Windows, NDArray[np.intp]]:
-    """Forward-filtered labels of the windows the streaming classifier with the filter classifies (a gait model's
+    """Forward-filtered labels of the windows the streaming classifier with ``bayes`` classifies (a gait model's
     windows, else every stride-1 window), the windows, and the sample at which each is classified."""
-    _, post = offline_filtered(model, rec, BayesFilter(change_per_metre=change_per_metre), unknown_threshold=None)
+    _, post = offline_filtered(model, rec, bayes, unknown_threshold=None)
     gait = model.gait is not None
     win = model.windows(rec) if gait else model.windows(rec, stride=1)
     return np.asarray(model.classes)[post.argmax(axis=1)], win, win.end + int(gait)
@@ -164,7 +180,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][key] = float(np.mean(pred == win.labels))
         right, total = 0, 0
         for rec in tests:
-            labels, win, at = _filtered(robust, rec, plan.change_per_metre)
+            labels, win, at = _filtered(robust, rec, plan.bayes())
             keep = win.labels != UNLABELLED
             right += int(np.sum(labels[keep] == win.labels[keep]))
             total += int(keep.sum())
@@ -180,7 +196,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][role] = float(
                 summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"]
             )
-        labels, win, at = _filtered(robust, rec, plan.change_per_metre)
+        labels, win, at = _filtered(robust, rec, plan.bayes())
         held = _hold(len(rec), at, labels)
         out["robust_filtered"][role] = _per_sample(truth, held)
         if role == "mixed":

@@ -15,6 +15,13 @@ Foot positions come from the recording's ``foot.<leg>.position_rt_body.*`` (body
 body pose ``body.<frame>.{position,orientation}.*``; a foot is in stance when ``foot.<leg>.contact`` is 1
 (``CONTACT_MADE``). Without foot positions the body position stands in for the footprint.
 
+Terrain is spatially coherent, so the layers can add a **spatial prior** between neighbouring cells
+(``spatial`` = β > 0): a Potts Markov random field over the visited cells, solved by a few rounds of mean-field
+updates, ``q_i ∝ exp(log b_i + β Σ_{j ∈ N(i)} q_j)`` over the 8 neighbours ``N(i)`` that were visited (``log b_i``
+the cell's fused evidence). A cell with little or split evidence takes its neighbours' terrain; a cell with much
+consistent evidence keeps its own. The fused evidence itself is never changed (the prior acts on each snapshot),
+so the map stays a pure function of the windows fused so far.
+
 Outputs (:meth:`TerrainMap.layers`): the class layer (argmax, −1 unvisited), the cost layer (expected
 traversability cost under the belief, 0–100 as a ``nav_msgs/OccupancyGrid``, −1 unknown) and the visited mask,
 as arrays with the grid's metadata.
@@ -41,6 +48,8 @@ __all__ = [
     "DEFAULT_FLOOR",
     "DEFAULT_MIN_CONFIDENCE",
     "DEFAULT_RESOLUTION",
+    "DEFAULT_SPATIAL",
+    "SPATIAL_ITERATIONS",
     "UNVISITED",
     "Footprints",
     "MapLayers",
@@ -59,6 +68,11 @@ DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
 DEFAULT_MIN_CONFIDENCE = 0.0
 """Top class probability below which a window is not fused (0: every classified window is)."""
+DEFAULT_SPATIAL = 1.0
+"""Coupling β of the spatial prior between neighbouring cells (0: off); chosen on validation operator runs
+(seeds 11-16, README "Terrain map"): 0.25-2 all gained over 0, 1 the most for both map models."""
+SPATIAL_ITERATIONS = 5
+"""Mean-field rounds of the spatial prior (a fixed count: the snapshot is deterministic)."""
 UNVISITED = -1
 
 
@@ -198,6 +212,8 @@ class TerrainMap:
     min_confidence : float
         Windows whose top class probability is below it are not fused (counted in ``n_doubtful``): a doubtful
         window is more often wrong, and a wrong window's evidence stays in its cells.
+    spatial : float
+        Coupling β ≥ 0 of the spatial prior between neighbouring visited cells (module doc; 0: off).
     """
 
     def __init__(
@@ -213,6 +229,7 @@ class TerrainMap:
         floor: float = DEFAULT_FLOOR,
         frame: str = "odom",
         min_confidence: float = DEFAULT_MIN_CONFIDENCE,
+        spatial: float = DEFAULT_SPATIAL,
     ) -> None:
         if not classes:
             raise InputError("the map needs at least one class")
@@ -226,6 +243,8 @@ class TerrainMap:
             raise InputError(f"map window must be at least one sample, got {window}")
         if not 0.0 <= min_confidence <= 1.0:
             raise InputError(f"map min_confidence must be in [0, 1], got {min_confidence}")
+        if not (math.isfinite(spatial) and spatial >= 0.0):
+            raise InputError(f"map spatial coupling must be a number ≥ 0, got {spatial}")
         self.classes = tuple(classes)
         unknown = float(costs.get("unknown", 1.0))
         self.class_costs = np.array([float(costs.get(c, unknown)) for c in self.classes])
@@ -235,6 +254,7 @@ class TerrainMap:
         self.rows = round(height / resolution)
         self.floor = float(floor)
         self.min_confidence = float(min_confidence)
+        self.spatial = float(spatial)
         self.frame = frame
         self.origin: tuple[float, float] | None = None if origin is None else self._corner(origin)
         self.log_belief = np.zeros((self.rows, self.cols, len(self.classes)))
@@ -303,10 +323,12 @@ class TerrainMap:
         return np.asarray(self.weight > 0)
 
     def probabilities(self) -> NDArray[np.float64]:
-        """The per-cell posterior ``(rows, cols, C)`` (uniform where unvisited)."""
-        z = self.log_belief - self.log_belief.max(axis=2, keepdims=True)
-        e = np.exp(z)
-        return np.asarray(e / e.sum(axis=2, keepdims=True))
+        """The per-cell posterior ``(rows, cols, C)`` (uniform where unvisited), with the spatial prior when
+        ``spatial`` > 0."""
+        proba = _softmax(self.log_belief)
+        if self.spatial > 0:
+            proba = _mean_field(self.log_belief, proba, self.visited, self.spatial, SPATIAL_ITERATIONS)
+        return proba
 
     def layers(self) -> MapLayers:
         """The class and cost layers, visited mask, posterior and grid metadata, as a snapshot."""
@@ -317,6 +339,27 @@ class TerrainMap:
         cost = np.where(seen, np.clip(np.rint(expected * 100.0), 0, 100), UNVISITED).astype(np.int8)
         origin = self.origin if self.origin is not None else (0.0, 0.0)
         return MapLayers(self.classes, klass, cost, seen, proba, self.resolution, origin, self.frame)
+
+
+def _softmax(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    e = np.exp(z - z.max(axis=2, keepdims=True))
+    return np.asarray(e / e.sum(axis=2, keepdims=True))
+
+
+def _mean_field(
+    log_belief: NDArray[np.float64], proba: NDArray[np.float64], visited: NDArray[np.bool_], beta: float, rounds: int
+) -> NDArray[np.float64]:
+    """Mean-field rounds of the Potts prior over the visited cells' 8-neighbourhoods (module doc)."""
+    seen = visited[..., None]
+    q = np.where(seen, proba, 0.0)
+    for _ in range(rounds):
+        pad = np.pad(q, ((1, 1), (1, 1), (0, 0)))
+        rows, cols = q.shape[:2]
+        field = sum(
+            pad[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc
+        )
+        q = np.where(seen, _softmax(log_belief + beta * np.asarray(field)), 0.0)
+    return np.asarray(np.where(seen, q, 1.0 / q.shape[2]))
 
 
 def fuse_series(

@@ -74,6 +74,7 @@ from proprioterrain.terrain_map import (
     DEFAULT_EXTENT,
     DEFAULT_MIN_CONFIDENCE,
     DEFAULT_RESOLUTION,
+    DEFAULT_SPATIAL,
     MapLayers,
     TerrainMap,
     footprint_signals,
@@ -865,6 +866,7 @@ class MapConfig:
     origin: tuple[float, float] | None = None
     rate: float = DEFAULT_MAP_RATE
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
+    spatial: float = DEFAULT_SPATIAL
     odometry_topic: str | None = None
     cost_topic: str | None = None
     class_topic: str | None = None
@@ -878,6 +880,8 @@ class MapConfig:
             raise InputError(f"map extent must be at least one cell ({self.resolution} m), got {self.extent}")
         if not 0.0 <= self.min_confidence <= 1.0:
             raise InputError(f"map min confidence must be in [0, 1], got {self.min_confidence}")
+        if not (math.isfinite(self.spatial) and self.spatial >= 0.0):
+            raise InputError(f"map spatial coupling must be a number ≥ 0, got {self.spatial}")
 
     def topics(self, driver: Driver, namespace: str | None) -> tuple[str, str, str]:
         """(odometry in, cost grid out, class grid out), resolved under ``namespace`` (None: the driver's)."""
@@ -894,6 +898,7 @@ class MapConfig:
             return ["--no-map"]
         argv = ["--map-resolution", repr(self.resolution), "--map-extent", repr(self.extent)]
         argv += ["--map-rate", repr(self.rate), "--map-min-confidence", repr(self.min_confidence)]
+        argv += ["--map-spatial", repr(self.spatial)]
         if self.frame:
             argv += ["--map-frame", self.frame]
         if self.origin is not None:
@@ -1023,6 +1028,7 @@ class NodeMap:
             self._map = TerrainMap(
                 classes, costs, window=window, resolution=c.resolution, width=c.extent, height=c.extent,
                 origin=c.origin, frame=c.frame or self._odom_frame, min_confidence=c.min_confidence,
+                spatial=c.spatial,
             )  # fmt: skip
 
     def _observe(self, t: float, sample: Mapping[str, float], prediction: PredictionLike | None) -> None:
