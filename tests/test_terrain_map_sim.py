@@ -8,13 +8,13 @@ beside it (``pytest -s``).
 The model is the recommended *map model* (README, "Terrain map"): trained on what an operator does, operator
 runs (speed changes and turns) on each terrain, on training seeds only — seeds 1-3 with each terrain's family
 position drawn, and seeds 1-3 with it pinned at the mild end, the middle and the hard end (``--family 0 / 0.5 /
-1``), so the model has met each terrain's range — with the paper's window and features and an RBF-SVM head; the
-map fuses with its default spatial prior between neighbouring cells (β = 1). The recipe (the runs, the head, the
+1``), so the model has met each terrain's range — with the paper's window and features and the ``ens`` head; the
+map fuses with its default spatial prior between neighbouring cells (β = 0.25). The recipe (the runs, the head, the
 map's options) was chosen on validation courses of other seeds (operator runs 11-16, mixed course 21), never on
 the test courses below (mixed course seed 201, operator run seed 301, 60 s each, as ``make demo``'s).
 
-Measured (0.5 m cells, current simulator): mixed course 0.992 of 253 cells against 0.985 per sample; operator run
-0.785 of 260 cells against 0.762 per sample (the paper-settings k-NN map model without the spatial prior: 0.980 /
+Measured (0.5 m cells, current simulator): mixed course 0.988 of 253 cells against 0.985 per sample; operator run
+0.785 of 260 cells against 0.759 per sample (the paper-settings k-NN map model without the spatial prior: 0.980 /
 0.979 and 0.758 / 0.733). On the operator run (a 5 m patchwork: half its samples are within 1 s of a terrain
 change) the classifier's errors agree with each other along stretches, which fusion cannot undo, so the map
 follows the classifier there.
@@ -36,13 +36,14 @@ from proprioterrain.streaming import StreamingClassifier
 pytestmark = pytest.mark.sim
 
 COURSES = {"mixed": SimJob("mixed", 1.0, 60.0, seed=201), "operator": SimJob("operator", 1.0, 60.0, seed=301)}
-MIN_CELL_ACCURACY = {"mixed": 0.97, "operator": 0.77}
-"""Just below the measured figures (0.992, 0.785; margin for another platform's arithmetic): the acceptance's 0.9
-is met on the mixed course, not yet on the operator run (README, "Terrain map"); the k-NN map model without the
-spatial prior (0.758) fails the operator bound."""
-MAP_MODEL = {"window": PAPER["window"], "n_features": PAPER["n_features"], "variance": 0.99, "classifier": "svm"}
-"""The map model's settings: the paper's window and FCQ features, then the calibrated RBF-SVM head (chosen over the
-paper's k-NN on the validation operator runs 11-16)."""
+MIN_CELL_ACCURACY = {"mixed": 0.97, "operator": 0.76}
+"""Just below the measured figures (0.988, 0.785; the same runs in another order: 0.992, 0.781; margin for
+another platform's arithmetic): the acceptance's 0.9 is met on the mixed course, not yet on the operator run
+(README, "Terrain map"); the k-NN map model without the spatial prior (0.758) fails the operator bound."""
+MAP_MODEL = {"window": PAPER["window"], "n_features": PAPER["n_features"], "variance": 0.99, "classifier": "ens"}
+"""The map model's settings: the paper's window and FCQ features, then the ``ens`` head (the calibrated RBF-SVM's
+and LightGBM's probabilities averaged; chosen over the paper's k-NN and the SVM alone on the validation operator
+runs 11-16)."""
 FAMILIES = {1: 0.0, 2: 0.5, 3: 1.0}
 """Seed → pinned family position of the pinned operator training runs."""
 TRAIN_JOBS = [

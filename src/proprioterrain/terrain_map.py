@@ -68,9 +68,9 @@ DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
 DEFAULT_MIN_CONFIDENCE = 0.0
 """Top class probability below which a window is not fused (0: every classified window is)."""
-DEFAULT_SPATIAL = 1.0
+DEFAULT_SPATIAL = 0.25
 """Coupling β of the spatial prior between neighbouring cells (0: off); chosen on validation operator runs
-(seeds 11-16, README "Terrain map"): 0.25-2 all gained over 0, 1 the most for both map models."""
+(seeds 11-16, README "Terrain map"): the best for the map model (``ens`` head), within 0.001 of the best for k-NN."""
 SPATIAL_ITERATIONS = 5
 """Mean-field rounds of the spatial prior (a fixed count: the snapshot is deterministic)."""
 UNVISITED = -1
