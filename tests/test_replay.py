@@ -297,3 +297,25 @@ def test_a_model_file_with_a_bad_recorded_filter_is_refused(files: dict[str, Pat
     path = save_model(replace(model, params={**model.params, "smoothing": "bayes:-1"}), tmp_path / "bad.npz")
     with pytest.raises(ModelError, match=r"bad\.npz: the recorded smoothing is not usable"):
         load_model(path)
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "message"),
+    [
+        ("--map-min-confidence", "2", "must be in [0, 1]"),
+        ("--map-resolution", "-0.5", "must be a positive number"),
+        ("--map-extent", "nan", "must be a positive number"),
+        ("--map-spatial", "-1", "must be a number >= 0"),
+    ],
+)
+def test_bad_map_options_are_refused_before_replaying(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], option: str, value: str, message: str
+) -> None:
+    js = tmp_path / "r.json"
+    args = ["replay", "--model", str(files["model"]), str(files["parquet"]), "--json", str(js), option, value]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {option}: {message}" in err and "Traceback" not in err
+    assert not js.exists()

@@ -9,6 +9,7 @@ prints a traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -44,6 +45,27 @@ def _fraction(text: str) -> float:
     value = float(text)
     if not 0.0 < value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
     return value
 
 
@@ -1226,25 +1248,34 @@ def _map_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--map", type=Path, metavar="PNG", help="write the terrain map (class layer and path) as a PNG")
     g.add_argument("--map-out", type=Path, metavar="NPZ", help="write the map's layers and grid metadata as .npz")
     g.add_argument(
-        "--map-resolution", type=float, default=DEFAULT_RESOLUTION, help=f"cell side in m ({DEFAULT_RESOLUTION})"
+        "--map-resolution",
+        type=_positive_float,
+        default=DEFAULT_RESOLUTION,
+        help=f"cell side in m ({DEFAULT_RESOLUTION})",
     )
     g.add_argument(
-        "--map-extent", type=float, default=DEFAULT_EXTENT, help=f"side of the square map in m ({DEFAULT_EXTENT:g})"
+        "--map-extent",
+        type=_positive_float,
+        default=DEFAULT_EXTENT,
+        help=f"side of the square map in m ({DEFAULT_EXTENT:g})",
     )
     g.add_argument("--map-frame", default="odom", choices=("odom", "vision"), help="odometry frame of the poses (odom)")
     g.add_argument(
-        "--map-rate", type=float, default=DEFAULT_MAP_RATE, help=f"grids per s in --mcap/--live ({DEFAULT_MAP_RATE:g})"
+        "--map-rate",
+        type=_positive_float,
+        default=DEFAULT_MAP_RATE,
+        help=f"grids per s in --mcap/--live ({DEFAULT_MAP_RATE:g})",
     )
     g.add_argument(
         "--map-min-confidence",
-        type=float,
+        type=_probability,
         default=DEFAULT_MIN_CONFIDENCE,
         metavar="P",
         help=f"windows whose top probability is below P are not fused ({DEFAULT_MIN_CONFIDENCE:g})",
     )
     g.add_argument(
         "--map-spatial",
-        type=float,
+        type=_nonnegative_float,
         default=DEFAULT_SPATIAL,
         metavar="BETA",
         help=f"coupling of the spatial prior between neighbouring cells, 0 = off ({DEFAULT_SPATIAL:g})",
@@ -1492,16 +1523,22 @@ def _ros_map_options(p: argparse.ArgumentParser) -> None:
     # the defaults are MapConfig's (not imported here: the ROS adapter would load the classifier at parser build)
     g = p.add_argument_group("terrain map (nav_msgs/OccupancyGrid of the cost, and of the class)")
     g.add_argument("--no-map", action="store_true", help="do not build or publish the terrain map")
-    g.add_argument("--map-resolution", type=float, help="cell side in m (0.5)")
-    g.add_argument("--map-extent", type=float, help="side of the square map in m (60)")
+    g.add_argument("--map-resolution", type=_positive_float, help="cell side in m (0.5)")
+    g.add_argument("--map-extent", type=_positive_float, help="side of the square map in m (60)")
     g.add_argument("--map-frame", help="frame_id of the grids (default: the odometry's frame)")
     g.add_argument("--map-origin", type=_xy, metavar="X,Y", help="map centre in the frame (default: the start)")
-    g.add_argument("--map-rate", type=float, help="grids published per second (1)")
+    g.add_argument("--map-rate", type=_positive_float, help="grids published per second (1)")
     g.add_argument(
-        "--map-min-confidence", type=float, metavar="P", help="windows whose top probability is below P are not fused"
+        "--map-min-confidence",
+        type=_probability,
+        metavar="P",
+        help="windows whose top probability is below P are not fused",
     )
     g.add_argument(
-        "--map-spatial", type=float, metavar="BETA", help="coupling of the spatial prior between neighbouring cells"
+        "--map-spatial",
+        type=_nonnegative_float,
+        metavar="BETA",
+        help="coupling of the spatial prior between neighbouring cells",
     )
     g.add_argument("--odometry-topic", metavar="TOPIC", help="default <namespace>/odometry")
     g.add_argument("--map-cost-topic", metavar="TOPIC", help="default <namespace>/terrain/map/cost")
