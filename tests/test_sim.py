@@ -24,7 +24,7 @@ from proprioterrain.sim import SimJob, SimOptions, simulate, simulate_many
 from proprioterrain.sim import model as sim_model
 from proprioterrain.sim import run as sim_run
 from proprioterrain.sim.controller import WIDE_GAIT, GaitParams, TrotController, leg_fk, leg_ik
-from proprioterrain.sim.terrain import TerrainWorld, Uniform
+from proprioterrain.sim.terrain import TerrainWorld, Uniform, strips_layout
 from proprioterrain.spot.bags import write_spot_bag
 
 pytestmark = pytest.mark.sim
@@ -196,12 +196,17 @@ def test_wide_families_span_mild_to_hard() -> None:
     assert np.mean([c.friction for c in turf]) > 0.6 > 0.5 > np.mean([c.friction for c in long_wet])
     assert np.mean([c.visual_offset for c in long_wet]) > 0.03 > 0.015 > np.mean([c.visual_offset for c in turf])
     assert any(c.rocks is not None for c in long_wet)  # hidden stones
+    # the visual map's uncertainty: stereo's 2 mm floor plus a tenth of the canopy (1 → 15 cm)
+    assert 0.0025 < np.mean([c.visual_sd for c in turf]) < 0.005 < 0.014 < np.mean([c.visual_sd for c in long_wet])
     gravel, cobbles = cells(2, 0.0), cells(2, 1.0)
     assert np.mean(np.concatenate([c.rocks[:, 3] for c in gravel])) < 0.04
     assert np.mean(np.concatenate([c.rocks[:, 3] for c in cobbles])) > 0.07
     assert 0.6 * 49 < np.mean([len(c.rocks) for c in cobbles]) < 49  # density varies per cell
     broom_dry, smooth_wet = cells(0, 0.0), cells(0, 1.0)
     assert np.mean([c.friction for c in broom_dry]) > 0.85 and np.mean([c.friction for c in smooth_wet]) < 0.55
+    assert {c.visual_sd for c in broom_dry + smooth_wet} == {0.002}
+    assert min(c.visual_sd for c in gravel) >= 0.002  # the floor combined with the stones' envelope
+    assert TerrainWorld(Uniform(1), 3, "narrow").cell(2, -1).visual_sd == 0.008  # the narrow grass keeps its value
     # the ground swell is continuous across cells: neighbouring cells share their border vertices
     world = TerrainWorld(Uniform(0), 5, "wide")
     a, b = world.cell(0, 0), world.cell(1, 0)
@@ -216,8 +221,8 @@ def test_wide_trot_changes_cadence_and_stride_with_speed() -> None:
     assert gait.at_speed(0.5) == pytest.approx((0.35 * 2**0.3, 0.64))
     # above 1.1 m/s the duty falls faster, towards the flying trot near Spot's 1.6 m/s
     assert gait.at_speed(1.1) == pytest.approx((0.35 / 1.1**0.3, 0.592))
-    assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.5))
-    assert gait.at_speed(1.6) == pytest.approx((0.35 / 1.6**0.3, 0.477))
+    assert gait.at_speed(1.5) == pytest.approx((0.35 / 1.5**0.3, 0.44))  # below 0.5: a flight phase
+    assert gait.at_speed(1.6) == pytest.approx((0.35 / 1.6**0.3, 0.402))
 
     def stride_hz(rec: Recording) -> float:
         x = rec.signal("joint.fl_hy.position")[20:]
@@ -328,6 +333,25 @@ def test_mixed_course_walks_concrete_then_grass_then_rocks() -> None:
     assert rec.terrains() == ["concrete", "grass", "rocks"]
     assert first["concrete"] < first["grass"] < first["rocks"]
     assert rec.labels[-1] == "rocks" and rec.meta.extra["course"] == "mixed"
+
+
+def test_mixed_course_borders_interleave_in_the_wide_variety() -> None:
+    """Within a cell of a border both neighbouring terrains occur across the course, never a third; away from the
+    borders, and everywhere in the narrow variety, the strips are straight."""
+    straight = strips_layout(("concrete", "grass", "rocks"), (20.0, 20.0, 20.0), 0.5)
+    ragged = strips_layout(("concrete", "grass", "rocks"), (20.0, 20.0, 20.0), 0.5, ragged=1, seed=7)
+    ix, iy = np.meshgrid(np.arange(-5, 60), np.arange(-50, 50))
+    plain, mixed = straight.cells(ix, iy), ragged.cells(ix, iy)
+    near = (np.abs(ix - 19.5) <= 1) | (np.abs(ix - 39.5) <= 1)
+    np.testing.assert_array_equal(mixed[~near], plain[~near])
+    for border, (before, after) in ((20, (0, 1)), (40, (1, 2))):
+        for col, p_after in ((border - 1, 0.25), (border, 0.75)):
+            cells = mixed[:, ix[0] == col].ravel()
+            assert set(cells.tolist()) == {before, after}
+            assert np.mean(cells == after) == pytest.approx(p_after, abs=0.1)
+    np.testing.assert_array_equal(ragged.cells(ix, iy), mixed)  # seeded: the same course on every visit
+    assert ragged.describe()["ragged_m"] == 2.0 and "ragged_m" not in straight.describe()
+    assert "ragged_m" not in simulate("mixed", 1.0, 2.0, seed=1, options=NARROW).meta.extra["terrain_layout"]
 
 
 def test_operator_course_changes_speed_and_turns() -> None:

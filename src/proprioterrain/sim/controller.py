@@ -13,13 +13,17 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   0.3 m/s): at 0.5 / 1.0 / 1.5 m/s, 2.32 / 2.86 / 3.22 strides/s, strides of 0.22 / 0.35 / 0.47 m, duty
   0.64 / 0.60 / 0.56. The 1 m/s trot is the one tuned above; the gait clock integrates the phase, so the cadence
   follows speed changes on the operator course without a jump.
-- **Towards the flying trot.** Above 1.1 m/s the duty factor falls a further 0.15 per m/s: 0.50 at 1.5 m/s and
-  0.48 at 1.6 m/s (Spot's top speed), where the two diagonal pairs no longer overlap. A trotting quadruped's duty factor
-  keeps falling with speed until its feet leave the ground together (dogs: Maes et al. 2008, J. Exp. Biol. 211,
-  138–149); the same weight on a shorter stance means higher peak foot forces and faster joint motion, which is
-  how speed moves the windowed energy features away from those of the 1 m/s training walk (the paper's
-  explanation of its fast-speed loss). Up to 1.1 m/s (a 1 m/s command and the operator's wobble) the gait is the
-  one above, unchanged.
+- **Towards the flying trot.** Above 1.1 m/s the duty factor falls a further 0.3 per m/s: 0.44 at 1.5 m/s and
+  0.40 at 1.6 m/s (Spot's top speed), so that at 1.5 m/s each diagonal pair's stance is shorter than half the period
+  and the trunk flies briefly (6 % of the period, ~19 ms, twice per stride) between them: a flying trot. A trotting
+  quadruped's duty factor keeps falling with speed until it drops below 0.5 (dogs: Maes et al. 2008, J. Exp. Biol.
+  211, 138–149); the same weight on a shorter stance, landing after a flight, means higher peak foot forces, harder
+  impacts and faster joint motion, which is how speed moves the windowed energy features away from those of the
+  1 m/s training walk (the paper's explanation of its fast-speed loss). Up to 1.1 m/s (a 1 m/s command and the
+  operator's wobble) the gait is the one above, unchanged. (The slope was 0.15 before, duty 0.50 at 1.5 m/s and no
+  flight: on demo seeds 10–11, 0.3 lowered the 1.5 m/s accuracy by a further 12–16 points.) The cost: more falls on
+  rough ground at 1.5 m/s (7 in the 24 grass and rock runs of 15 s of demo seeds 10–11, against 2 with 0.15; none on
+  concrete), cut and reported.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk
@@ -76,8 +80,8 @@ JOINT_HIGH = (0.785398, 2.24363, -0.255648)
 PHASE_OFFSET = (0.0, 0.5, 0.5, 0.0)  # fl fr hl hr
 MIN_GAIT_SPEED = 0.3  # m/s: below it (standing up, ramping in) the cadence stays that of 0.3 m/s
 FAST_SPEED = 1.1  # m/s: above it the duty factor falls faster (beyond the 1 m/s command plus the operator's wobble)
-FAST_DUTY_SLOPE = 0.15  # per m/s, on top of duty_slope
-DUTY_RANGE = (0.45, 0.7)  # the duty factor stays within this at any speed
+FAST_DUTY_SLOPE = 0.3  # per m/s, on top of duty_slope
+DUTY_RANGE = (0.4, 0.7)  # the duty factor stays within this at any speed
 REFLEX_STEP_LIMIT = 0.12  # m: the reflex's largest foothold shift (within the leg's reach)
 WIDE_GAIT = {
     "cadence_exponent": 0.3,

@@ -6,7 +6,9 @@ with ``warmup`` seconds that are not recorded (the robot stands, starts trotting
 output time starts at 0 when recording starts.
 
 Courses: a terrain name walks straight ahead at ``speed``; ``mixed`` lays concrete → grass → rocks across the
-path, each strip about a third of the distance (±10 % per seed); ``operator`` varies the command every 4–8 s
+path, each strip about a third of the distance (±10 % per seed; in the wide variety each border is a 2 m zone
+of 1 m cells taking either neighbour at random, 25 % / 75 % the later one: real borders between a path, a lawn
+and a gravel bed interleave, they are not straight lines); ``operator`` varies the command every 4–8 s
 (forward 0.5/1.0/1.5 × ``speed``/1 m/s, yaw rate 0, ±0.25, ±0.5 rad/s but at most 0.5 m/s² centripetal,
 sometimes ±0.2 m/s sideways; stick rate-limited to 0.5 m/s² and 0.5 rad/s²) on one terrain or a patchwork of
 5 m patches.
@@ -83,6 +85,7 @@ RECOVERY = 2.0
 SWING_GAIN = 0.3  # servo gains of swing legs, relative to stance
 STAND = 0.5  # s standing still before trotting, at the start and after a fall
 MIXED_ORDER = ("concrete", "grass", "rocks")
+RAGGED_BORDER = 1  # wide variety: the mixed course's borders interleave over 2 · this cells (module doc)
 
 Progress = Callable[[float], None]
 
@@ -159,7 +162,8 @@ def _layout(what: str, speed: float, duration: float, options: SimOptions, seed:
         return straight_layout(what)
     if what == "mixed":
         stretch = np.random.default_rng([seed, 303]).uniform(0.9, 1.1, 3)
-        return strips_layout(MIXED_ORDER, (duration * speed / 3.0 * stretch).tolist(), start=0.5)
+        ragged = RAGGED_BORDER if options.variety == "wide" else 0
+        return strips_layout(MIXED_ORDER, (duration * speed / 3.0 * stretch).tolist(), 0.5, ragged, seed)
     if what == "operator":
         return straight_layout(options.terrain) if options.terrain else Patchwork(seed)
     raise InputError(f"unknown terrain or course {what!r} (use {', '.join(TERRAINS + COURSES)})")

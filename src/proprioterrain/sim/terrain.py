@@ -43,11 +43,11 @@ Wide families, mild end (f = 0) → hard end (f = 1), and where each range comes
   centimetres under foot pressures of 100–200 kPa (Bekker-type pressure–sinkage measurements of soft soils).
   Beyond ~25 mm the elastic contact made this stiff-legged trot bounce and fall (time constant 15 ms fell at
   once), so the deepest grass stops there: the hard end is "soft", not the deepest mud. Friction 0.70 → 0.40
-  (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 2 → 15 cm (lawn mowing
-  heights of 2–5 cm to uncut grass), of which 20–50 % (per cell) lies above the visually estimated ground (a
-  stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 → ±3 cm (a run's f only: heights
-  must match across cell borders). Hidden stones 0.1 → 0.6 per m² (radius 3–6 cm, tops 0.5–2 cm above the soil,
-  rigid, friction 0.7 ± 0.08): a rigid surprise under a soft foot, labelled grass.
+  (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 1 → 15 cm (sports turf and
+  fairways are mown at 1–2.5 cm, lawns at 2–5 cm, to uncut grass), of which 20–50 % (per cell) lies above the
+  visually estimated ground (a stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 →
+  ±3 cm (a run's f only: heights must match across cell borders). Hidden stones 0.1 → 0.6 per m² (radius 3–6 cm,
+  tops 0.5–2 cm above the soil, rigid, friction 0.7 ± 0.08): a rigid surprise under a soft foot, labelled grass.
 - **rocks**, fine gravel → cobbles and rubble (Wentworth's scale: gravel 2–64 mm, cobbles 64–256 mm). Stones on
   the jittered 1/7 m grid, each grid place holding one with a per-cell probability 0.6–1.0 (density per cell);
   radius 1.2–2.5 cm → 7–12.5 cm, tops 0.6–1.2 cm → 2.5–5 cm above the base (the hard end is the narrow rock
@@ -88,7 +88,13 @@ The *visual* ground (what Spot's cameras would estimate, the reference of the pe
 cell: on height fields it is the surface plus, on grass, part of the canopy (narrow: 0–1 cm; the camera sees into
 the sward); on a rock field it is the cell's mean rock-envelope height above its base (a stereo map cannot resolve
 10 cm stones) with the envelope's spread as its uncertainty. Each run adds a bias (σ 5 mm) and each cell another
-(σ 3 mm).
+(σ 3 mm). The map's uncertainty (``visual_sd``, part of ``penetration_std``) is fixed per terrain in the narrow
+variety (2 mm concrete, 8 mm grass, the envelope's spread on rocks). In the wide one it follows the surface: a 2 mm
+floor (stereo depth on textured matte ground at Spot's stepping range of ~1 m; the narrow concrete's value) on
+every terrain, plus, on grass, 10 % of the canopy height (3 mm on short turf → 17 mm on long grass: the top of a
+sward is a rough, wind-moved surface that stereo matches only loosely, the rougher the taller), and on rock fields
+the envelope's spread combined with that floor (``hypot``). With one fixed value per terrain the best single
+feature was this uncertainty itself (``penetration_std``, K = 1 of ``tune``).
 """
 
 from __future__ import annotations
@@ -146,7 +152,7 @@ GRASS_TIMECONST = (0.004, 0.0095)  # solref time constant (s)
 GRASS_DAMPRATIO = (1.5, 2.2)
 GRASS_DMIN = (0.9, 0.7)  # solimp dmin: the impedance at first touch
 GRASS_WIDTH = (0.006, 0.035)  # solimp width (m): the depth over which the sward stiffens
-GRASS_CANOPY = (0.02, 0.15)  # canopy height (m)
+GRASS_CANOPY = (0.01, 0.15)  # canopy height (m)
 CANOPY_SEEN = (0.2, 0.5)  # share of the canopy above the visually estimated ground
 GRASS_UNDULATION = (0.006, 0.03)  # amplitude of the ground under the sward (m)
 HIDDEN_STONES = (0.1, 0.6)  # stones per m² hidden in the sward
@@ -157,6 +163,9 @@ ROCK_RADIUS_HI = (0.025, 0.125)
 ROCK_CAP_LO = (0.006, 0.025)  # height of a stone's top above the base (m)
 ROCK_CAP_HI = (0.012, 0.05)
 ROCK_DENSITY = (0.6, 1.0)  # per cell, the share of the 49 grid places that hold a stone
+# the visual ground's uncertainty (wide; module doc): stereo's floor everywhere, growing with a sward's canopy
+MAP_SD_FLOOR = 0.002  # m: textured matte ground (broom-finished concrete) at Spot's stepping range
+GRASS_MAP_SD = 0.1  # per m of canopy, on top of the floor: a sward's top is a rough, moving surface
 
 
 @dataclass(frozen=True)
@@ -201,13 +210,28 @@ class Uniform:
 
 @dataclass(frozen=True)
 class Strips:
-    """Terrains in strips across the x axis: ``terrains[k]`` from ``starts[k]`` (whole metres) to the next."""
+    """Terrains in strips across the x axis: ``terrains[k]`` from ``starts[k]`` (whole metres) to the next.
+
+    ``ragged`` > 0 makes each border a zone of ``2 · ragged`` cells in which every cell takes the terrain before or
+    after the border at random (seeded by ``seed`` and the cell), the later one the more likely the further along:
+    a real border interleaves (turf grows into a path's edge, gravel spills onto a lawn)."""
 
     starts: tuple[int, ...]
     terrains: tuple[int, ...]
+    ragged: int = 0
+    seed: int = 0
 
     def cells(self, ix: NDArray[np.int64], iy: NDArray[np.int64]) -> NDArray[np.int64]:
-        k = np.searchsorted(np.asarray(self.starts), ix, side="right") - 1
+        starts = np.asarray(self.starts)
+        k = np.searchsorted(starts, ix, side="right") - 1
+        if self.ragged:
+            # distance past the nearest border (in cells, border cell = 0), within the zone: −ragged … ragged − 1
+            nxt = np.clip(np.searchsorted(starts, ix + self.ragged, side="right") - 1, 0, None)
+            past = np.asarray(ix) - starts[nxt]
+            zone = (nxt > 0) & (past < self.ragged)
+            p_after = (past + self.ragged + 0.5) / (2 * self.ragged)
+            after = hash_uniform(self.seed, 41, ix, iy) < p_after
+            k = np.where(zone, np.where(after, nxt, nxt - 1), k)
         return np.asarray(self.terrains)[np.clip(k, 0, None)]
 
     def describe(self) -> dict[str, Any]:
@@ -217,6 +241,7 @@ class Strips:
                 {"from_x": None if k == 0 else s, "terrain": TERRAINS[t]}
                 for k, (s, t) in enumerate(zip(self.starts, self.terrains, strict=True))
             ],
+            **({"ragged_m": 2 * self.ragged * CELL} if self.ragged else {}),
         }
 
 
@@ -417,6 +442,8 @@ class TerrainWorld:
             solref = (p.solref[0] * float(rng.uniform(0.8, 1.25)), p.solref[1])
             canopy = float(rng.uniform(0.0, 0.01))
         cell = Cell(ix, iy, terrain, max(friction, 0.2), solref, solimp, visual_sd=p.visual_sd, family=fam)
+        if self.variety == "wide" and terrain == GRASS:
+            cell.visual_sd = MAP_SD_FLOOR + GRASS_MAP_SD * _lerp(GRASS_CANOPY, fam)
         if terrain in (CONCRETE, GRASS):
             n = HF_N - 1
             vy, vx = np.meshgrid(np.arange(HF_N) + iy * n, np.arange(HF_N) + ix * n, indexing="ij")
@@ -439,7 +466,7 @@ class TerrainWorld:
         cell.rock_friction = np.clip(friction + rng.normal(0.0, 0.08, len(r)), 0.3, 1.2)
         envelope = self._rock_envelope(rocks, ix, iy)
         cell.visual_level = float(envelope.mean())
-        cell.visual_sd = float(envelope.std())
+        cell.visual_sd = float(envelope.std()) if self.variety == "narrow" else math.hypot(envelope.std(), MAP_SD_FLOOR)
         cell.visual_offset = cell_bias
         cx, cy = (ix + 0.5) * CELL, (iy + 0.5) * CELL
         if self.variety == "wide":  # the base follows the swell: a plane tangent to it at the cell centre
@@ -531,14 +558,17 @@ def straight_layout(terrain: str) -> Uniform:
     return Uniform(TERRAINS.index(terrain))
 
 
-def strips_layout(terrains: Sequence[str], lengths: Sequence[float], start: float = 0.0) -> Strips:
-    """Strips of the given lengths (rounded to whole cells) starting at ``start``; the last one is unbounded."""
+def strips_layout(
+    terrains: Sequence[str], lengths: Sequence[float], start: float = 0.0, ragged: int = 0, seed: int = 0
+) -> Strips:
+    """Strips of the given lengths (rounded to whole cells) starting at ``start``; the last one is unbounded;
+    ``ragged`` and ``seed`` as :class:`Strips`'."""
     starts, x = [], start
     for length in lengths:
         starts.append(math.floor(x))
         x += length
     starts[0] = -(1 << 40)
-    return Strips(tuple(starts), tuple(TERRAINS.index(t) for t in terrains))
+    return Strips(tuple(starts), tuple(TERRAINS.index(t) for t in terrains), ragged, seed)
 
 
 # ---------------------------------------------------------------------------------------------- geom pool
