@@ -196,8 +196,8 @@ def test_wide_families_span_mild_to_hard() -> None:
     assert np.mean([c.friction for c in turf]) > 0.6 > 0.5 > np.mean([c.friction for c in long_wet])
     assert np.mean([c.visual_offset for c in long_wet]) > 0.03 > 0.015 > np.mean([c.visual_offset for c in turf])
     assert any(c.rocks is not None for c in long_wet)  # hidden stones
-    # the visual map's uncertainty: stereo's 2 mm floor plus a tenth of the canopy (1 → 15 cm)
-    assert 0.0025 < np.mean([c.visual_sd for c in turf]) < 0.005 < 0.014 < np.mean([c.visual_sd for c in long_wet])
+    # the visual map's uncertainty: stereo's 2 mm floor plus a tenth of the canopy (2 → 15 cm)
+    assert 0.0035 < np.mean([c.visual_sd for c in turf]) < 0.006 < 0.014 < np.mean([c.visual_sd for c in long_wet])
     gravel, cobbles = cells(2, 0.0), cells(2, 1.0)
     assert np.mean(np.concatenate([c.rocks[:, 3] for c in gravel])) < 0.04
     assert np.mean(np.concatenate([c.rocks[:, 3] for c in cobbles])) > 0.07

@@ -21,9 +21,9 @@ Spot's speed settings while following a commanded twist (forward, lateral, yaw r
   impacts and faster joint motion, which is how speed moves the windowed energy features away from those of the
   1 m/s training walk (the paper's explanation of its fast-speed loss). Up to 1.1 m/s (a 1 m/s command and the
   operator's wobble) the gait is the one above, unchanged. (The slope was 0.15 before, duty 0.50 at 1.5 m/s and no
-  flight: on demo seeds 10–11, 0.3 lowered the 1.5 m/s accuracy by a further 12–16 points.) The cost: more falls on
-  rough ground at 1.5 m/s (7 in the 24 grass and rock runs of 15 s of demo seeds 10–11, against 2 with 0.15; none on
-  concrete), cut and reported.
+  flight: on demo seeds 10–11, 0.3 lowered the 1.5 m/s accuracy by a further 12–16 points.) The cost: more falls
+  on rough ground at 1.5 m/s (7 falls in the 16 grass and rock runs of 15 s of demo seeds 10–11, against 2 with
+  0.15; none on concrete), cut and reported.
 - **Stance.** Each stance foot sweeps backwards in the trunk frame at the velocity its hip should have over the
   ground (commanded twist + feedback below).
 - **Attitude.** Targets live in the trunk frame, rotated by −0.3 × (roll, pitch): stiff legs then hold the trunk

@@ -43,8 +43,8 @@ Wide families, mild end (f = 0) → hard end (f = 1), and where each range comes
   centimetres under foot pressures of 100–200 kPa (Bekker-type pressure–sinkage measurements of soft soils).
   Beyond ~25 mm the elastic contact made this stiff-legged trot bounce and fall (time constant 15 ms fell at
   once), so the deepest grass stops there: the hard end is "soft", not the deepest mud. Friction 0.70 → 0.40
-  (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 1 → 15 cm (sports turf and
-  fairways are mown at 1–2.5 cm, lawns at 2–5 cm, to uncut grass), of which 20–50 % (per cell) lies above the
+  (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 2 → 15 cm (lawn mowing
+  heights of 2–5 cm to uncut grass), of which 20–50 % (per cell) lies above the
   visually estimated ground (a stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 →
   ±3 cm (a run's f only: heights must match across cell borders). Hidden stones 0.1 → 0.6 per m² (radius 3–6 cm,
   tops 0.5–2 cm above the soil, rigid, friction 0.7 ± 0.08): a rigid surprise under a soft foot, labelled grass.
@@ -91,7 +91,7 @@ the sward); on a rock field it is the cell's mean rock-envelope height above its
 (σ 3 mm). The map's uncertainty (``visual_sd``, part of ``penetration_std``) is fixed per terrain in the narrow
 variety (2 mm concrete, 8 mm grass, the envelope's spread on rocks). In the wide one it follows the surface: a 2 mm
 floor (stereo depth on textured matte ground at Spot's stepping range of ~1 m; the narrow concrete's value) on
-every terrain, plus, on grass, 10 % of the canopy height (3 mm on short turf → 17 mm on long grass: the top of a
+every terrain, plus, on grass, 10 % of the canopy height (4 mm on short turf → 17 mm on long grass: the top of a
 sward is a rough, wind-moved surface that stereo matches only loosely, the rougher the taller), and on rock fields
 the envelope's spread combined with that floor (``hypot``). With one fixed value per terrain the best single
 feature was this uncertainty itself (``penetration_std``, K = 1 of ``tune``).
@@ -152,7 +152,7 @@ GRASS_TIMECONST = (0.004, 0.0095)  # solref time constant (s)
 GRASS_DAMPRATIO = (1.5, 2.2)
 GRASS_DMIN = (0.9, 0.7)  # solimp dmin: the impedance at first touch
 GRASS_WIDTH = (0.006, 0.035)  # solimp width (m): the depth over which the sward stiffens
-GRASS_CANOPY = (0.01, 0.15)  # canopy height (m)
+GRASS_CANOPY = (0.02, 0.15)  # canopy height (m)
 CANOPY_SEEN = (0.2, 0.5)  # share of the canopy above the visually estimated ground
 GRASS_UNDULATION = (0.006, 0.03)  # amplitude of the ground under the sward (m)
 HIDDEN_STONES = (0.1, 0.6)  # stones per m² hidden in the sward
