@@ -44,10 +44,10 @@ Wide families, mild end (f = 0) → hard end (f = 1), and where each range comes
   Beyond ~25 mm the elastic contact made this stiff-legged trot bounce and fall (time constant 15 ms fell at
   once), so the deepest grass stops there: the hard end is "soft", not the deepest mud. Friction 0.70 → 0.40
   (rubber on dry vs wet grass, the spread of sports-turf traction studies). Canopy 2 → 15 cm (lawn mowing
-  heights of 2–5 cm to uncut grass), of which 20–50 % (per cell) lies above the
-  visually estimated ground (a stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 →
-  ±3 cm (a run's f only: heights must match across cell borders). Hidden stones 0.1 → 0.6 per m² (radius 3–6 cm,
-  tops 0.5–2 cm above the soil, rigid, friction 0.7 ± 0.08): a rigid surprise under a soft foot, labelled grass.
+  heights of 2–5 cm to uncut grass), of which 20–50 % (per cell) lies above the visually estimated ground (a
+  stereo camera sees into a sparse sward). Ground undulation under the sward ±0.6 → ±3 cm (a run's f only: heights
+  must match across cell borders). Hidden stones 0.1 → 0.6 per m² (radius 3–6 cm, tops 0.5–2 cm above the soil,
+  rigid, friction 0.7 ± 0.08): a rigid surprise under a soft foot, labelled grass.
 - **rocks**, fine gravel → cobbles and rubble (Wentworth's scale: gravel 2–64 mm, cobbles 64–256 mm). Stones on
   the jittered 1/7 m grid, each grid place holding one with a per-cell probability 0.6–1.0 (density per cell);
   radius 1.2–2.5 cm → 7–12.5 cm, tops 0.6–1.2 cm → 2.5–5 cm above the base (the hard end is the narrow rock
@@ -562,7 +562,7 @@ def strips_layout(
     terrains: Sequence[str], lengths: Sequence[float], start: float = 0.0, ragged: int = 0, seed: int = 0
 ) -> Strips:
     """Strips of the given lengths (rounded to whole cells) starting at ``start``; the last one is unbounded;
-    ``ragged`` and ``seed`` as :class:`Strips`'."""
+    ``ragged`` and ``seed`` as in :class:`Strips`."""
     starts, x = [], start
     for length in lengths:
         starts.append(math.floor(x))
