@@ -88,7 +88,13 @@ The *visual* ground (what Spot's cameras would estimate, the reference of the pe
 cell: on height fields it is the surface plus, on grass, part of the canopy (narrow: 0–1 cm; the camera sees into
 the sward); on a rock field it is the cell's mean rock-envelope height above its base (a stereo map cannot resolve
 10 cm stones) with the envelope's spread as its uncertainty. Each run adds a bias (σ 5 mm) and each cell another
-(σ 3 mm).
+(σ 3 mm). The map's uncertainty (``visual_sd``, part of ``penetration_std``) is fixed per terrain in the narrow
+variety (2 mm concrete, 8 mm grass, the envelope's spread on rocks). In the wide one it follows the surface: a 2 mm
+floor (stereo depth on textured matte ground at Spot's stepping range of ~1 m; the narrow concrete's value) on
+every terrain, plus, on grass, 10 % of the canopy height (4 mm on short turf → 17 mm on long grass: the top of a
+sward is a rough, wind-moved surface that stereo matches only loosely, the rougher the taller), and on rock fields
+the envelope's spread combined with that floor (``hypot``). With one fixed value per terrain the best single
+feature was this uncertainty itself (``penetration_std``, K = 1 of ``tune``).
 """
 
 from __future__ import annotations
@@ -157,6 +163,9 @@ ROCK_RADIUS_HI = (0.025, 0.125)
 ROCK_CAP_LO = (0.006, 0.025)  # height of a stone's top above the base (m)
 ROCK_CAP_HI = (0.012, 0.05)
 ROCK_DENSITY = (0.6, 1.0)  # per cell, the share of the 49 grid places that hold a stone
+# the visual ground's uncertainty (wide; module doc): stereo's floor everywhere, growing with a sward's canopy
+MAP_SD_FLOOR = 0.002  # m: textured matte ground (broom-finished concrete) at Spot's stepping range
+GRASS_MAP_SD = 0.1  # per m of canopy, on top of the floor: a sward's top is a rough, moving surface
 
 
 @dataclass(frozen=True)
@@ -201,13 +210,28 @@ class Uniform:
 
 @dataclass(frozen=True)
 class Strips:
-    """Terrains in strips across the x axis: ``terrains[k]`` from ``starts[k]`` (whole metres) to the next."""
+    """Terrains in strips across the x axis: ``terrains[k]`` from ``starts[k]`` (whole metres) to the next.
+
+    ``ragged`` > 0 makes each border a zone of ``2 · ragged`` cells in which every cell takes the terrain before or
+    after the border at random (seeded by ``seed`` and the cell), the later one the more likely the further along:
+    a real border interleaves (turf grows into a path's edge, gravel spills onto a lawn)."""
 
     starts: tuple[int, ...]
     terrains: tuple[int, ...]
+    ragged: int = 0
+    seed: int = 0
 
     def cells(self, ix: NDArray[np.int64], iy: NDArray[np.int64]) -> NDArray[np.int64]:
-        k = np.searchsorted(np.asarray(self.starts), ix, side="right") - 1
+        starts = np.asarray(self.starts)
+        k = np.searchsorted(starts, ix, side="right") - 1
+        if self.ragged:
+            # distance past the nearest border (in cells, border cell = 0), within the zone: −ragged … ragged − 1
+            nxt = np.clip(np.searchsorted(starts, ix + self.ragged, side="right") - 1, 0, None)
+            past = np.asarray(ix) - starts[nxt]
+            zone = (nxt > 0) & (past < self.ragged)
+            p_after = (past + self.ragged + 0.5) / (2 * self.ragged)
+            after = hash_uniform(self.seed, 41, ix, iy) < p_after
+            k = np.where(zone, np.where(after, nxt, nxt - 1), k)
         return np.asarray(self.terrains)[np.clip(k, 0, None)]
 
     def describe(self) -> dict[str, Any]:
@@ -217,6 +241,7 @@ class Strips:
                 {"from_x": None if k == 0 else s, "terrain": TERRAINS[t]}
                 for k, (s, t) in enumerate(zip(self.starts, self.terrains, strict=True))
             ],
+            **({"ragged_m": 2 * self.ragged * CELL} if self.ragged else {}),
         }
 
 
@@ -417,6 +442,8 @@ class TerrainWorld:
             solref = (p.solref[0] * float(rng.uniform(0.8, 1.25)), p.solref[1])
             canopy = float(rng.uniform(0.0, 0.01))
         cell = Cell(ix, iy, terrain, max(friction, 0.2), solref, solimp, visual_sd=p.visual_sd, family=fam)
+        if self.variety == "wide" and terrain == GRASS:
+            cell.visual_sd = MAP_SD_FLOOR + GRASS_MAP_SD * _lerp(GRASS_CANOPY, fam)
         if terrain in (CONCRETE, GRASS):
             n = HF_N - 1
             vy, vx = np.meshgrid(np.arange(HF_N) + iy * n, np.arange(HF_N) + ix * n, indexing="ij")
@@ -439,7 +466,7 @@ class TerrainWorld:
         cell.rock_friction = np.clip(friction + rng.normal(0.0, 0.08, len(r)), 0.3, 1.2)
         envelope = self._rock_envelope(rocks, ix, iy)
         cell.visual_level = float(envelope.mean())
-        cell.visual_sd = float(envelope.std())
+        cell.visual_sd = float(envelope.std()) if self.variety == "narrow" else math.hypot(envelope.std(), MAP_SD_FLOOR)
         cell.visual_offset = cell_bias
         cx, cy = (ix + 0.5) * CELL, (iy + 0.5) * CELL
         if self.variety == "wide":  # the base follows the swell: a plane tangent to it at the cell centre
@@ -531,14 +558,17 @@ def straight_layout(terrain: str) -> Uniform:
     return Uniform(TERRAINS.index(terrain))
 
 
-def strips_layout(terrains: Sequence[str], lengths: Sequence[float], start: float = 0.0) -> Strips:
-    """Strips of the given lengths (rounded to whole cells) starting at ``start``; the last one is unbounded."""
+def strips_layout(
+    terrains: Sequence[str], lengths: Sequence[float], start: float = 0.0, ragged: int = 0, seed: int = 0
+) -> Strips:
+    """Strips of the given lengths (rounded to whole cells) starting at ``start``; the last one is unbounded;
+    ``ragged`` and ``seed`` as in :class:`Strips`."""
     starts, x = [], start
     for length in lengths:
         starts.append(math.floor(x))
         x += length
     starts[0] = -(1 << 40)
-    return Strips(tuple(starts), tuple(TERRAINS.index(t) for t in terrains))
+    return Strips(tuple(starts), tuple(TERRAINS.index(t) for t in terrains), ragged, seed)
 
 
 # ---------------------------------------------------------------------------------------------- geom pool
