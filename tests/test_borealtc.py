@@ -202,7 +202,9 @@ def _write_speed_run(folder: Path, run: str, level: float, speed: float, seconds
 
 def test_speed_terciles_hold_each_terrain_out_at_each_speed(tmp_path: Path) -> None:
     """Runs at 0.2/0.5/0.9 m/s (written out of order) fall in terciles 0/1/2 within each terrain; each held-out
-    tercile is tested on every terrain; per-metre energies are the energies over |speed| × 1.7 s."""
+    tercile is tested on every terrain; the robust pipeline is the candidate (paper KNN variants, rich SVM/ens)
+    that wins the validation between the training terciles; per-metre energies are the energies over
+    |speed| × 1.7 s."""
     speeds = {"00": 0.9, "01": 0.2, "02": 0.5}
     for c, level in (("A", 0.1), ("B", 1.0)):
         for r, v in speeds.items():
@@ -215,7 +217,10 @@ def test_speed_terciles_hold_each_terrain_out_at_each_speed(tmp_path: Path) -> N
     result = run_speed_protocol(data)
     assert [f["held_out_tercile"] for f in result["folds"]] == [0, 1, 2]
     for fold in result["folds"]:
-        assert set(fold["paper"]["f1"]) == {"A", "B"} and fold["robust_variant"] in SPEED_VARIANTS
+        assert set(fold["paper"]["f1"]) == {"A", "B"} and set(fold["validation"]) == set(SPEED_VARIANTS)
+        # the rich heads are candidates beside the paper's KNN; the robust pipeline is the validation's winner
+        assert {"rich svm", "rich ens"} <= set(SPEED_VARIANTS)
+        assert fold["robust_variant"] == max(SPEED_VARIANTS, key=lambda v: fold["validation"][v])
         assert 0.0 <= fold["paper"]["accuracy"] <= 1.0 and 0.0 <= fold["robust"]["accuracy"] <= 1.0
     rec = data.runs[0].recording
     win = window_features(rec, FeatureSpec(energy=tuple(rec.names), mean=tuple(rec.names)), 170, 170)

@@ -622,7 +622,15 @@ def _regroup(win: Windows, group: int) -> Windows:
 # ---------------------------------------------------------------------------------------------------- speed terciles
 WHEEL_SPEED = ("pro.velL", "pro.velR")
 MIN_METRES = 0.01  # distance floor of a window's per-metre energy (the robot standing)
-SPEED_VARIANTS = ("paper", "per-metre added", "per-metre instead")
+SPEED_VARIANTS = ("paper", "per-metre added", "per-metre instead", "rich svm", "rich ens")
+"""The robust pipeline's candidates: the paper's KNN on the paper's features, with per-metre energies added or
+instead; or a head on every rich family (:data:`SPEED_HEAD`)."""
+SPEED_HEAD: dict[str, Any] = {"n_features": 125, "C": 1.0, "gamma": 0.5, "learning_rate": 0.1, "num_leaves": 15,
+                              "n_rounds": 600}  # fmt: skip
+"""The rich candidates' fixed recipe (not searched: each candidate is fitted three times per held-out tercile):
+K = 125 of the 250 rich candidates, SVM C = 1, γ = 0.5/K, LightGBM lr 0.1, 15 leaves, ≤ 600 rounds early-stopped;
+``ens`` averages both heads' calibrated probabilities. K and γ are the most frequent winners of the published
+protocol's nested searches (K = 125 in 3 of 5 outer folds, γ = 0.5/K in all 5)."""
 
 
 def run_speed(run: BorealRun) -> float:
@@ -670,20 +678,32 @@ def run_speed_protocol(
 ) -> dict[str, Any]:
     """Leave one speed tercile out: train on the runs of two terciles, test on the third, each in turn.
 
-    ``paper`` is the paper's pipeline (energy + mean, FCQ 22, 65 % PCA, 5-NN, scaled); ``robust`` the same
-    estimator on the speed-aware candidates that win a validation inside the training terciles (train on one,
-    score on the other, both ways): the paper's, per-metre energies added, or per-metre energies instead.
+    ``paper`` is the paper's pipeline (energy + mean, FCQ 22, 65 % PCA, 5-NN, scaled); ``robust`` the
+    candidate of :data:`SPEED_VARIANTS` that wins a validation inside the training terciles (train on one, score
+    on the other, both ways; mean accuracy): the paper's estimator on the paper's features, per-metre energies
+    added or instead, or an SVM or ``ens`` head on every rich family (:data:`SPEED_HEAD`).
     """
     rate = float(np.median([r.recording.rate for r in data.runs]))
     window, stride = round(window_s * rate), max(1, round(stride_s * rate))
     signals = list(data.runs[0].recording.names)
-    spec = FeatureSpec(energy=tuple(signals), mean=tuple(signals))
-    parts = _partitions(data, spec, partition_s, window)
+    paper_names = FeatureSpec(energy=tuple(signals), mean=tuple(signals)).names
+    rich = families_spec(signals, "rich")  # holds the paper's energy + mean columns, computed the same way
+    parts = _partitions(data, rich, partition_s, window)
     parts = [Partition(p.terrain, p.run, _regroup(p.windows, i)) for i, p in enumerate(parts)]
     tercile = speed_terciles(data)
     part_tercile = np.array([tercile[p.run] for p in parts])
-    K = min(int(PAPER["n_features"]), len(spec.names))
-    fit = _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)
+    K = min(int(PAPER["n_features"]), len(paper_names))
+    knn = _fixed(K, PAPER["variance"], PAPER["n_neighbors"], True)
+
+    def fit(variant: str, train: Windows, test: Windows) -> NDArray[np.str_]:
+        if not variant.startswith("rich "):
+            a, b = (per_metre(_columns(w, paper_names), window_s, variant) for w in (train, test))
+            return knn(a, b)[0]
+        head = {**SPEED_HEAD, "n_features": min(int(SPEED_HEAD["n_features"]), len(rich.names))}
+        est = estimator({**head, "classifier": variant.removeprefix("rich ")})
+        a, b = _columns(train, rich.names), _columns(test, rich.names)
+        est.fit(a.X, a.labels, groups=a.groups, feature_names=a.names)
+        return np.asarray(est.predict(b.X))
 
     def windows(idx: NDArray[np.intp], balanced: bool) -> Windows:
         strides = _balanced_strides(parts, idx, stride) if balanced else dict.fromkeys(data.terrains, stride)
@@ -695,19 +715,14 @@ def run_speed_protocol(
         tr, te = np.flatnonzero(part_tercile != held), np.flatnonzero(part_tercile == held)
         train, test = windows(tr, True), windows(te, False)
         # validation inside the training terciles only: each trains on one and is scored on the other
-        val: dict[str, float] = {}
-        for variant in SPEED_VARIANTS:
-            accs = []
-            for a, b in (train_t, train_t[::-1]):
-                ia, ib = np.flatnonzero(part_tercile == a), np.flatnonzero(part_tercile == b)
-                pred, _ = fit(
-                    per_metre(windows(ia, True), window_s, variant), per_metre(windows(ib, False), window_s, variant)
-                )
-                accs.append(float(np.mean(pred == windows(ib, False).labels)))
-            val[variant] = float(np.mean(accs))
+        sides = [
+            (windows(np.flatnonzero(part_tercile == a), True), windows(np.flatnonzero(part_tercile == b), False))
+            for a, b in (train_t, train_t[::-1])
+        ]
+        val = {v: float(np.mean([np.mean(fit(v, a, b) == b.labels) for a, b in sides])) for v in SPEED_VARIANTS}
         chosen = max(SPEED_VARIANTS, key=lambda v: val[v])  # ties: the earlier (the paper's) variant
-        paper_pred, _ = fit(train, test)
-        robust_pred, _ = fit(per_metre(train, window_s, chosen), per_metre(test, window_s, chosen))
+        paper_pred = fit("paper", train, test)
+        robust_pred = paper_pred if chosen == "paper" else fit(chosen, train, test)
         speeds = [run_speed(data.runs[i]) for i in np.flatnonzero(tercile == held)]
         fold: dict[str, Any] = {
             "held_out_tercile": held,

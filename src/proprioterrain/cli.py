@@ -957,7 +957,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         choices=["published", "runs", "speed"],
         default="published",
         help="split by 5 s partitions as published, keep whole runs together (a run not seen), or leave one "
-        "wheel-speed tercile of runs out, paper vs speed-aware pipeline (published)",
+        "wheel-speed tercile of runs out, paper vs robust pipeline (published)",
     )
     p.add_argument(
         "--classifier",
@@ -1082,8 +1082,8 @@ def _boreal_speed(data: Any, args: argparse.Namespace) -> int:
     table.add_column("held-out tercile")
     table.add_column("speed, m/s", justify="right")
     table.add_column("paper", justify="right")
-    table.add_column("robust (speed-aware)", justify="right", style="bold")
-    table.add_column("robust features (chosen by validation)")
+    table.add_column("robust", justify="right", style="bold")
+    table.add_column("robust candidate (chosen by validation)")
     names = ("slow", "middle", "fast")
     for f in res["folds"]:
         lo, hi = f["speed_range_m_s"]
