@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -280,7 +281,7 @@ def test_cli_tune_searches_svm_and_gbt_heads(tmp_path: Path) -> None:
     assert {r["window"] for r in rows} == {4, 8}
     svm = tuning.DEFAULT_HEAD_GRID["svm"]
     per_k = len(svm["C"]) * len(svm["gamma"])
-    assert per_k == 2  # C = 1, γ ∈ {0.25, 0.5}/K
+    assert per_k == 4  # C ∈ {1, 3}, γ ∈ {0.25, 0.5}/K
     assert sum(r["classifier"] == "svm" for r in rows) == per_k * sum(r["classifier"] == "gbt" for r in rows)
     best = result["best"]
     assert best["validation_accuracy"] == max(r["validation_accuracy"] for r in rows)
@@ -431,3 +432,33 @@ def test_recipes_are_ranked_by_accuracy_pooled_over_every_validation_split() -> 
     pooled = (150 * grids[0].accuracy + 200 * grids[1].accuracy) / 350
     assert knn["validation_accuracy"] == pytest.approx(pooled.max())
     assert both.best()["validation_accuracy"] == max(r["validation_accuracy"] for r in both.rows)
+
+
+def test_ens_is_the_pooled_best_pair_of_an_svm_and_a_trees_model() -> None:
+    """Per K, the ensemble row is the best of every SVM × trees pair, each pair scored as a grid of that pair
+    alone would score it (the best SVM and the best trees on their own need not make the best pair)."""
+    X, y = _windows_like(900, 12, seed=7)
+    names = [f"energy:s{i}" if i % 2 else f"mean:s{i}" for i in range(12)]
+    splits = [(X[:600], y[:600], X[600:], y[600:]), (X[300:], y[300:], X[:300], y[:300])]
+    Cs, leaves = (0.1, 1.0, 10.0), (3, 7)
+
+    def grid(C: tuple[float, ...], L: tuple[int, ...]) -> dict[str, Any]:
+        return {"features": (6,), "svm": {"C": C, "gamma": (0.5,)},
+                "gbt": {"learning_rate": (0.1,), "num_leaves": L, "n_rounds": (30,)}}  # fmt: skip
+
+    def ens(found: tuning.HeadSearch) -> dict[str, Any]:
+        (row,) = [r for r in found.rows if r["classifier"] == "ens"]
+        return row
+
+    full = ens(tuning.search_heads(splits, names=names, classifiers=("svm", "gbt", "ens"), grid=grid(Cs, leaves)))
+    pairs = [ens(tuning.search_heads(splits, names=names, classifiers=("svm", "gbt", "ens"), grid=grid((C,), (L,))))
+             for C in Cs for L in leaves]  # fmt: skip
+    top = max(pairs, key=lambda r: r["validation_accuracy"])
+    assert full["validation_accuracy"] == top["validation_accuracy"]
+    assert full["validation_folds"] == top["validation_folds"]
+    assert (full["C"], full["num_leaves"]) == (top["C"], top["num_leaves"])
+    # here the best pair is not made of the best SVM and the best trees alone (what ens used to take)
+    full_grid = tuning.search_heads(splits, names=names, classifiers=("svm", "gbt"), grid=grid(Cs, leaves))
+    svm, gbt = (max((r for r in full_grid.rows if r["classifier"] == c), key=lambda r: r["validation_accuracy"])
+                for c in ("svm", "gbt"))  # fmt: skip
+    assert (full["C"], full["num_leaves"]) != (svm["C"], gbt["num_leaves"])

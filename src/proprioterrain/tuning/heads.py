@@ -41,14 +41,18 @@ __all__ = [
 ]
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
-    "features": (60, 90, 125),
-    "svm": {"C": (1.0,), "gamma": (0.25, 0.5)},
+    "features": (60, 125, 250),
+    "svm": {"C": (1.0, 3.0), "gamma": (0.25, 0.5)},
     "gbt": {"learning_rate": (0.1,), "num_leaves": (15,), "n_rounds": (600,)},
 }
-"""The grid the rich pipeline searches. Earlier nested studies: C = 100, γ = 2/K, K = all never won; in the ten
-outer folds of both BorealTC protocols C = 10 and K = 30 never won either (so they are dropped: each candidate is
-now fitted on 3 inner folds). On 3 partition folds of BorealTC's first training fold K = 125 scored as well as or
-better than 90 for both heads, with or without extra spectral families."""
+"""The grid the rich pipeline searches (K doubling, each cell fitted on every inner fold). Evidence, all from
+pooled inner validation of BorealTC's outer training folds (never their test folds): earlier nested studies found
+C = 100, γ = 2/K never won, nor C = 10 and K = 30 in the ten outer folds of both protocols. With K ∈ {60, 90,
+125}: the published protocol's winners were ens at K = 125 (3 folds) and 90 (2), all γ = 0.5; whole runs held out,
+K = 60 (3 folds) and 125 (2), all γ = 0.25: K = 60 stays, and the grid now reaches K = 250 (all). On the 3
+partition folds of the first published training fold, every SVM scored better at C = 3 than at C = 1 (pooled
+0.9465 → 0.9472 at K = 125, γ = 0.5; 0.9421 → 0.9448 at K = 250), ens at K = 250 0.9541 and 175 0.9539 above
+125's 0.9530, and LightGBM with 31 leaves below 15 at every K (0.9519 vs 0.9533 at K = 250), so 31 is not in."""
 
 
 @dataclass(frozen=True)
@@ -80,8 +84,8 @@ def search_heads(
 ) -> HeadSearch:
     """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`) on each
     validation split (FCQ, scaler and head fitted on its fit side); a row's ``validation_accuracy`` is pooled
-    over every split's validation windows (``validation_folds``: each split's). ``ens`` is, per K, the pooled best
-    SVM and the pooled best trees averaged on each split (no further fit)."""
+    over every split's validation windows (``validation_folds``: each split's). ``ens`` is, per K, the SVM and
+    trees pair whose averaged calibrated probabilities score best pooled (no further fit)."""
     grid = DEFAULT_HEAD_GRID if grid is None else grid
     if not splits:
         raise InputError("no validation split to score the heads on")
@@ -143,22 +147,39 @@ def search_heads(
             out["rounds_used"] = int(np.median(rounds[key]))
         return out
 
+    proba: dict[tuple[tuple[Any, ...], int], NDArray[np.float64]] = {}
+
+    def calibrated(key: tuple[Any, ...], i: int) -> NDArray[np.float64]:
+        """Split ``i``'s validation probabilities of a head at the temperature that split gives it."""
+        if (key, i) not in proba:
+            yv, known = truth[i]
+            v = scores[i][key][known]
+            proba[key, i] = softmax(v, fit_temperature(v, yv[known])) if known.any() else v
+        return proba[key, i]
+
     rows: list[dict[str, Any]] = []
     for K in features:
         found = [pooled(key) for key in table if key[0] == K]
         rows += [r for r in found if r["classifier"] in classifiers]
         if "ens" in classifiers:
-            # the pooled best SVM's and trees' probabilities averaged, each at the temperature each validation
-            # side gives it (one number each: as the refit calibrates it on its inner split)
-            srow, grow = (max((r for r in found if r["classifier"] == c), key=lambda r: r["validation_accuracy"])
-                          for c in ("svm", "gbt"))  # fmt: skip
-            hits = []
-            for kept, (yv, known) in zip(scores, truth, strict=True):
-                sv, gv = kept[_head_key(srow)][known], kept[_head_key(grow)][known]
-                p = sum(softmax(v, fit_temperature(v, yv[known])) for v in (sv, gv)) if known.any() else sv
-                hits.append(int(np.sum(np.argmax(p, axis=1) == yv[known])))
-            rows.append({**grow, **srow, "classifier": "ens", "validation_accuracy": sum(hits) / sum(n_val),
-                         "validation_folds": [h / n for h, n in zip(hits, n_val, strict=True)]})  # fmt: skip
+            # every SVM × trees pair's probabilities averaged, each at the temperature each validation side gives
+            # it (one number each: as the refit calibrates it on its inner split); the pooled best pair is kept
+            # (the best SVM and the best trees alone need not make the best pair)
+            svms, trees = ([r for r in found if r["classifier"] == c] for c in ("svm", "gbt"))
+            best: dict[str, Any] | None = None
+            for srow in svms:
+                for grow in trees:
+                    hits = [
+                        int(np.sum(np.argmax(calibrated(_head_key(srow), i) + calibrated(_head_key(grow), i), axis=1)
+                                   == yv[known]))
+                        for i, (yv, known) in enumerate(truth)
+                    ]  # fmt: skip
+                    acc = sum(hits) / sum(n_val)
+                    if best is None or acc > best["validation_accuracy"]:
+                        best = {**grow, **srow, "classifier": "ens", "validation_accuracy": acc,
+                                "validation_folds": [h / n for h, n in zip(hits, n_val, strict=True)]}  # fmt: skip
+            if best is not None:
+                rows.append(best)
     return HeadSearch(rows)
 
 
