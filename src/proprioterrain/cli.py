@@ -706,8 +706,8 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         "--classifier",
         default="knn",
         help="knn (the grid above, default) or the classifiers to search, comma-separated among knn,svm,gbt,ens: "
-        "KNN's K, variance and k, FCQ K 30/60/90 with SVM C 1/10 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
-        "≤ 600 rounds early-stopped, and ens (the best SVM and trees averaged), at each window",
+        "KNN's K, variance and k, FCQ K 60/125/250 with SVM C 1/3 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
+        "≤ 600 rounds early-stopped, and ens (the best SVM × trees pair averaged), at each window",
     )
     p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
     p.add_argument(

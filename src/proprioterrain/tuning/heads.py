@@ -52,7 +52,11 @@ C = 100, γ = 2/K never won, nor C = 10 and K = 30 in the ten outer folds of bot
 K = 60 (3 folds) and 125 (2), all γ = 0.25: K = 60 stays, and the grid now reaches K = 250 (all). On the 3
 partition folds of the first published training fold, every SVM scored better at C = 3 than at C = 1 (pooled
 0.9465 → 0.9472 at K = 125, γ = 0.5; 0.9421 → 0.9448 at K = 250), ens at K = 250 0.9541 and 175 0.9539 above
-125's 0.9530, and LightGBM with 31 leaves below 15 at every K (0.9519 vs 0.9533 at K = 250), so 31 is not in."""
+125's 0.9530, and LightGBM with 31 leaves below 15 at every K (0.9519 vs 0.9533 at K = 250), so 31 is not in.
+With this grid the published protocol's searches picked K = 250 in all 5 outer folds (pooled 0.954, 0.941, 0.946,
+0.944, 0.943, each above the previous grid's winner) and the runs protocol's K = 60 or 125, γ = 0.25 (4 of 5).
+Not in, for their cost: on the 3 run folds of the first runs training fold γ = 0.125/K was the best SVM at every K
+(0.8359 vs 0.8349 at K = 60) and 7 leaves beat 15 at every K (0.786 vs 0.781 at K = 60); ens 0.8407 vs 0.8397."""
 
 
 @dataclass(frozen=True)
