@@ -728,8 +728,8 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         "--classifier",
         default="knn",
         help="knn (the grid above, default) or the classifiers to search, comma-separated among knn,svm,gbt,ens: "
-        "KNN's K, variance and k, FCQ K 30/60/90 with SVM C 1/10 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
-        "≤ 600 rounds early-stopped, and ens (the best SVM and trees averaged), at each window",
+        "KNN's K, variance and k, FCQ K 60/125/250 with SVM C 1/3 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
+        "≤ 600 rounds early-stopped, and ens (the best SVM × trees pair averaged), at each window",
     )
     p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")
     p.add_argument(
@@ -979,7 +979,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
         choices=["published", "runs", "speed"],
         default="published",
         help="split by 5 s partitions as published, keep whole runs together (a run not seen), or leave one "
-        "wheel-speed tercile of runs out, paper vs speed-aware pipeline (published)",
+        "wheel-speed tercile of runs out, paper vs robust pipeline (published)",
     )
     p.add_argument(
         "--classifier",
@@ -1104,8 +1104,8 @@ def _boreal_speed(data: Any, args: argparse.Namespace) -> int:
     table.add_column("held-out tercile")
     table.add_column("speed, m/s", justify="right")
     table.add_column("paper", justify="right")
-    table.add_column("robust (speed-aware)", justify="right", style="bold")
-    table.add_column("robust features (chosen by validation)")
+    table.add_column("robust", justify="right", style="bold")
+    table.add_column("robust candidate (chosen by validation)")
     names = ("slow", "middle", "fast")
     for f in res["folds"]:
         lo, hi = f["speed_range_m_s"]
