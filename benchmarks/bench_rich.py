@@ -5,7 +5,8 @@ one thread, each against the same fitted pipeline through scikit-learn's ``predi
    head: ours = the model's :class:`FeaturePlan` (only the selected columns) on the raw window plus
    :meth:`TerrainModel.predict_proba`; baseline = every candidate family on every signal the model reads (the
    full computation, then the selected columns) plus ``Pipeline([log, StandardScaler, SVC | LGBMClassifier])
-   .predict``, the estimator refitted on the same rows (same support vectors, same trees; labels must agree).
+   .predict``, the estimator refitted on the same rows (same support vectors, same trees; labels must agree);
+   for the ``ens`` head (``--heads ens``) both, averaged at the model's temperatures (:class:`SoftVote`).
    Also timed: ours through :func:`window_features` (the offline path, with its recording bookkeeping).
    Goal: median ≤ 1 ms.
 2. **streaming** on a 144-signal Spot-like model (N = 28, 1.7 s at 16.7 Hz), both heads: p99 of
@@ -18,7 +19,7 @@ Every call is timed on both clocks, wall (``perf_counter_ns``) and CPU time of t
 the machine is shared, so under load the CPU figures are the ones that say what the code costs; the load average
 is recorded. Exit status 1 when ours and the baseline disagree on a label.
 
-    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/bench_rich.py
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python benchmarks/bench_rich.py [--heads svm,gbt,ens] [--features K]
     .venv/bin/python benchmarks/bench_rich.py --train-windows 300 --windows 50 --samples 200 \
         --sklearn-samples 50 --json /tmp/r.json  # smoke
 """
@@ -38,6 +39,8 @@ import numpy as np
 import sklearn
 from numpy.typing import NDArray
 from rich.console import Console
+from scipy.special import softmax
+from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer, StandardScaler
 from sklearn.svm import SVC
@@ -82,26 +85,56 @@ def make_recording(names: list[str], n: int, rate: float, seed: int) -> Recordin
     return Recording.from_arrays(t, values=values, names=names, labels=np.asarray(TERRAINS)[terrain], meta=meta)
 
 
+class SoftVote(ClassifierMixin, BaseEstimator):  # type: ignore[misc]
+    """The ``ens`` head through scikit-learn: the ``SVC``'s one-vs-rest decision and the LightGBM classifier's raw
+    margins, each through a softmax at the model's own temperature, averaged (labels only)."""
+
+    def __init__(self, svc: Any, trees: Any, svm_temperature: float, gbt_temperature: float) -> None:
+        self.svc, self.trees = svc, trees
+        self.svm_temperature, self.gbt_temperature = svm_temperature, gbt_temperature
+
+    def fit(self, X: Any, y: Any) -> SoftVote:
+        self.svc.fit(X, y)
+        self.trees.fit(X, y)
+        self.classes_ = self.svc.classes_
+        return self
+
+    def predict(self, X: Any) -> NDArray[Any]:
+        p = softmax(self.svc.decision_function(X) / self.svm_temperature, axis=1) + softmax(
+            self.trees.predict(X, raw_score=True) / self.gbt_temperature, axis=1
+        )
+        return np.asarray(self.classes_[p.argmax(axis=1)])
+
+
+def _sklearn_svc(model: TerrainModel) -> SVC:
+    head: Any = model.head.svm if model.classifier == "ens" else model.head  # type: ignore[union-attr]
+    return SVC(C=float(model.params["C"]), gamma=float(head.gamma), decision_function_shape="ovr", break_ties=True)
+
+
+def _sklearn_trees(model: TerrainModel) -> Any:
+    from lightgbm import LGBMClassifier
+
+    p = model.params
+    return LGBMClassifier(
+        objective="multiclass", learning_rate=float(p["learning_rate"]), num_leaves=int(p["num_leaves"]),
+        n_estimators=int(p["rounds_used"]), min_child_samples=20, colsample_bytree=0.8, subsample=0.8,
+        subsample_freq=1, reg_lambda=1.0, n_jobs=1, random_state=SEED, deterministic=True, force_row_wise=True,
+        verbose=-1,
+    )  # fmt: skip
+
+
 def sklearn_pipeline(model: TerrainModel) -> Pipeline:
     """log10 of the energy-like columns → StandardScaler → ``SVC`` or ``LGBMClassifier``, the estimator refitted on
     the model's own standardised training rows (same data, same library: same support vectors, same trees)."""
     rows = model.standardise(model.train_features)
     y = np.asarray(model.classes)[model.train_labels]
     estimator: Any
-    if model.classifier == "svm":
-        gamma = float(model.head.gamma)  # type: ignore[union-attr]
-        estimator = SVC(C=float(model.params["C"]), gamma=gamma, decision_function_shape="ovr", break_ties=True)
+    if model.classifier == "ens":
+        head: Any = model.head
+        estimator = SoftVote(_sklearn_svc(model), _sklearn_trees(model), head.svm_temperature, head.gbt_temperature)
+        estimator.fit(rows, y)
     else:
-        from lightgbm import LGBMClassifier
-
-        p = model.params
-        estimator = LGBMClassifier(
-            objective="multiclass", learning_rate=float(p["learning_rate"]), num_leaves=int(p["num_leaves"]),
-            n_estimators=int(p["rounds_used"]), min_child_samples=20, colsample_bytree=0.8, subsample=0.8,
-            subsample_freq=1, reg_lambda=1.0, n_jobs=1, random_state=SEED, deterministic=True, force_row_wise=True,
-            verbose=-1,
-        )  # fmt: skip
-    estimator.fit(rows, y)
+        estimator = (_sklearn_svc(model) if model.classifier == "svm" else _sklearn_trees(model)).fit(rows, y)
     scaler = StandardScaler()
     scaler.mean_, scaler.scale_, scaler.var_ = model.scale_mean, model.scale_std, model.scale_std**2
     scaler.n_features_in_, scaler.n_samples_seen_ = len(model.features), int(model.train_features.shape[0])
@@ -158,7 +191,11 @@ def fit(
     names: list[str], rate: float, window: int, train_windows: int, features: int, seed: int, classifier: str
 ) -> TerrainModel:
     rec = make_recording(names, train_windows * window, rate, seed)
-    params = {"C": 10.0, "gamma": 0.25} if classifier == "svm" else {"n_rounds": 600}
+    params = (
+        {"svm": {"C": 10.0, "gamma": 0.25}, "gbt": {"n_rounds": 600}}[classifier]
+        if classifier != "ens"
+        else {"C": 10.0, "gamma": 0.25, "n_rounds": 600}
+    )
     return train(
         [rec],
         window=window,
@@ -297,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--windows", type=int, default=500, help="single windows timed (500)")
     parser.add_argument("--samples", type=int, default=5000, help="streamed samples timed (5,000)")
     parser.add_argument("--sklearn-samples", type=int, default=500, help="sklearn predictions timed (500)")
-    parser.add_argument("--heads", default="svm,gbt", help="heads timed (svm,gbt)")
+    parser.add_argument("--heads", default="svm,gbt", help="heads timed (svm,gbt; also ens)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)

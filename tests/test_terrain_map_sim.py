@@ -13,11 +13,12 @@ map fuses with its default spatial prior between neighbouring cells (β = 0.25).
 map's options) was chosen on validation courses of other seeds (operator runs 11-16, mixed course 21), never on
 the test courses below (mixed course seed 201, operator run seed 301, 60 s each, as ``make demo``'s).
 
-Measured (0.5 m cells, current simulator): mixed course 0.988 of 253 cells against 0.985 per sample; operator run
-0.785 of 260 cells against 0.759 per sample (the paper-settings k-NN map model without the spatial prior: 0.980 /
-0.979 and 0.758 / 0.733). On the operator run (a 5 m patchwork: half its samples are within 1 s of a terrain
-change) the classifier's errors agree with each other along stretches, which fusion cannot undo, so the map
-follows the classifier there.
+Measured (0.5 m cells, the simulator of issue 11's second round: flying trot at 1.5 m/s, the visual map's
+uncertainty from the surface, ragged mixed-course borders): mixed course 0.956 of 252 cells against 0.936 per
+sample; operator run 0.770 of 261 cells against 0.743 per sample. On the simulator before it: 0.988 / 0.985 and
+0.785 / 0.759 (the paper-settings k-NN map model without the spatial prior: 0.980 / 0.979 and 0.758 / 0.733).
+On the operator run (a 5 m patchwork: half its samples are within 1 s of a terrain change) the classifier's errors
+agree with each other along stretches, which fusion cannot undo, so the map follows the classifier there.
 """
 
 from __future__ import annotations
@@ -36,10 +37,10 @@ from proprioterrain.streaming import StreamingClassifier
 pytestmark = pytest.mark.sim
 
 COURSES = {"mixed": SimJob("mixed", 1.0, 60.0, seed=201), "operator": SimJob("operator", 1.0, 60.0, seed=301)}
-MIN_CELL_ACCURACY = {"mixed": 0.97, "operator": 0.76}
-"""Just below the measured figures (0.988, 0.785; the same runs in another order: 0.992, 0.781; margin for
-another platform's arithmetic): the acceptance's 0.9 is met on the mixed course, not yet on the operator run
-(README, "Terrain map"); the k-NN map model without the spatial prior (0.758) fails the operator bound."""
+MIN_CELL_ACCURACY = {"mixed": 0.94, "operator": 0.75}
+"""Just below the measured figures (0.956, 0.770; the same runs in another order moved them by ±0.004 on the
+previous simulator; margin for another platform's arithmetic): the acceptance's 0.9 is met on the mixed course,
+not yet on the operator run (README, "Terrain map")."""
 MAP_MODEL = {"window": PAPER["window"], "n_features": PAPER["n_features"], "variance": 0.99, "classifier": "ens"}
 """The map model's settings: the paper's window and FCQ features, then the ``ens`` head (the calibrated RBF-SVM's
 and LightGBM's probabilities averaged; chosen over the paper's k-NN and the SVM alone on the validation operator
