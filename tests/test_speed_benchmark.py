@@ -64,6 +64,6 @@ def test_filtered_labels_line_up_with_the_streamed_windows(gait: GaitWindowing |
 def test_the_plan_filters_with_its_bayes_spelling_and_refuses_other_smoothing() -> None:
     bayes = SpeedPlan(smoothing="bayes:0.3:0.5:0.01").bayes()
     assert (bayes.change_per_metre, bayes.evidence_metres, bayes.floor) == (0.3, 0.5, 0.01)
-    assert SpeedPlan().bayes().spec == "bayes:0.1:0.4:0.0005"  # the knobs validation chose (ROBUST_FILTER)
+    assert SpeedPlan().bayes().spec == "bayes:0.05:1.2:0.05"  # the knobs validation chose (ROBUST_FILTER)
     with pytest.raises(InputError, match="must be a bayes filter"):
         SpeedPlan(smoothing="majority:5").bayes()

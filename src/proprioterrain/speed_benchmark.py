@@ -47,13 +47,13 @@ __all__ = ["KEYS", "ROBUST_FILTER", "SPEEDS", "Candidate", "SpeedPlan", "candida
 
 SPEEDS = (0.3, 0.5, 1.0, 1.5)
 KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
-ROBUST_FILTER = "bayes:0.1:0.4:0.0005"
+ROBUST_FILTER = "bayes:0.05:1.2:0.05"
 """The robust pipeline's Bayes filter (λ per metre, metres per full window, emission floor). Chosen on validation
-runs of development seeds 20-21 (never the benchmark's seeds): each seed's robust model (trained as here),
-its 24 uniform test runs (flips) and 14 mixed courses (its own and courses 21-25, lags of 28 transitions),
-grid λ ∈ {0.01 … 0.4}, M ∈ {0.1 … 0.6}, floor ∈ {0.0005 … 0.05}: the fewest flips per minute among the settings
-whose median lag is ≤ 0.5 s, ties to the better mixed accuracy (4.2 flips per minute, 0.48 s, 95.3 %, against
-5.4, 0.48 s, 95.2 % for the filter's defaults; docs/smoothing.md)."""
+runs of development seeds 20-21 (never the benchmark's seeds) on the current simulator: each seed's robust model
+(trained as here), its 24 uniform test runs (flips) and 14 mixed courses (its own and courses 21-25, lags of 28
+transitions), grid λ ∈ {0.01 … 0.4}, M ∈ {0.2 … 2.4}, floor ∈ {0.0005 … 0.1}: the fewest flips per minute among
+the settings whose median lag is ≤ 0.5 s, ties to the better mixed accuracy (0.68 flips per minute, 0.42 s, 91.7 %,
+against 7.3, 0.18 s, 93.3 % for the filter's defaults; docs/smoothing.md)."""
 
 
 @dataclass(frozen=True)
