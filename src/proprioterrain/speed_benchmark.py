@@ -162,6 +162,7 @@ def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
 
 
 def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Callable[[str], None]) -> dict[str, Any]:
+    bayes = plan.bayes()  # refused before any training when it spells no Bayes filter
     train_recs = recs_by_role["train"]
     paper = train(train_recs, **paper_kwargs())
     scored = [(_validate(c, train_recs), -i, c) for i, c in enumerate(candidates())]
@@ -180,7 +181,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][key] = float(np.mean(pred == win.labels))
         right, total = 0, 0
         for rec in tests:
-            labels, win, at = _filtered(robust, rec, plan.bayes())
+            labels, win, at = _filtered(robust, rec, bayes)
             keep = win.labels != UNLABELLED
             right += int(np.sum(labels[keep] == win.labels[keep]))
             total += int(keep.sum())
@@ -196,7 +197,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             out[name][role] = float(
                 summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"]
             )
-        labels, win, at = _filtered(robust, rec, plan.bayes())
+        labels, win, at = _filtered(robust, rec, bayes)
         held = _hold(len(rec), at, labels)
         out["robust_filtered"][role] = _per_sample(truth, held)
         if role == "mixed":
