@@ -277,12 +277,14 @@ def test_cli_tune_searches_svm_and_gbt_heads(tmp_path: Path) -> None:
     assert main(argv) == 0
     result = json.loads(js.read_text())
     rows = result["configurations"]
-    # every K of the grid capped at the candidates; C × γ SVMs and 1 tree model per (window, K)
+    # every K of the grid capped at the candidates; C × γ SVMs and leaves tree models per (window, K)
     assert {r["window"] for r in rows} == {4, 8}
-    svm = tuning.DEFAULT_HEAD_GRID["svm"]
-    per_k = len(svm["C"]) * len(svm["gamma"])
-    assert per_k == 4  # C ∈ {1, 3}, γ ∈ {0.25, 0.5}/K
-    assert sum(r["classifier"] == "svm" for r in rows) == per_k * sum(r["classifier"] == "gbt" for r in rows)
+    svm, gbt = tuning.DEFAULT_HEAD_GRID["svm"], tuning.DEFAULT_HEAD_GRID["gbt"]
+    assert (len(svm["C"]) * len(svm["gamma"]), len(gbt["num_leaves"])) == (6, 2)  # C {1, 3} × γ {⅛, ¼, ½}/K; 5, 15
+    cells = {(r["window"], r["n_features"]) for r in rows}
+    for cell in cells:
+        kinds = [r["classifier"] for r in rows if (r["window"], r["n_features"]) == cell]
+        assert (kinds.count("svm"), kinds.count("gbt")) == (6, 2)
     best = result["best"]
     assert best["validation_accuracy"] == max(r["validation_accuracy"] for r in rows)
     loaded = load_model(model)

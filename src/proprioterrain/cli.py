@@ -728,7 +728,7 @@ def _add_tune(sub: argparse._SubParsersAction) -> None:
         "--classifier",
         default="knn",
         help="knn (the grid above, default) or the classifiers to search, comma-separated among knn,svm,gbt,ens: "
-        "KNN's K, variance and k, FCQ K 60/125/250 with SVM C 1/3 × γ 0.25/0.5, LightGBM lr 0.1, 15 leaves, "
+        "KNN's K, variance and k, FCQ K 60/125/250 with SVM C 1/3 × γ 0.125/0.25/0.5, LightGBM lr 0.1, 5/15 leaves, "
         "≤ 600 rounds early-stopped, and ens (the best SVM × trees pair averaged), at each window",
     )
     p.add_argument("--families", default=None, help="candidate features (paper for knn, rich for svm/gbt)")

@@ -42,8 +42,8 @@ __all__ = [
 
 DEFAULT_HEAD_GRID: dict[str, Any] = {
     "features": (60, 125, 250),
-    "svm": {"C": (1.0, 3.0), "gamma": (0.25, 0.5)},
-    "gbt": {"learning_rate": (0.1,), "num_leaves": (15,), "n_rounds": (600,)},
+    "svm": {"C": (1.0, 3.0), "gamma": (0.125, 0.25, 0.5)},
+    "gbt": {"learning_rate": (0.1,), "num_leaves": (5, 15), "n_rounds": (600,)},
 }
 """The grid the rich pipeline searches (K doubling, each cell fitted on every inner fold). Evidence, all from
 pooled inner validation of BorealTC's outer training folds (never their test folds): earlier nested studies found
@@ -55,8 +55,15 @@ partition folds of the first published training fold, every SVM scored better at
 125's 0.9530, and LightGBM with 31 leaves below 15 at every K (0.9519 vs 0.9533 at K = 250), so 31 is not in.
 With this grid the published protocol's searches picked K = 250 in all 5 outer folds (pooled 0.954, 0.941, 0.946,
 0.944, 0.943, each above the previous grid's winner) and the runs protocol's K = 60 or 125, γ = 0.25 (4 of 5).
-Not in, for their cost: on the 3 run folds of the first runs training fold γ = 0.125/K was the best SVM at every K
-(0.8359 vs 0.8349 at K = 60) and 7 leaves beat 15 at every K (0.786 vs 0.781 at K = 60); ens 0.8407 vs 0.8397."""
+The winners sat on the grid's edges (γ = 0.25 under runs, the smallest; LightGBM's fewest leaves), so the grid
+was widened there and re-scored on the 3 inner folds of outer training folds 0-1 (published) and 0-2 (runs)
+(``benchmarks/study_boreal_grid.py``, test folds never read): C ∈ {0.3, 1, 3}, γ ∈ {0.125, 0.25, 0.5}/K, K = 30
+too, 7 leaves too. Against the previous grid (γ ∈ {0.25, 0.5}, 15 leaves) the pooled best rose in 4 of the 5
+folds and held in one (published 0.9541 → 0.9557, 0.9409 → 0.9409; runs 0.8397 → 0.8411, 0.8573 → 0.8641,
+0.8344 → 0.8425); 7 leaves beat 15 for the trees alone in all 5, and 5 leaves beat 3 and 7 where scored
+(published fold 0: 0.9567 vs 0.9559 / 0.9557; runs fold 2: 0.8488 vs 0.8311 / 0.8425); γ = 0.125/K made the
+best SVM in every runs fold. K = 30 never won; C = 0.3 won once, by 0.001 (an ens pair): both stay out for their
+cost. 15 leaves stays: it made the best ens pair in published fold 1."""
 
 
 @dataclass(frozen=True)
