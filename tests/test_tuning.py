@@ -421,11 +421,13 @@ def test_recipes_are_ranked_by_accuracy_pooled_over_every_validation_split() -> 
     heads = [r for r in both.rows if r["classifier"] in ("svm", "gbt")]
     assert len(heads) == 6
     for r in heads:
+        f0, f1 = r["validation_folds"]
+        assert r["validation_accuracy"] == pytest.approx((150 * f0 + 200 * f1) / 350)
+        if r["classifier"] == "gbt":
+            continue  # scored at the other split's rounds (test_trees_are_scored_…), not at its own as alone
         single = [next(a for a in found.rows if a["classifier"] == r["classifier"] and a["n_features"] ==
                        r["n_features"] and a.get("C") == r.get("C")) for found in alone]  # fmt: skip
         assert r["validation_folds"] == [s["validation_accuracy"] for s in single]
-        assert r["validation_accuracy"] == pytest.approx((150 * single[0]["validation_accuracy"] +
-                                                          200 * single[1]["validation_accuracy"]) / 350)  # fmt: skip
     # KNN's cell is the best of the pooled grid, not of either split
     knn = next(r for r in both.rows if r["classifier"] == "knn")
     knobs = {"variances": parse_knob(tuning.DEFAULT_VARIANCES, "variances"),
@@ -464,3 +466,48 @@ def test_ens_is_the_pooled_best_pair_of_an_svm_and_a_trees_model() -> None:
     svm, gbt = (max((r for r in full_grid.rows if r["classifier"] == c), key=lambda r: r["validation_accuracy"])
                 for c in ("svm", "gbt"))  # fmt: skip
     assert (full["C"], full["num_leaves"]) != (svm["C"], gbt["num_leaves"])
+
+
+def test_trees_are_scored_on_each_split_at_the_rounds_the_other_splits_stopped_at(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Trees early-stopped on a validation side would be scored at their best round there (a leak into the
+    choice); each side's trees are scored at the median rounds of the *other* sides instead."""
+    from proprioterrain import classifiers
+    from proprioterrain.tuning import heads
+
+    X, y = _windows_like(900, 12, seed=11)
+    names = [f"energy:s{i}" if i % 2 else f"mean:s{i}" for i in range(12)]
+    splits = [(X[:600], y[:600], X[600:], y[600:]), (X[300:], y[300:], X[:300], y[:300]),
+              (np.vstack([X[:300], X[600:]]), np.concatenate([y[:300], y[600:]]), X[300:600], y[300:600])]  # fmt: skip
+    grid = {"features": (12,), "svm": {"C": (1.0,), "gamma": (0.5,)},
+            "gbt": {"learning_rate": (0.3,), "num_leaves": (15,), "n_rounds": (400,)}}  # fmt: skip
+    stopped: list[int] = []  # each split's early-stopped rounds, in split order
+    asked: list[int | None] = []  # the rounds each split's validation side was scored at
+    fit, score = heads.fit_gbt, classifiers.GBTHead.scores
+
+    def spy_fit(*args: Any, **kwargs: Any) -> Any:
+        head, used = fit(*args, **kwargs)
+        stopped.append(used)
+        return head, used
+
+    def spy_scores(self: Any, Z: Any, rounds: int | None = None) -> Any:
+        asked.append(rounds)
+        return score(self, Z, rounds)
+
+    monkeypatch.setattr(heads, "fit_gbt", spy_fit)
+    monkeypatch.setattr(classifiers.GBTHead, "scores", spy_scores)
+    found = tuning.search_heads(splits, names=names, classifiers=("gbt",), grid=grid)
+    assert len(stopped) == 3 and len(set(stopped)) > 1  # the splits stopped at different rounds
+    expected = [round(float(np.median([r for j, r in enumerate(stopped) if j != i]))) for i in range(3)]
+    assert asked == expected
+    assert found.rows[0]["rounds_used"] == int(np.median(stopped))
+    # scoring at fewer rounds is the model cut there: the head keeps every round it trained
+    Xf, yf, Xv, yv = splits[0]
+    cls, fi = np.unique(yf, return_inverse=True)
+    vi = np.searchsorted(cls, yv)
+    head, used = fit(Xf, fi, n_classes=3, learning_rate=0.3, num_leaves=15, n_rounds=400, validation=(Xv, vi),
+                     keep_all=True)  # fmt: skip
+    cut, _ = fit(Xf, fi, n_classes=3, learning_rate=0.3, num_leaves=15, n_rounds=used)
+    assert head.rounds > used
+    np.testing.assert_allclose(head.scores(Xv, rounds=used), cut.scores(Xv), rtol=0, atol=1e-9)

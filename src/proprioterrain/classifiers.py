@@ -202,11 +202,18 @@ class GBTHead:
             raise ModelError(f"LightGBM refused the model text ({first_line(err)})") from None
         object.__setattr__(self, "_booster", booster)
 
-    def scores(self, Z: NDArray[np.float64]) -> NDArray[np.float64]:
+    @property
+    def rounds(self) -> int:
+        """Boosting rounds the model holds."""
+        return int(self._booster.current_iteration())
+
+    def scores(self, Z: NDArray[np.float64], rounds: int | None = None) -> NDArray[np.float64]:
+        """Raw margins of every row of ``Z``, from the first ``rounds`` rounds (default: all of them)."""
         Z = np.atleast_2d(Z)
-        if Z.shape[0] == 1:
+        if Z.shape[0] == 1 and rounds is None:
             return self._one_row(Z[0])[None, :]
-        raw = self._booster.predict(Z, raw_score=True, num_threads=1)
+        upto = self.rounds if rounds is None else max(1, min(int(rounds), self.rounds))
+        raw = self._booster.predict(Z, raw_score=True, num_iteration=upto, num_threads=1)
         return np.asarray(raw, dtype=np.float64).reshape(-1, self.n_classes)
 
     def _one_row(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -272,10 +279,12 @@ def fit_gbt(
     num_leaves: int,
     n_rounds: int,
     validation: tuple[NDArray[np.float64], NDArray[np.intp]] | None = None,
+    keep_all: bool = False,
 ) -> tuple[GBTHead, int]:
     """Train LightGBM (one thread, deterministic); with ``validation``, stop early (50 rounds without gain).
 
-    Returns the head and the number of rounds it kept.
+    Returns the head and the best number of rounds; the head holds those rounds, or with ``keep_all`` every round
+    trained (so it can also be scored at another count: :meth:`GBTHead.scores`).
     """
     import lightgbm as lgb
 
@@ -284,13 +293,14 @@ def fit_gbt(
     if validation is not None and validation[0].shape[0]:
         valid = lgb.Dataset(validation[0], validation[1], reference=data)
         booster = lgb.train(
-            params, data, n_rounds, valid_sets=[valid], callbacks=[lgb.early_stopping(50, verbose=False)]
-        )
+            params, data, n_rounds, valid_sets=[valid], callbacks=[lgb.early_stopping(50, verbose=False)],
+            keep_training_booster=keep_all,  # else LightGBM cuts the booster at its best round
+        )  # fmt: skip
         rounds = int(booster.best_iteration or n_rounds)
     else:
         booster = lgb.train(params, data, n_rounds)
         rounds = n_rounds
-    text = booster.model_to_string(num_iteration=rounds)
+    text = booster.model_to_string(num_iteration=-1 if keep_all else rounds)
     return GBTHead(text, n_classes, int(Z.shape[1])), rounds
 
 

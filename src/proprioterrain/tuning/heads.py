@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.classifiers import fit_gbt, fit_svm, fit_temperature, softmax
+from proprioterrain.classifiers import GBTHead, fit_gbt, fit_svm, fit_temperature, softmax
 from proprioterrain.errors import InputError
 from proprioterrain.features import FeatureSpec
 from proprioterrain.model import TerrainClassifier, common_rate, log_columns, log_mask
@@ -59,7 +59,7 @@ The winners sat on the grid's edges (γ = 0.25 under runs, the smallest; LightGB
 was widened there and re-scored on the 3 inner folds of outer training folds 0-1 (published) and 0-2 (runs)
 (``benchmarks/study_boreal_grid.py``, test folds never read): C ∈ {0.3, 1, 3}, γ ∈ {0.125, 0.25, 0.5}/K, K = 30
 too, 7 leaves too. Against the previous grid (γ ∈ {0.25, 0.5}, 15 leaves) the pooled best rose in 4 of the 5
-folds and held in one (published 0.9541 → 0.9557, 0.9409 → 0.9409; runs 0.8397 → 0.8411, 0.8573 → 0.8641,
+folds and held in one (published 0.9539 → 0.9557, 0.9409 → 0.9409; runs 0.8394 → 0.8411, 0.8573 → 0.8641,
 0.8344 → 0.8425); 7 leaves beat 15 for the trees alone in all 5, and 5 leaves beat 3 and 7 where scored
 (published fold 0: 0.9567 vs 0.9559 / 0.9557; runs fold 2: 0.8488 vs 0.8311 / 0.8425); γ = 0.125/K made the
 best SVM in every runs fold. K = 30 never won; C = 0.3 won once, by 0.001 (an ens pair): both stay out for their
@@ -95,7 +95,8 @@ def search_heads(
 ) -> HeadSearch:
     """Score every (K, classifier, hyperparameters) of ``grid`` (default :data:`DEFAULT_HEAD_GRID`) on each
     validation split (FCQ, scaler and head fitted on its fit side); a row's ``validation_accuracy`` is pooled
-    over every split's validation windows (``validation_folds``: each split's). ``ens`` is, per K, the SVM and
+    over every split's validation windows (``validation_folds``: each split's); trees stop early on each
+    validation side but are scored there at the other sides' median rounds. ``ens`` is, per K, the SVM and
     trees pair whose averaged calibrated probabilities score best pooled (no further fit)."""
     grid = DEFAULT_HEAD_GRID if grid is None else grid
     if not splits:
@@ -103,7 +104,8 @@ def search_heads(
     features = sorted({min(int(k), splits[0][0].shape[1]) for k in grid["features"]})
     table: dict[tuple[Any, ...], dict[str, Any]] = {}  # key → row, in grid order
     correct: dict[tuple[Any, ...], list[int]] = {}
-    rounds: dict[tuple[Any, ...], list[int]] = {}
+    rounds: dict[tuple[Any, ...], list[int]] = {}  # per head: each split's early-stopped rounds
+    boosted: dict[tuple[int, tuple[Any, ...]], tuple[GBTHead, NDArray[np.float64], NDArray[np.intp]]] = {}
     scores: list[dict[tuple[Any, ...], NDArray[np.float64]]] = []  # per split: key → validation scores
     truth: list[tuple[NDArray[np.intp], NDArray[np.bool_]]] = []
 
@@ -141,13 +143,20 @@ def search_heads(
                         for n_rounds in g["n_rounds"]:
                             gbt, used = fit_gbt(
                                 Zf, yf, n_classes=classes.size, learning_rate=float(lr), num_leaves=int(leaves),
-                                n_rounds=int(n_rounds), validation=(Zv[known], yv[known]),
+                                n_rounds=int(n_rounds), validation=(Zv[known], yv[known]), keep_all=True,
                             )  # fmt: skip
                             row = {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
                                    "num_leaves": int(leaves), "n_rounds": int(n_rounds)}  # fmt: skip
-                            scored(row, gbt.scores(Zv), yv, kept)
+                            table.setdefault(_head_key(row), row)
+                            boosted[len(scores), _head_key(row)] = (gbt, Zv, yv)
                             rounds.setdefault(_head_key(row), []).append(int(used))
         scores.append(kept)
+    # Trees early-stopped on a validation side score best there by construction, so each side scores its trees
+    # at the rounds the *other* sides stopped at (their median), as the refit takes its rounds from a split it is
+    # not scored on. One split alone: its own rounds.
+    for (i, key), (gbt, Zv, yv) in boosted.items():
+        others = [r for j, r in enumerate(rounds[key]) if j != i] or rounds[key]
+        scored(table[key], gbt.scores(Zv, rounds=round(float(np.median(others)))), yv, scores[i])
     n_val = [y.size for _, _, _, y in splits]
 
     def pooled(key: tuple[Any, ...]) -> dict[str, Any]:
