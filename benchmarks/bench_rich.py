@@ -188,13 +188,21 @@ class Timer:
 
 
 def fit(
-    names: list[str], rate: float, window: int, train_windows: int, features: int, seed: int, classifier: str
+    names: list[str],
+    rate: float,
+    window: int,
+    train_windows: int,
+    features: int,
+    seed: int,
+    classifier: str,
+    leaves: int = 15,
 ) -> TerrainModel:
     rec = make_recording(names, train_windows * window, rate, seed)
+    trees = {"n_rounds": 600, "num_leaves": leaves}
     params = (
-        {"svm": {"C": 10.0, "gamma": 0.25}, "gbt": {"n_rounds": 600}}[classifier]
+        {"svm": {"C": 10.0, "gamma": 0.25}, "gbt": trees}[classifier]
         if classifier != "ens"
-        else {"C": 10.0, "gamma": 0.25, "n_rounds": 600}
+        else {"C": 10.0, "gamma": 0.25, **trees}
     )
     return train(
         [rec],
@@ -335,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=5000, help="streamed samples timed (5,000)")
     parser.add_argument("--sklearn-samples", type=int, default=500, help="sklearn predictions timed (500)")
     parser.add_argument("--heads", default="svm,gbt", help="heads timed (svm,gbt; also ens)")
+    parser.add_argument("--leaves", type=int, default=15, help="LightGBM leaves per tree (15)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     args = parser.parse_args(argv)
@@ -348,9 +357,9 @@ def main(argv: list[str] | None = None) -> int:
         boreal_rec = make_recording(BOREAL, args.windows * 7 + 170, 100.0, args.seed + 1)
         spot_rec = make_recording(SPOT, max(args.samples, args.sklearn_samples + 28), 16.7, args.seed + 1)
         for head in heads:
-            boreal = fit(BOREAL, 100.0, 170, args.train_windows, args.features, args.seed, head)
+            boreal = fit(BOREAL, 100.0, 170, args.train_windows, args.features, args.seed, head, args.leaves)
             window = per_window(boreal, boreal_rec, args.windows)
-            spot = fit(SPOT, 16.7, 28, args.train_windows, args.features, args.seed, head)
+            spot = fit(SPOT, 16.7, 28, args.train_windows, args.features, args.seed, head, args.leaves)
             stream = streaming(spot, spot_rec, args.sklearn_samples)
             results[head] = {
                 "per_window": window,
