@@ -56,14 +56,16 @@ partition folds of the first published training fold, every SVM scored better at
 With this grid the published protocol's searches picked K = 250 in all 5 outer folds (pooled 0.954, 0.941, 0.946,
 0.944, 0.943, each above the previous grid's winner) and the runs protocol's K = 60 or 125, γ = 0.25 (4 of 5).
 The winners sat on the grid's edges (γ = 0.25 under runs, the smallest; LightGBM's fewest leaves), so the grid
-was widened there and re-scored on the 3 inner folds of outer training folds 0-1 (published) and 0-2 (runs)
-(``benchmarks/study_boreal_grid.py``, test folds never read): C ∈ {0.3, 1, 3}, γ ∈ {0.125, 0.25, 0.5}/K, K = 30
-too, 7 leaves too. Against the previous grid (γ ∈ {0.25, 0.5}, 15 leaves) the pooled best rose in 4 of the 5
-folds and held in one (published 0.9539 → 0.9557, 0.9409 → 0.9409; runs 0.8394 → 0.8411, 0.8573 → 0.8641,
-0.8344 → 0.8425); 7 leaves beat 15 for the trees alone in all 5, and 5 leaves beat 3 and 7 where scored
-(published fold 0: 0.9567 vs 0.9559 / 0.9557; runs fold 2: 0.8488 vs 0.8311 / 0.8425); γ = 0.125/K made the
-best SVM in every runs fold. K = 30 never won; C = 0.3 won once, by 0.001 (an ens pair): both stay out for their
-cost. 15 leaves stays: it made the best ens pair in published fold 1."""
+was widened there on the 3 inner folds of outer training folds 0-1 (published) and 0-2 (runs), test folds never
+read (while the trees were still scored at their own early-stopping round): C = 0.3, γ = 0.125/K, K = 30 and 7
+leaves too. 7 leaves beat 15 for the trees alone in all 5 folds, 5 leaves beat 3 and 7 where scored (published
+fold 0: 0.9567 vs 0.9559 / 0.9557; runs fold 2: 0.8488 vs 0.8311 / 0.8425), γ = 0.125/K made the best SVM in every
+runs fold; K = 30 never won and C = 0.3 once, by 0.001 (an ens pair): both stay out for their cost; 15 leaves
+stays (it made the best ens pair in published fold 1). This grid against the previous one (γ ∈ {0.25, 0.5}/K,
+15 leaves), trees scored at the other folds' rounds (``benchmarks/study_boreal_grid.py --grids previous,current``,
+``results/borealtc-grid.json``): published 0.9543 → 0.9551, 0.9407 → 0.9408; runs 0.8380 → 0.8434, 0.8569 →
+0.8640, 0.8350 → 0.8481. The outer test folds did not follow (README, BorealTC): gains this small are below what
+3 inner folds can rank."""
 
 
 @dataclass(frozen=True)
