@@ -212,7 +212,7 @@ class GBTHead:
         Z = np.atleast_2d(Z)
         if Z.shape[0] == 1 and rounds is None:
             return self._one_row(Z[0])[None, :]
-        upto = self.rounds if rounds is None else max(1, min(int(rounds), self.rounds))
+        upto = None if rounds is None else max(1, min(int(rounds), self.rounds))
         raw = self._booster.predict(Z, raw_score=True, num_iteration=upto, num_threads=1)
         return np.asarray(raw, dtype=np.float64).reshape(-1, self.n_classes)
 

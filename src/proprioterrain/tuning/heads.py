@@ -107,7 +107,7 @@ def search_heads(
     table: dict[tuple[Any, ...], dict[str, Any]] = {}  # key → row, in grid order
     correct: dict[tuple[Any, ...], list[int]] = {}
     rounds: dict[tuple[Any, ...], list[int]] = {}  # per head: each split's early-stopped rounds
-    boosted: dict[tuple[int, tuple[Any, ...]], tuple[GBTHead, NDArray[np.float64], NDArray[np.intp]]] = {}
+    boosted: dict[tuple[int, tuple[Any, ...]], tuple[GBTHead, NDArray[np.float64]]] = {}  # (split, head) → trees
     scores: list[dict[tuple[Any, ...], NDArray[np.float64]]] = []  # per split: key → validation scores
     truth: list[tuple[NDArray[np.intp], NDArray[np.bool_]]] = []
 
@@ -150,15 +150,15 @@ def search_heads(
                             row = {"n_features": K, "classifier": "gbt", "learning_rate": float(lr),
                                    "num_leaves": int(leaves), "n_rounds": int(n_rounds)}  # fmt: skip
                             table.setdefault(_head_key(row), row)
-                            boosted[len(scores), _head_key(row)] = (gbt, Zv, yv)
+                            boosted[len(scores), _head_key(row)] = (gbt, Zv)
                             rounds.setdefault(_head_key(row), []).append(int(used))
         scores.append(kept)
     # Trees early-stopped on a validation side score best there by construction, so each side scores its trees
     # at the rounds the *other* sides stopped at (their median), as the refit takes its rounds from a split it is
     # not scored on. One split alone: its own rounds.
-    for (i, key), (gbt, Zv, yv) in boosted.items():
+    for (i, key), (gbt, Zv) in boosted.items():
         others = [r for j, r in enumerate(rounds[key]) if j != i] or rounds[key]
-        scored(table[key], gbt.scores(Zv, rounds=round(float(np.median(others)))), yv, scores[i])
+        scored(table[key], gbt.scores(Zv, rounds=round(float(np.median(others)))), truth[i][0], scores[i])
     n_val = [y.size for _, _, _, y in splits]
 
     def pooled(key: tuple[Any, ...]) -> dict[str, Any]:
