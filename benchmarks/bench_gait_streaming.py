@@ -2,7 +2,9 @@
 
 Both models are trained here on the same simulated 1.0 m/s runs (MuJoCo Spot, all 144 signals, the paper's 22
 features, 65 % variance, k = 5): the paper's N = 9 windows, and gait windows (2 cycles of the front left foot,
-energy per metre, speed features), the latter also with the Bayes filter. A simulated mixed course is streamed
+energy per metre, speed features), the latter also with the Bayes filter; and the speed benchmark's rich robust
+candidate (every feature family, heading-free, K and the SVM/LightGBM head chosen on a grouped split) with its
+filter (``speed_benchmark.ROBUST_FILTER``). A simulated mixed course is streamed
 through each, sample by sample (:meth:`StreamingClassifier.update_array`), ``--repeats`` times; every call is
 timed in CPU time of the thread (``time.thread_time_ns``, which leaves out the time other processes hold the
 core on this shared machine). A gait model does the work of a window only at a touchdown, so its p99 is the
@@ -29,6 +31,7 @@ from proprioterrain.io import write_json
 from proprioterrain.model import TerrainModel, train
 from proprioterrain.signals import Recording
 from proprioterrain.sim import SimJob, simulate_many
+from proprioterrain.speed_benchmark import ROBUST_FILTER, Candidate
 from proprioterrain.streaming import StreamingClassifier
 
 DEFAULT_JSON = Path(__file__).parent / "results" / "gait_streaming.json"
@@ -70,20 +73,24 @@ def main(argv: list[str] | None = None) -> int:
     train_recs, run = recs[:-1], recs[-1]
     paper = train(train_recs, **paper_kwargs())
     gait = train(train_recs, **paper_kwargs(), gait=GaitWindowing(cycles=2, energy_per="metre"), speed_features=True)
+    rich = Candidate(None, False, rich=True).train(train_recs)
     res: dict[str, Any] = {
         "paper_fixed_n": _times(paper, run, args.repeats, None),
         "gait": _times(gait, run, args.repeats, None),
         "gait_bayes": _times(gait, run, args.repeats, "bayes"),
+        "robust_rich_bayes": _times(rich, run, args.repeats, ROBUST_FILTER),
     }
+    res["robust_rich_bayes"]["model"] = {"classifier": rich.classifier, "n_features": len(rich.features),
+                                         "smoothing": ROBUST_FILTER}  # fmt: skip
     base = res["paper_fixed_n"]["p99_us"]
-    for name in ("gait", "gait_bayes"):
+    for name in ("gait", "gait_bayes", "robust_rich_bayes"):
         res[name]["p99_ratio_to_paper"] = res[name]["p99_us"] / base
         res[name]["p99_within_budget"] = res[name]["p99_us"] <= BUDGET_US
     res["budget_p99_us"] = BUDGET_US
     res["load_average"] = list(os.getloadavg())
     res["machine"] = {"python": platform.python_version(), "processor": platform.processor(), "cpus": os.cpu_count()}
     res["niceness"] = os.nice(0)
-    for name in ("paper_fixed_n", "gait", "gait_bayes"):
+    for name in ("paper_fixed_n", "gait", "gait_bayes", "robust_rich_bayes"):
         r = res[name]
         ratio = f", p99 {r['p99_ratio_to_paper']:.2f}× the paper's" if "p99_ratio_to_paper" in r else ""
         met = "" if name == "paper_fixed_n" else (" (budget met)" if r["p99_within_budget"] else " (OVER budget)")

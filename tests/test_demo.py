@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from proprioterrain.demo import DemoPlan, plan_jobs, run_demo, simulate_with_mujoco
+from proprioterrain.evaluation import SETTLE_S
 from proprioterrain.io import load_model
 from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
@@ -63,7 +64,14 @@ def test_short_demo_writes_every_figure_and_result(tmp_path: Path) -> None:
     truth = dict(zip(mixed.time.tolist(), mixed.labels.tolist(), strict=True))
     scored = [(truth[t], label) for t, label in got if truth[t]]
     assert res["mixed_accuracy"] == pytest.approx(np.mean([a == b for a, b in scored]), abs=1e-12)
-    changes = [float(mixed.time[i]) for i in range(1, len(mixed)) if mixed.labels[i] != mixed.labels[i - 1]]
+    # true changes that settle (the new terrain holds SETTLE_S): the ragged borders' flicker is folded
+    starts = [0, *(i for i in range(1, len(mixed)) if mixed.labels[i] != mixed.labels[i - 1])]
+    ends = [*(float(mixed.time[i]) for i in starts[1:]), np.inf]
+    changes, current = [], mixed.labels[0]
+    for i, end in zip(starts[1:], ends[1:], strict=True):
+        if end - float(mixed.time[i]) >= SETTLE_S and mixed.labels[i] != current:
+            changes.append(float(mixed.time[i]))
+            current = mixed.labels[i]
     assert [t["time"] for t in res["mixed_transitions"]] == changes
     lags = [t["lag_s"] for t in res["mixed_transitions"] if t["lag_s"] is not None]
     assert res["mixed_lag_s"] == (pytest.approx(np.mean(lags)) if lags else None)

@@ -47,6 +47,24 @@ def test_transition_lag_by_hand() -> None:
     assert mean_lag(transition_lags(t, y, ["c"] * 12)) is None
 
 
+def test_a_flickering_true_label_counts_as_one_change_where_it_settles() -> None:
+    """At a ragged border the true label flickers; the change counts once, from where the new terrain holds."""
+    t = np.arange(40) * 0.1
+    # c until 1.0 s; flicker g (0.2 s), c (0.2 s), g from 1.4 s on; a c blip at 3.0 s that returns to g
+    y = ["c"] * 10 + ["g"] * 2 + ["c"] * 2 + ["g"] * 16 + ["c"] * 3 + ["g"] * 7
+    p = ["c"] * 15 + ["g"] * 25  # g from 1.5 s on
+    assert transition_lags(t, y, p) == [
+        {"time": pytest.approx(1.4), "from": "c", "to": "g", "lag_s": pytest.approx(0.1)}
+    ]
+    # without settling every flicker is a change: the first is never recognised, the third has 0.1 s
+    raw = transition_lags(t, y, p, settle_s=0.0)
+    assert [x["lag_s"] for x in raw[:3]] == [None, None, pytest.approx(0.1)] and len(raw) == 5
+    # a change to a third terrain through flicker of a second
+    y3 = ["c"] * 10 + ["g"] * 3 + ["r"] * 27
+    lags = transition_lags(t, y3, ["c"] * 15 + ["r"] * 25)
+    assert lags == [{"time": pytest.approx(1.3), "from": "c", "to": "r", "lag_s": pytest.approx(0.2)}]
+
+
 def test_figures_are_pngs(tmp_path: Path) -> None:
     m = classification_metrics(["a", "b", "c"], ["a", "b", "b"])
     png = plot_confusion(m, tmp_path / "cm.png", title="test")

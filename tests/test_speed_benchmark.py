@@ -8,11 +8,12 @@ from pathlib import Path
 import pytest
 
 from proprioterrain.cli import main
+from proprioterrain.demo import TERRAINS, _sim_job
 from proprioterrain.errors import InputError
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import train
 from proprioterrain.smoothing import BayesFilter
-from proprioterrain.speed_benchmark import SpeedPlan, _filtered
+from proprioterrain.speed_benchmark import SpeedPlan, _filtered, operator_jobs
 from proprioterrain.streaming import StreamingClassifier
 
 from conftest import TERRAIN_STYLE, synthetic_recording, with_gait
@@ -29,11 +30,23 @@ def test_benchmark_speeds_writes_the_issue_shape(tmp_path: Path) -> None:
     for name in ("paper", "robust", "robust_filtered"):
         assert set(res[name]) == KEYS
         assert all(0.0 <= v <= 1.0 for v in res[name].values())
+    assert set(res["operator_patchwork"]) == {"paper", "robust", "robust_filtered", "multispeed"}
     assert res["lag_s"] is None or res["lag_s"] >= 0.0
     assert res["flips_per_min"] >= 0.0
     assert res["simulated"] is True and set(res["seeds"]) == {"900"}
     assert res["seeds"]["900"]["chosen"] in res["seeds"]["900"]["validation"]
     assert sum(res["paper"].values()) > 6 * 0.4  # chance is 1/3
+
+
+def test_operator_runs_are_the_papers_online_test_one_terrain_each() -> None:
+    """The ``operator`` figure is the paper's online test: an operator run (speed changes, turns) per terrain."""
+    jobs = operator_jobs(SpeedPlan(test_seconds=20.0), seed=7)
+    assert [j["terrain"] for j in jobs] == list(TERRAINS)
+    assert {j["role"] for j in jobs} == {"operator-terrain"} and all(j["duration"] == 20.0 for j in jobs)
+    assert [j["seed"] for j in jobs] == [7311, 7312, 7313]
+    sim = _sim_job(jobs[1])
+    assert (sim.what, sim.options.terrain, sim.seed) == ("operator", "grass", 7312)
+    assert _sim_job({"terrain": "mixed", "speed": 1.0, "duration": 5.0, "seed": 1}).options.terrain is None
 
 
 def test_benchmark_speeds_refuses_tiny_runs(capsys: pytest.CaptureFixture[str]) -> None:
@@ -64,6 +77,6 @@ def test_filtered_labels_line_up_with_the_streamed_windows(gait: GaitWindowing |
 def test_the_plan_filters_with_its_bayes_spelling_and_refuses_other_smoothing() -> None:
     bayes = SpeedPlan(smoothing="bayes:0.3:0.5:0.01").bayes()
     assert (bayes.change_per_metre, bayes.evidence_metres, bayes.floor) == (0.3, 0.5, 0.01)
-    assert SpeedPlan().bayes().spec == "bayes:0.05:1.2:0.05"  # the knobs validation chose (ROBUST_FILTER)
+    assert SpeedPlan().bayes().spec == "bayes:0.2:0.2:0.1"  # the knobs validation chose (ROBUST_FILTER)
     with pytest.raises(InputError, match="must be a bayes filter"):
         SpeedPlan(smoothing="majority:5").bayes()

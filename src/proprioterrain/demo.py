@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from proprioterrain.evaluation import classification_metrics
+from proprioterrain.features import heading_free_spec
 from proprioterrain.io import save_model, write_json
 from proprioterrain.model import PAPER, TerrainModel, candidate_spec, train
 from proprioterrain.plots import cluster_figure, plot_confusion, plot_timeline, save_figure
@@ -72,8 +73,15 @@ Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
 
 
 def _sim_job(job: dict[str, Any]) -> Any:
-    from proprioterrain.sim import SimJob
+    """A planned run as a :class:`~proprioterrain.sim.SimJob`; a ``course`` key walks that course on ``terrain``
+    alone (e.g. an operator run on grass)."""
+    from proprioterrain.sim import SimJob, SimOptions
 
+    if "course" in job:
+        options = SimOptions(terrain=job["terrain"])
+        return SimJob(
+            what=job["course"], speed=job["speed"], duration=job["duration"], seed=job["seed"], options=options
+        )
     return SimJob(what=job["terrain"], speed=job["speed"], duration=job["duration"], seed=job["seed"])
 
 
@@ -107,12 +115,15 @@ def _validation_accuracy(train_recs: Sequence[Recording], held_out_seed: int) ->
     return float(np.mean(pred == win.labels))
 
 
-def train_rich(train_recs: Sequence[Recording]) -> tuple[TerrainModel, dict[str, Any]]:
+def train_rich(train_recs: Sequence[Recording], *, heading_free: bool = False) -> tuple[TerrainModel, dict[str, Any]]:
     """The rich pipeline at the paper's window: K and the head (SVM or LightGBM, with C, γ or the trees' rounds)
-    chosen on the tune command's grouped validation split of ``train_recs``, then refitted on all of them."""
+    chosen on the tune command's grouped validation split of ``train_recs``, then refitted on all of them.
+    ``heading_free`` leaves out the heading-dependent candidates (:func:`~.features.heading_free_spec`)."""
     from proprioterrain import tuning
 
     spec = candidate_spec(train_recs, "rich")
+    if heading_free:
+        spec = heading_free_spec(spec)
     best = tuning.tune_heads(train_recs, [PAPER["window"]], spec=spec).best()
     hyper = {k: v for k, v in best.items() if k in tuning.HYPER_KEYS}
     model = train(

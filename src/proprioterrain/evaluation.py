@@ -17,6 +17,7 @@ from proprioterrain.signals import UNLABELLED
 
 __all__ = [
     "ECE_BINS",
+    "SETTLE_S",
     "calibration_curve",
     "classification_metrics",
     "expected_calibration_error",
@@ -63,6 +64,9 @@ def classification_metrics(y_true: ArrayLike, y_pred: ArrayLike, labels: Sequenc
 
 
 ECE_BINS = 15
+SETTLE_S = 1.0
+"""A true terrain change counts in :func:`transition_lags` once the new terrain holds this long (s): at 1 m/s a
+shorter stretch is under a metre, less than Spot's body length, the label's flicker at a ragged border."""
 
 
 def calibration_curve(
@@ -92,12 +96,17 @@ def expected_calibration_error(proba: ArrayLike, y_idx: ArrayLike, bins: int = E
     return float(np.sum(count[full] * np.abs(accuracy[full] - mean_conf[full])) / total)
 
 
-def transition_lags(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3) -> list[dict[str, Any]]:
+def transition_lags(
+    time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, stable: int = 3, settle_s: float = SETTLE_S
+) -> list[dict[str, Any]]:
     """Seconds from each true terrain change to the first *stable* correct prediction.
 
     A prediction is stable once ``stable`` consecutive predictions name the new terrain; the lag is measured to
     the first of them. A change never recognised before the next one has ``lag_s`` = None.
-    Unlabelled samples neither start nor end a transition.
+    Unlabelled samples neither start nor end a transition. A true change counts once the new terrain holds for
+    ``settle_s``, and starts there: shorter stretches of the true label before it are its flicker in a ragged
+    border zone (the stance feet straddle two terrains, cell by cell), part of neither terrain; flicker that
+    returns to the old terrain is no change. With sharp borders every change settles and nothing is folded.
     """
     t = np.asarray(time, dtype=float)
     yt = np.asarray(y_true).astype(str)
@@ -107,19 +116,27 @@ def transition_lags(time: ArrayLike, y_true: ArrayLike, y_pred: ArrayLike, *, st
     if lab_idx.size < 2:
         return out
     seq = yt[lab_idx]
-    changes = lab_idx[1:][seq[1:] != seq[:-1]]
-    bounds = [*changes.tolist(), t.size]
-    prev = {int(c): str(yt[lab_idx[np.searchsorted(lab_idx, c) - 1]]) for c in changes}
-    for c, nxt in itertools.pairwise(bounds):
+    starts = np.concatenate([[0], np.flatnonzero(seq[1:] != seq[:-1]) + 1])
+    until = np.append(t[lab_idx[starts[1:]]], np.inf)  # the last stretch holds to the end
+    held = until - t[lab_idx[starts]]
+    changes: list[tuple[int, str]] = []  # (sample where the change starts, the terrain left)
+    current = str(seq[0])
+    for j in range(1, starts.size):
+        terrain = str(seq[starts[j]])
+        if held[j] >= settle_s and terrain != current:
+            changes.append((int(lab_idx[starts[j]]), current))
+            current = terrain
+    bounds = [c for c, _ in changes] + [t.size]
+    for (c, left), nxt in zip(changes, bounds[1:], strict=True):
         target = yt[c]
         hit = (yp[c:nxt] == target).astype(int)
         lag: float | None = None
         if hit.size >= stable:
             run = np.convolve(hit, np.ones(stable, dtype=int), mode="valid")
-            first = np.flatnonzero(run == stable)
-            if first.size:
-                lag = float(t[c + first[0]] - t[c])
-        out.append({"time": float(t[c]), "from": prev[c], "to": str(target), "lag_s": lag})
+            first_hit = np.flatnonzero(run == stable)
+            if first_hit.size:
+                lag = float(t[c + first_hit[0]] - t[c])
+        out.append({"time": float(t[c]), "from": left, "to": str(target), "lag_s": lag})
     return out
 
 

@@ -32,28 +32,40 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from proprioterrain.demo import DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco
+from proprioterrain.demo import TERRAINS, DemoPlan, Simulate, paper_kwargs, plan_jobs, simulate_with_mujoco, train_rich
 from proprioterrain.errors import InputError
 from proprioterrain.evaluation import flips_per_minute, median_lag, transition_lags
 from proprioterrain.features import Windows
 from proprioterrain.gait import GaitWindowing
 from proprioterrain.model import TerrainModel, train
-from proprioterrain.replay import replay, summarize
+from proprioterrain.replay import replay
 from proprioterrain.signals import UNLABELLED, Recording
 from proprioterrain.smoothing import BayesFilter, parse_smoothing
 from proprioterrain.streaming import StreamingClassifier, offline_filtered
 
-__all__ = ["KEYS", "ROBUST_FILTER", "SPEEDS", "Candidate", "SpeedPlan", "candidates", "run_speed_benchmark"]
+__all__ = [
+    "KEYS",
+    "OPERATOR_SEED",
+    "ROBUST_FILTER",
+    "SPEEDS",
+    "Candidate",
+    "SpeedPlan",
+    "candidates",
+    "operator_jobs",
+    "run_speed_benchmark",
+]
 
 SPEEDS = (0.3, 0.5, 1.0, 1.5)
 KEYS = (*(f"{s:.1f}" for s in SPEEDS), "mixed", "operator")
-ROBUST_FILTER = "bayes:0.05:1.2:0.05"
+OPERATOR_SEED = 311
+ROBUST_FILTER = "bayes:0.2:0.2:0.1"
 """The robust pipeline's Bayes filter (λ per metre, metres per full window, emission floor). Chosen on validation
-runs of development seeds 20-21 (never the benchmark's seeds) on the current simulator: each seed's robust model
-(trained as here), its 24 uniform test runs (flips) and 14 mixed courses (its own and courses 21-25, lags of 28
-transitions), grid λ ∈ {0.01 … 0.4}, M ∈ {0.2 … 2.4}, floor ∈ {0.0005 … 0.1}: the fewest flips per minute among
-the settings whose median lag is ≤ 0.5 s, ties to the better mixed accuracy (0.68 flips per minute, 0.42 s, 91.7 %,
-against 7.3, 0.18 s, 93.3 % for the filter's defaults; docs/smoothing.md)."""
+runs of development seeds 20-21 (never the benchmark's seeds) for the rich robust model
+(``benchmarks/study_speed_filter.py``, ``benchmarks/results/speed_filter.json``): each seed's robust model (trained
+as here), its 12 uniform test runs (flips) and 6 mixed courses (its own and courses 21-25, 24 settled transitions),
+grid λ ∈ {0.01 … 0.4}, M ∈ {0.2 … 2.4}, floor ∈ {0.0005 … 0.1}: the fewest flips per minute among the settings
+whose median lag is ≤ 0.5 s, ties to the better mixed accuracy (3.4 flips per minute, 0.48 s, 93.6 %; the knobs
+chosen before for the k-NN robust model, ``bayes:0.05:1.2:0.05``, gave this model 1.0, 2.04 s, 84.8 %)."""
 
 
 @dataclass(frozen=True)
@@ -64,17 +76,25 @@ class Candidate:
     gait: GaitWindowing | None
     speed_features: bool
     heading_free: bool = True
+    #: the rich pipeline (every feature family, K and the SVM/LightGBM head chosen on a grouped split, as the
+    #: demo's) at the paper's window instead of the paper's energy + mean, 22 features, PCA and 5-NN
+    rich: bool = False
 
     @property
     def name(self) -> str:
         window = "fixed N" if self.gait is None else f"{self.gait.cycles} cycle(s), energy per {self.gait.energy_per}"
         return (
-            window
+            ("rich, " if self.rich else "")
+            + window
             + (" + speed features" if self.speed_features else "")
             + (", heading-free" if self.heading_free else "")
         )
 
     def train(self, recordings: Sequence[Recording]) -> TerrainModel:
+        if self.rich:
+            if self.gait is not None or self.speed_features:
+                raise InputError("benchmark speeds: the rich candidate takes the fixed window without speed features")
+            return train_rich(recordings, heading_free=self.heading_free)[0]
         return train(
             recordings,
             **paper_kwargs(),
@@ -87,7 +107,7 @@ class Candidate:
 def candidates() -> list[Candidate]:
     """The configurations validation chooses among, in tie-break order: the fixed window, heading-free, with and
     without the speed-aware features (the gait-window candidates are left out: see the module docstring)."""
-    return [Candidate(None, True), Candidate(None, False)]
+    return [Candidate(None, True), Candidate(None, False), Candidate(None, False, rich=True)]
 
 
 @dataclass(frozen=True)
@@ -123,6 +143,16 @@ class SpeedPlan:
         )
 
 
+def operator_jobs(plan: SpeedPlan, seed: int) -> list[dict[str, Any]]:
+    """The paper's online test: an operator walks the robot on each terrain alone (speed changes and turns, one
+    run of ``test_seconds`` per terrain), role ``operator-terrain``; seeds 311-313, offset by 1000 × ``seed``."""
+    return [
+        {"role": "operator-terrain", "terrain": t, "course": "operator", "speed": 1.0, "duration": plan.test_seconds,
+         "seed": OPERATOR_SEED + i + 1000 * seed}
+        for i, t in enumerate(TERRAINS)
+    ]  # fmt: skip
+
+
 def _validate(candidate: Candidate, train_recs: Sequence[Recording]) -> float:
     """Mean accuracy over the folds that hold one training seed out (labelled pure windows of that seed)."""
     seeds = sorted({int(r.meta.extra["seed"]) for r in train_recs})
@@ -156,7 +186,19 @@ def _filtered(
     return np.asarray(model.classes)[post.argmax(axis=1)], win, win.end + int(gait)
 
 
-def _per_sample(truth: NDArray[np.str_], label: NDArray[np.str_]) -> float:
+def _truth(rec: Recording) -> NDArray[np.str_]:
+    return rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
+
+
+def _streamed(model: TerrainModel, rec: Recording) -> NDArray[np.str_]:
+    """The streaming classifier's label at every sample ("" where it gives none)."""
+    tl = replay(StreamingClassifier(model, unknown_threshold=None), rec)
+    return np.where(tl.predicted, tl.label, "").astype(str)
+
+
+def _pooled(truths: Sequence[NDArray[np.str_]], labels: Sequence[NDArray[np.str_]]) -> float:
+    """Per-sample accuracy over several runs together (labelled samples that have a label)."""
+    truth, label = np.concatenate(truths), np.concatenate(labels)
     scored = (truth != UNLABELLED) & (label != "")
     return float(np.mean(truth[scored] == label[scored]))
 
@@ -190,22 +232,29 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             flips.extend([] if fpm is None else [fpm])
         out["robust_filtered"][key] = right / max(1, total)
     lag: list[dict[str, Any]] = []
-    for role in ("mixed", "operator"):
-        rec = recs_by_role[role][0]
-        truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
-        for name, model in (("paper", paper), ("robust", robust), ("multispeed", multi)):
-            out[name][role] = float(
-                summarize(replay(StreamingClassifier(model, unknown_threshold=None), rec))["accuracy"]
-            )
-        labels, win, at = _filtered(robust, rec, bayes)
-        held = _hold(len(rec), at, labels)
-        out["robust_filtered"][role] = _per_sample(truth, held)
+    patchwork: dict[str, float] = {}
+    for role, key in (("mixed", "mixed"), ("operator-terrain", "operator"), ("operator", "operator_patchwork")):
+        runs = recs_by_role[role]
+        truths = [_truth(rec) for rec in runs]
+        scores = {name: _pooled(truths, [_streamed(model, rec) for rec in runs])
+                  for name, model in (("paper", paper), ("robust", robust), ("multispeed", multi))}  # fmt: skip
+        held = []
+        for rec in runs:
+            labels, _, at = _filtered(robust, rec, bayes)
+            held.append(_hold(len(rec), at, labels))
+        scores["robust_filtered"] = _pooled(truths, held)
+        for name, score in scores.items():
+            if key == "operator_patchwork":
+                patchwork[name] = score
+            else:
+                out[name][key] = score
         if role == "mixed":
-            shown = held != ""
-            lags = transition_lags(rec.time[shown], truth[shown], held[shown])
-            lag.extend(lags)
+            rec, labels = runs[0], held[0]
+            shown = labels != ""
+            lag.extend(transition_lags(rec.time[shown], _truth(rec)[shown], labels[shown]))
     return {
         **out,
+        "operator_patchwork": patchwork,
         "lags": lag,
         "flips_per_min": flips,
         "chosen": best.name,
@@ -224,7 +273,7 @@ def run_speed_benchmark(
     jobs: list[dict[str, Any]] = []
     owner: list[int] = []
     for seed in plan.seeds:
-        for job in plan_jobs(plan.demo_plan(seed)):
+        for job in [*plan_jobs(plan.demo_plan(seed)), *operator_jobs(plan, seed)]:
             jobs.append(job)
             owner.append(seed)
     log(f"simulating {len(jobs)} runs, {sum(j['duration'] for j in jobs):.0f} s of walking, seeds {list(plan.seeds)}")
@@ -241,6 +290,10 @@ def run_speed_benchmark(
     result: dict[str, Any] = {"simulated": True, "note": "SIMULATED data (MuJoCo Spot): not real-robot accuracy"}
     for name in ("paper", "robust", "robust_filtered", "multispeed"):
         result[name] = {k: float(np.mean([r[name][k] for r in per_seed.values()])) for k in KEYS}
+    result["operator_patchwork"] = {
+        name: float(np.mean([r["operator_patchwork"][name] for r in per_seed.values()]))
+        for name in ("paper", "robust", "robust_filtered", "multispeed")
+    }
     result["lag_s"] = median_lag([x for r in per_seed.values() for x in r["lags"]])
     flips = [x for r in per_seed.values() for x in r["flips_per_min"]]
     result["flips_per_min"] = float(np.mean(flips)) if flips else None
