@@ -8,17 +8,17 @@ beside it (``pytest -s``).
 The model is the recommended *map model* (README, "Terrain map"): trained on what an operator does, operator
 runs (speed changes and turns) on each terrain, on training seeds only — seeds 1-3 with each terrain's family
 position drawn, and seeds 1-3 with it pinned at the mild end, the middle and the hard end (``--family 0 / 0.5 /
-1``), so the model has met each terrain's range — with the paper's window and features and the ``ens`` head; the
-map fuses with its default spatial prior between neighbouring cells (β = 0.25). The recipe (the runs, the head, the
-map's options) was chosen on validation courses of other seeds (operator runs 11-16, mixed course 21), never on
-the test courses below (mixed course seed 201, operator run seed 301, 60 s each, as ``make demo``'s).
+1``), so the model has met each terrain's range — with the paper's window, every feature family (FCQ K = 125) and
+the ``ens`` head; the map fuses with its default spatial prior between neighbouring cells (β = 0.25). The recipe
+(the runs, the families, the head, the map's options) was chosen on validation courses of other seeds (operator
+runs 11-16, mixed course 21), never on the test courses below (mixed course seed 201, operator run seed 301, 60 s
+each, as ``make demo``'s).
 
-Measured (0.5 m cells, the simulator of issue 11's second round: flying trot at 1.5 m/s, the visual map's
-uncertainty from the surface, ragged mixed-course borders): mixed course 0.956 of 252 cells against 0.936 per
-sample; operator run 0.770 of 261 cells against 0.743 per sample. On the simulator before it: 0.988 / 0.985 and
-0.785 / 0.759 (the paper-settings k-NN map model without the spatial prior: 0.980 / 0.979 and 0.758 / 0.733).
-On the operator run (a 5 m patchwork: half its samples are within 1 s of a terrain change) the classifier's errors
-agree with each other along stretches, which fusion cannot undo, so the map follows the classifier there.
+Measured (0.5 m cells, the simulator of issue 11's second round): mixed course 0.980 of the visited cells against
+0.964 per sample; operator run 0.812 against 0.840 per sample. With the paper's features (the map model before):
+0.956 / 0.936 and 0.770 / 0.743. On the operator run (a 5 m patchwork: half its samples are within 1 s of a
+terrain change) the classifier's errors agree with each other along stretches, which fusion cannot undo, so the
+map follows the classifier there.
 """
 
 from __future__ import annotations
@@ -37,14 +37,14 @@ from proprioterrain.streaming import StreamingClassifier
 pytestmark = pytest.mark.sim
 
 COURSES = {"mixed": SimJob("mixed", 1.0, 60.0, seed=201), "operator": SimJob("operator", 1.0, 60.0, seed=301)}
-MIN_CELL_ACCURACY = {"mixed": 0.94, "operator": 0.75}
-"""Just below the measured figures (0.956, 0.770; the same runs in another order moved them by ±0.004 on the
-previous simulator; margin for another platform's arithmetic): the acceptance's 0.9 is met on the mixed course,
-not yet on the operator run (README, "Terrain map")."""
-MAP_MODEL = {"window": PAPER["window"], "n_features": PAPER["n_features"], "variance": 0.99, "classifier": "ens"}
-"""The map model's settings: the paper's window and FCQ features, then the ``ens`` head (the calibrated RBF-SVM's
-and LightGBM's probabilities averaged; chosen over the paper's k-NN and the SVM alone on the validation operator
-runs 11-16)."""
+MIN_CELL_ACCURACY = {"mixed": 0.96, "operator": 0.79}
+"""Just below the measured figures (0.980, 0.812; the same runs in another order moved the ``ens`` model by ±0.004
+before; margin for another platform's arithmetic): the acceptance's 0.9 is met on the mixed course, not yet on
+the operator run (README, "Terrain map")."""
+MAP_MODEL = {"window": PAPER["window"], "n_features": 125, "variance": 0.99, "classifier": "ens", "families": "rich"}
+"""The map model's settings: the paper's window, FCQ K = 125 of every feature family, then the ``ens`` head (the
+calibrated RBF-SVM's and LightGBM's probabilities averaged; chosen over the paper's features with the same head, the
+paper's k-NN and the SVM alone on the validation operator runs 11-16)."""
 FAMILIES = {1: 0.0, 2: 0.5, 3: 1.0}
 """Seed → pinned family position of the pinned operator training runs."""
 TRAIN_JOBS = [
