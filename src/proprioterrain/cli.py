@@ -1165,10 +1165,11 @@ def _run_speed_benchmark(args: argparse.Namespace) -> int:
     table.add_column("pipeline")
     for key in KEYS:
         table.add_column(f"{key} m/s" if key[0].isdigit() else key, justify="right")
+    table.add_column("operator patchwork", justify="right")
     rows = (("paper (N = 9)", "paper"), ("robust", "robust"), ("robust + Bayes filter", "robust_filtered"),
             ("beyond: robust trained at 0.5 + 1.0 m/s", "multispeed"))  # fmt: skip
     for title, name in rows:
-        table.add_row(title, *[f"{res[name][k]:.1%}" for k in KEYS])
+        table.add_row(title, *[f"{res[name][k]:.1%}" for k in KEYS], f"{res['operator_patchwork'][name]:.1%}")
     out.print(table)
     lag, flips = res["lag_s"], res["flips_per_min"]
     chosen = "; ".join(f"seed {s}: {r['chosen']}" for s, r in res["seeds"].items())
