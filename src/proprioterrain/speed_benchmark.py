@@ -1,11 +1,13 @@
 """``proprioterrain benchmark speeds``: the paper's pipeline and the speed-robust one, trained at 1.0 m/s only, tested
 at 0.3, 0.5, 1.0 and 1.5 m/s, on the mixed course and on operator runs (SIMULATED, MuJoCo Spot).
 
-The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per seed (``DemoPlan.seed``). The paper
-pipeline is the demo's (N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is the paper's fixed window
-over the *heading-free* candidates (:func:`proprioterrain.features.heading_free_spec`), with or without the
-speed-aware features (:func:`proprioterrain.gait.speed_spec`) as validation inside the 1.0 m/s training data
-chooses (leave one training seed out, mean accuracy; ties go to the earlier candidate).
+The runs are the demo's (:func:`proprioterrain.demo.plan_jobs`), one plan per seed (``DemoPlan.seed``), plus the
+paper's online test: an operator run on each terrain (:func:`operator_jobs`). The paper pipeline is the demo's
+(N = 9, 22 FCQ features, 65 % PCA, 5-NN). The robust pipeline is the rich one (every feature family; K and the
+RBF-SVM or LightGBM head chosen on the tune command's grouped split of the training runs) at the paper's window
+over the *heading-free* candidates (:func:`proprioterrain.features.heading_free_spec`); its mean family holds the
+speed-aware features (the trunk-frame velocity). :func:`candidates` lists what validation inside the 1.0 m/s
+training data chooses among (leave one training seed out, mean accuracy; ties go to the earlier candidate).
 
 The rest is the design's, not validation's, because straight runs at one speed cannot show it; it was measured on
 development seeds 20-22 (every speed, mixed and operator runs), never on the benchmark's seeds. Heading-free: the
@@ -13,7 +15,11 @@ paper's candidates include the odometry-frame pose, whose energy (the yaw quater
 terrains on straight runs through their heading wobble and reads a turn as rocks. No gait-cycle windows
 (:mod:`proprioterrain.gait`, still available to ``train --gait``): validation at 1.0 m/s ranked them by noise and
 chose them on most seeds, and they lost below the training speed (energy per metre collapsed to 0.34 at 0.3 m/s,
-per cycle 0.78-0.82, against 0.91 for the fixed window) and on operator runs.
+per cycle 0.78-0.82, against 0.91 for the fixed window) and on operator runs. No paper-feature k-NN (the
+heading-free fixed window, with or without the speed features: the previous robust pipeline): on seeds 20-22 the
+rich pipeline beat it at every speed (0.923 / 0.907 / 0.931 / 0.822 against 0.800 / 0.885 / 0.887 / 0.561 at
+0.3 / 0.5 / 1.0 / 1.5 m/s) and on the operator runs (0.922 against 0.840), while leave-one-seed-out validation at
+1.0 m/s preferred the k-NN on some seeds.
 
 Per-speed figures are offline window accuracies; mixed and operator runs are classified at every sample by the
 streaming classifier (a gait model holds its label between touchdowns). ``robust_filtered`` runs the HMM
@@ -105,9 +111,10 @@ class Candidate:
 
 
 def candidates() -> list[Candidate]:
-    """The configurations validation chooses among, in tie-break order: the fixed window, heading-free, with and
-    without the speed-aware features (the gait-window candidates are left out: see the module docstring)."""
-    return [Candidate(None, True), Candidate(None, False), Candidate(None, False, rich=True)]
+    """The configurations validation chooses among, in tie-break order: the rich pipeline, heading-free (its mean
+    family holds the speed-aware features). The paper-feature k-NN candidates and the gait windows are left out:
+    see the module docstring."""
+    return [Candidate(None, False, rich=True)]
 
 
 @dataclass(frozen=True)
