@@ -234,7 +234,7 @@ def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Ca
             keep = win.labels != UNLABELLED
             right += int(np.sum(labels[keep] == win.labels[keep]))
             total += int(keep.sum())
-            truth = rec.labels if rec.labels is not None else np.full(len(rec), UNLABELLED)
+            truth = _truth(rec)
             fpm = flips_per_minute(rec.time, truth, _hold(len(rec), at, labels))
             flips.extend([] if fpm is None else [fpm])
         out["robust_filtered"][key] = right / max(1, total)
