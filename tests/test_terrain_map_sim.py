@@ -9,14 +9,15 @@ The model is the recommended *map model* (README, "Terrain map"): trained on wha
 runs (speed changes and turns) on each terrain, on training seeds only — seeds 1-3 with each terrain's family
 position drawn, and seeds 1-3 with it pinned at the mild end, the middle and the hard end (``--family 0 / 0.5 /
 1``), so the model has met each terrain's range — with the paper's window, every feature family (FCQ K = 125) and
-the ``ens`` head; the map fuses with its default spatial prior between neighbouring cells (β = 0.25). The recipe
-(the runs, the families, the head, the map's options) was chosen on validation courses of other seeds (operator
-runs 11-16, mixed course 21), never on the test courses below (mixed course seed 201, operator run seed 301, 60 s
-each, as ``make demo``'s).
+the ``ens`` head; the map fuses with its default options (no spatial prior between neighbouring cells, β = 0).
+The recipe (the runs, the families, the head, the map's options) was chosen on validation courses of other seeds
+(operator runs 11-16, mixed course 21; ``benchmarks/study_map_model.py``), never on the test courses below (mixed
+course seed 201, operator run seed 301, 60 s each, as ``make demo``'s).
 
-Measured (0.5 m cells, the simulator of issue 11's second round): mixed course 0.980 of the visited cells against
-0.964 per sample; operator run 0.812 against 0.840 per sample. With the paper's features (the map model before):
-0.956 / 0.936 and 0.770 / 0.743. On the operator run (a 5 m patchwork: half its samples are within 1 s of a
+Measured (0.5 m cells, the simulator of issue 11's second round): mixed course 0.972 of the visited cells against
+0.964 per sample; operator run 0.801 against 0.840 per sample (0.980 and 0.812 with the spatial prior at β = 0.25,
+which validation ranked second). With the paper's features and β = 0.25 (the map model before): 0.956 / 0.936 and
+0.770 / 0.743. On the operator run (a 5 m patchwork: half its samples are within 1 s of a
 terrain change) the classifier's errors agree with each other along stretches, which fusion cannot undo, so the
 map follows the classifier there.
 """
@@ -38,7 +39,7 @@ pytestmark = pytest.mark.sim
 
 COURSES = {"mixed": SimJob("mixed", 1.0, 60.0, seed=201), "operator": SimJob("operator", 1.0, 60.0, seed=301)}
 MIN_CELL_ACCURACY = {"mixed": 0.96, "operator": 0.79}
-"""Just below the measured figures (0.980, 0.812; the same runs in another order moved the ``ens`` model by ±0.004
+"""Just below the measured figures (0.972, 0.801; the same runs in another order moved the ``ens`` model by ±0.004
 before; margin for another platform's arithmetic): the acceptance's 0.9 is met on the mixed course, not yet on
 the operator run (README, "Terrain map")."""
 MAP_MODEL = {"window": PAPER["window"], "n_features": 125, "variance": 0.99, "classifier": "ens", "families": "rich"}

@@ -210,11 +210,16 @@ def _pooled(truths: Sequence[NDArray[np.str_]], labels: Sequence[NDArray[np.str_
     return float(np.mean(truth[scored] == label[scored]))
 
 
-def _one_seed(recs_by_role: dict[str, list[Recording]], plan: SpeedPlan, log: Callable[[str], None]) -> dict[str, Any]:
+def _one_seed(
+    recs_by_role: dict[str, list[Recording]],
+    plan: SpeedPlan,
+    log: Callable[[str], None],
+    pool: Sequence[Candidate],
+) -> dict[str, Any]:
     bayes = plan.bayes()  # refused before any training when it spells no Bayes filter
     train_recs = recs_by_role["train"]
     paper = train(train_recs, **paper_kwargs())
-    scored = [(_validate(c, train_recs), -i, c) for i, c in enumerate(candidates())]
+    scored = [(_validate(c, train_recs), -i, c) for i, c in enumerate(pool)]
     best_score, _, best = max(scored, key=lambda t: (t[0], t[1]))
     log(f"robust pipeline by validation: {best.name} ({best_score:.1%} on held-out training seeds)")
     robust = best.train(train_recs)
@@ -275,8 +280,12 @@ def run_speed_benchmark(
     simulate: Simulate = simulate_with_mujoco,
     log: Callable[[str], None] = print,
     progress: Callable[[str], None] | None = None,
+    pool: Sequence[Candidate] | None = None,
 ) -> dict[str, Any]:
-    """Simulate every seed's runs in one pool, evaluate each seed, and pool the figures (mean over seeds)."""
+    """Simulate every seed's runs in one pool, evaluate each seed, and pool the figures (mean over seeds).
+
+    ``pool``: the robust candidates validation chooses among (default :func:`candidates`)."""
+    pool = candidates() if pool is None else list(pool)
     jobs: list[dict[str, Any]] = []
     owner: list[int] = []
     for seed in plan.seeds:
@@ -291,7 +300,7 @@ def run_speed_benchmark(
         for job, rec, who in zip(jobs, recs, owner, strict=True):
             if who == seed:
                 by_role.setdefault(job["role"], []).append(rec)
-        per_seed[seed] = _one_seed(by_role, plan, log)
+        per_seed[seed] = _one_seed(by_role, plan, log, pool)
         if progress is not None:
             progress(f"seed {seed}: robust = {per_seed[seed]['chosen']}")
     result: dict[str, Any] = {"simulated": True, "note": "SIMULATED data (MuJoCo Spot): not real-robot accuracy"}

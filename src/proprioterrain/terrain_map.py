@@ -68,9 +68,11 @@ DEFAULT_FLOOR = 0.1
 """Share of a uniform distribution mixed into each window's probabilities before fusion."""
 DEFAULT_MIN_CONFIDENCE = 0.0
 """Top class probability below which a window is not fused (0: every classified window is)."""
-DEFAULT_SPATIAL = 0.25
+DEFAULT_SPATIAL = 0.0
 """Coupling β of the spatial prior between neighbouring cells (0: off); chosen on validation operator runs
-(seeds 11-16, README "Terrain map"): the best for the map model (``ens`` head), within 0.001 of the best for k-NN."""
+(seeds 11-16, README "Terrain map", ``benchmarks/study_map_model.py``) for the map model (every feature family,
+K = 125, ``ens``): 0.920 off against 0.910 at β = 0.25 and less with more coupling. (For the paper-feature map
+model before it, 0.25 had been the best, by 0.010.)"""
 SPATIAL_ITERATIONS = 5
 """Mean-field rounds of the spatial prior (a fixed count: the snapshot is deterministic)."""
 UNVISITED = -1
