@@ -1,12 +1,12 @@
 """Study, on validation courses only: which map model, and which spatial prior β, for the terrain map?
 
-The map model's training runs are ``tests/test_terrain_map_sim.py``'s (operator runs on each terrain, seeds 1-3
-with the family drawn and pinned at 0 / 0.5 / 1); it is scored on the validation courses, never the test's: six
-operator runs over the 5 m patchwork (seeds 11-16) and mixed course 21, 60 s each. Each candidate's streaming
-classifier (novelty check on, as the nodes run it) replays every course; the map fuses at 0.5 m cells
-(:func:`proprioterrain.replay.map_timeline`), and ``map_cell_accuracy`` (:func:`proprioterrain.replay.map_accuracy`)
-is the share of visited cells whose class is the majority true label there. The rule: the best mean over the six
-operator runs.
+The map model's training runs are :func:`proprioterrain.demo.map_training_jobs` (the test's: operator runs on
+each terrain, seeds 1-3 with the family drawn and pinned at 0 / 0.5 / 1); it is scored on the validation
+courses, never the test's: six operator runs over the 5 m patchwork (seeds 11-16) and mixed course 21, 60 s
+each. Each candidate's streaming classifier (novelty check on, as the nodes run it) replays every course; the
+map fuses at 0.5 m cells (:func:`proprioterrain.replay.map_timeline`), and ``map_cell_accuracy``
+(:func:`proprioterrain.replay.map_accuracy`) is the share of visited cells whose class is the majority true label
+there. The rule: the best mean over the six operator runs.
 
     nice -n 19 .venv/bin/python benchmarks/study_map_model.py --json benchmarks/results/map_model.json
 """
@@ -20,21 +20,14 @@ from typing import Any
 
 import numpy as np
 
+from proprioterrain.demo import map_training_jobs
 from proprioterrain.model import PAPER, train
 from proprioterrain.replay import map_accuracy, map_timeline, replay, summarize
-from proprioterrain.sim import TERRAINS, SimJob, SimOptions, simulate_many
+from proprioterrain.sim import SimJob, simulate_many
 from proprioterrain.streaming import StreamingClassifier
 from proprioterrain.terrain_map import DEFAULT_SPATIAL
 
-PINNED = {1: 0.0, 2: 0.5, 3: 1.0}
-TRAIN_JOBS = [
-    *(SimJob("operator", 1.0, 40.0, seed=s, options=SimOptions(terrain=t)) for t in TERRAINS for s in (1, 2, 3)),
-    *(
-        SimJob("operator", 1.0, 40.0, seed=s, options=SimOptions(terrain=t, family=f))
-        for t in TERRAINS
-        for s, f in PINNED.items()
-    ),
-]
+TRAIN_JOBS = map_training_jobs()
 COURSES = {**{f"operator {s}": SimJob("operator", 1.0, 60.0, seed=s) for s in range(11, 17)},
            "mixed 21": SimJob("mixed", 1.0, 60.0, seed=21)}  # fmt: skip
 HEAD = {"window": PAPER["window"], "variance": 0.99}

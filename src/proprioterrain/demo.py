@@ -32,8 +32,10 @@ from proprioterrain.signals import Recording
 from proprioterrain.streaming import StreamingClassifier
 
 __all__ = [
+    "MAP_MODEL",
     "PAPER_RESULTS",
     "DemoPlan",
+    "map_training_jobs",
     "paper_kwargs",
     "plan_jobs",
     "plot_clusters",
@@ -70,6 +72,33 @@ class DemoPlan:
 
 
 Simulate = Callable[[Sequence[dict[str, Any]], int], list[Recording]]
+
+
+MAP_MODEL: dict[str, Any] = {
+    "window": PAPER["window"], "n_features": 125, "variance": 0.99, "classifier": "ens", "families": "rich",
+}  # fmt: skip
+"""The map model's settings (README, "Terrain map"): the paper's window, FCQ K = 125 of every feature family, then
+the ``ens`` head (the calibrated RBF-SVM's and LightGBM's probabilities averaged; chosen over the paper's features
+with the same head, the paper's k-NN and the SVM alone on the validation operator runs 11-16,
+``benchmarks/study_map_model.py``)."""
+MAP_PINNED_FAMILIES = {1: 0.0, 2: 0.5, 3: 1.0}
+"""Seed → pinned family position of the pinned operator training runs of the map model."""
+
+
+def map_training_jobs() -> list[Any]:
+    """The map model's training runs (:class:`~proprioterrain.sim.SimJob`): what an operator does, 40 s operator
+    runs (speed changes and turns) on each terrain, seeds 1-3 with the family drawn and seeds 1-3 with it pinned at
+    the mild end, the middle and the hard end (:data:`MAP_PINNED_FAMILIES`)."""
+    from proprioterrain.sim import SimJob, SimOptions
+
+    return [
+        *(SimJob("operator", 1.0, 40.0, seed=s, options=SimOptions(terrain=t)) for t in TERRAINS for s in (1, 2, 3)),
+        *(
+            SimJob("operator", 1.0, 40.0, seed=s, options=SimOptions(terrain=t, family=f))
+            for t in TERRAINS
+            for s, f in MAP_PINNED_FAMILIES.items()
+        ),
+    ]
 
 
 def _sim_job(job: dict[str, Any]) -> Any:
